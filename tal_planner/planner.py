@@ -38,6 +38,10 @@ from .vehicle.config import VehicleConfig, load_vehicle
 
 ACCEPT_VIOLATION = 1e-5  # scaled constraint violation (rows are O(1): r/Re, v/v_circ, m/1e5 kg ...)
 ACCEPT_TERM = 0.1  # Eq. 7.1 terms 5-7, plan's own interpolant
+# Integration tolerance of the acceptance check: at 1e-8 instead of the report's 1e-10, terms 5-7
+# of the 50 % -> Senegal plan move by 2e-6 (3.75e-4 -> 3.77e-4; bar 0.1) and the check takes
+# 0.057 s instead of 0.094 s (1200 instead of 1800 right-hand-side calls).
+ACCEPT_RTOL = 1e-8
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
 BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box
 STATUSES = ("solved", "infeasible", "failed")
@@ -158,9 +162,9 @@ class AbortPlanner:
                                                                    box_fraction=frac),
                            lambda st, site: abort_guess(veh, st, site), _check_state),
             "entry": _Kind(build_entry_problem(veh), dict(ENTRY_MESHES),
-                           lambda st, site, w, e: entry_parameters(st, site, w, slack_weight=ELASTIC_WEIGHT,
-                                                                   box_fraction=frac),
-                           lambda st, site: entry_guess(veh, st, site), _check_entry_state),
+                           lambda st, site, w, e: entry_parameters(_attitude_in_bounds(st, veh), site, w,
+                                                                   slack_weight=ELASTIC_WEIGHT, box_fraction=frac),
+                           lambda st, site: entry_guess(veh, st, site), lambda st: _check_entry_state(st, veh)),
         }
         self.problem, self.meshes = self.kinds["abort"].problem, self.kinds["abort"].meshes
         self.max_refinements = max_refinements
@@ -168,7 +172,7 @@ class AbortPlanner:
         for kind in self.kinds:  # built at configure time, not at failure time
             tr = self.transcription(self.kinds[kind].meshes, kind)
             if prebuild:  # the IPOPT solvers of the first attempts too (measured: ~1.3 s each)
-                for opts in (IPOPT_FAST, IPOPT_WARM) if kind == "abort" else (IPOPT_FAST,):
+                for opts in (IPOPT_FAST, IPOPT_WARM):
                     tr.prepare(opts, interruptible=True)
 
     def transcription(self, meshes: dict[str, Mesh], kind: str = "abort") -> Transcription:
@@ -191,7 +195,7 @@ class AbortPlanner:
             worst = ", ".join(f"{n} ({a:.1e})" for n, a in sol.violations(3))
             return False, None, f"constraint violation {sol.max_violation:.1e}: {worst}"
         try:
-            score = score_plan(self.veh, sol, "plan")
+            score = score_plan(self.veh, sol, "plan", rtol=ACCEPT_RTOL)
         except RuntimeError as exc:
             return False, None, f"integration failed: {exc}"
         worst = max(score.terms[4:])
@@ -232,15 +236,17 @@ class AbortPlanner:
             return guess_cache[0][0]
 
         def attempt(name, tr, guess, opts, bounds):
-            duals = isinstance(guess, Solution) and guess.structure_key == tr.structure_key \
-                and guess.lam_g is not None and opts is IPOPT_WARM
+            # primal-dual warm start from a neighbouring plan (same NLP, or the entry phase of
+            # an abort plan for an entry re-plan: multipliers matched by name)
+            donor = guess if isinstance(guess, Solution) else getattr(guess, "multipliers", None)
+            duals = opts is IPOPT_WARM and tr.multipliers_from(donor) is not None
             opts = IPOPT_FAST if (opts is IPOPT_WARM and not duals) else opts
             # always interruptible: one solver per option set serves readiness and failure plans
             sol = tr.solve(params, guess, opts, variable_bounds=bounds, warm_start_duals=duals,
                            should_stop=should_stop or _never)
             if sol.status == "User_Requested_Stop":
                 raise PlanInterrupted(f"{site.id}: {name} stopped on request after {sol.iterations} iterations")
-            rec = {"step": name, "status": sol.status, "iterations": sol.iterations,
+            rec = {"step": name, "status": sol.status, "iterations": sol.iterations, "duals": duals,
                    "time_s": sol.wall_time_s, "max_violation": sol.max_violation,
                    "nodes": sum(len(p.t) for p in sol.phases.values())}
             attempts.append(rec)
@@ -360,17 +366,39 @@ def _check_state(state: dict) -> None:
         raise ValueError("state needs m1 >= 0, m2 >= 0")
 
 
-def _check_entry_state(state: dict) -> None:
+ATTITUDE_SLACK = math.radians(0.5)  # entry alpha / bank this far past a bound is clipped onto it
+
+
+def _check_entry_state(state: dict, veh) -> None:
     """Reject gliding states an entry re-plan cannot start from."""
     _check_fields(state, ENTRY_STATE_KEYS)
     if state["m"] <= 0:
         raise ValueError("entry state needs m > 0")
+    for name in ("alpha", "sigma"):
+        b = veh.bounds[f"{name}_entry"]
+        if not b.lo - ATTITUDE_SLACK <= state[name] <= b.hi + ATTITUDE_SLACK:
+            raise ValueError(f"entry {name} {math.degrees(state[name]):.2f} deg outside its bounds "
+                             f"[{math.degrees(b.lo):.1f}, {math.degrees(b.hi):.1f}] deg")
+
+
+def _attitude_in_bounds(state: dict, veh) -> dict:
+    """The state with entry alpha and bank clipped onto their bounds: a glide flown at a bound
+    (alpha 45 deg) reports it with round-off past it, which would make the initial-attitude
+    event infeasible."""
+    out = dict(state)
+    for name in ("alpha", "sigma"):
+        b = veh.bounds[f"{name}_entry"]
+        out[name] = min(max(float(state[name]), b.lo), b.hi)
+    return out
 
 
 def _remaining_entry_guess(sol: Solution, t_now: float) -> Guess:
-    """Guess for an entry re-plan: the previous plan's entry phase from t_now to its end."""
+    """Guess for an entry re-plan: the previous plan's entry phase from t_now to its end, with
+    the previous plan's multipliers (matched by name) for a primal-dual warm start. Measured on
+    the latency benchmark's entry re-plans: 8-17 IPOPT iterations instead of 25-48 (primal only)."""
     ps = sol.phases["entry"]
     a = min(max(t_now, ps.t0), ps.tf)
     return Guess({"entry": PhaseGuess(duration=max(ps.tf - a, 1.0),
                                       x=lambda tq: ps.interpolate(a + np.asarray(tq))[0],
-                                      u=lambda tq: ps.interpolate(a + np.asarray(tq))[1])})
+                                      u=lambda tq: ps.interpolate(a + np.asarray(tq))[1])},
+                 multipliers=sol)

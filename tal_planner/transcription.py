@@ -58,6 +58,9 @@ class Guess:
 
     phases: dict[str, PhaseGuess] = field(default_factory=dict)
     source: Solution | None = None  # exact warm start when the structure matches
+    # multipliers for a primal-dual warm start when `source` is not the primal (e.g. a plan
+    # shifted in time): taken by variable / row name, so any NLP sharing names can use them
+    multipliers: Solution | None = None
 
     @staticmethod
     def from_arrays(data: dict) -> "Guess":
@@ -86,6 +89,20 @@ class Guess:
                 u=lambda tq, ps=ps, frac=frac: ps.interpolate_fraction(frac(tq))[1],
             )
         return Guess(out, source=sol)
+
+
+def multiplier_source(guess: "Guess | Solution | None") -> Solution | None:
+    """The solution whose multipliers a primal-dual warm start from `guess` would use."""
+    if isinstance(guess, Solution):
+        return guess
+    if guess is None:
+        return None
+    return guess.multipliers or guess.source
+
+
+def _by_name(names: list[str], src_names: list[str], values: np.ndarray) -> np.ndarray:
+    index = dict(zip(src_names, values))
+    return np.array([index.get(n, 0.0) for n in names], dtype=float)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -441,19 +458,20 @@ class Transcription:
               ipopt_options: dict | None = None, warm_start_duals: bool = False,
               variable_bounds: dict | None = None, should_stop=None) -> Solution:
         """Solve the NLP (no rebuild). params override problem.parameters by name;
-        variable_bounds override static-variable bounds ({name: (lo, hi)}); should_stop: a
+        variable_bounds override static-variable bounds ({name: (lo, hi)});
+        warm_start_duals: start from the multipliers of the guess (a Solution, or a Guess's
+        `multipliers` / `source`; see multipliers_from); should_stop: a
         callable checked every IPOPT iteration — when it returns True the solve ends with
         status "User_Requested_Stop" (e.g. a real failure pre-empting a readiness solve)."""
         opts = dict(DEFAULT_IPOPT)
         opts.update(ipopt_options or {})
-        src = guess if isinstance(guess, Solution) else getattr(guess, "source", None)
-        same = src is not None and src.structure_key == self.structure_key
         lbx, ubx = self.variable_bounds(variable_bounds)
         args = dict(x0=np.clip(self.initial_vector(guess), lbx, ubx), p=self.param_vector(params),
                     lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
-        if warm_start_duals and same:
+        duals = self.multipliers_from(multiplier_source(guess)) if warm_start_duals else None
+        if duals is not None:
             opts.setdefault("warm_start_init_point", "yes")
-            args.update(lam_x0=src.lam_x, lam_g0=src.lam_g)
+            args.update(lam_x0=duals[0], lam_g0=duals[1])
         solver = self._solver(opts, interruptible=should_stop is not None)
         if should_stop is not None:
             self._stop_cb.should_stop = should_stop
@@ -466,6 +484,16 @@ class Transcription:
         wall = _time.perf_counter() - t_start
         stats = dict(solver.stats())
         return self._make_solution(res, args["p"], stats, wall, (lbx, ubx))
+
+    def multipliers_from(self, src: Solution | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lam_x, lam_g) for this NLP from a solution: as they are when it has this NLP's
+        structure, else matched by variable / row name (0 where a name is new); None when
+        `src` has no multipliers."""
+        if src is None or src.lam_g is None or src.lam_x is None:
+            return None
+        if src.structure_key == self.structure_key:
+            return src.lam_x, src.lam_g
+        return _by_name(self.x_names, src._x_names, src.lam_x), _by_name(self.g_names, src._g_names, src.lam_g)
 
     def _make_solution(self, res, pvec, stats, wall, xbounds) -> Solution:
         w = np.asarray(res["x"]).ravel()

@@ -158,6 +158,30 @@ def test_entry_replan_from_a_perturbed_glide_reduces_the_miss(planner, plan50):
         planner.plan({k: v for k, v in st.items() if k != "sigma"}, site)
 
 
+def test_entry_replans_warm_start_primal_dual_from_the_previous_plan(planner, plan50):
+    """An entry re-plan starts from the rest of the previous plan with its multipliers (matched
+    by name: the abort plan's entry rows for the first re-plan, the same NLP afterwards) and
+    lands on the solution a cold entry solve finds."""
+    sol, site = plan50.solution, get_site("senegal")
+    ent = sol.phases["entry"]
+    prev, outs = sol, []
+    for dt in (200.0, 350.0):
+        tk = ent.t0 + dt
+        x, _ = ent.interpolate(tk)
+        st = dict(zip(dyn.ENTRY_STATES, x[0]), t0=tk, phase="entry")
+        out = planner.plan(st, site, warm=prev, spline_score=False)
+        assert out.status == "solved", out.reason
+        assert out.attempts[0]["step"] == "hard-warm" and out.attempts[0]["duals"] is True
+        outs.append(out)
+        prev = out.solution
+    cold = planner.plan(st, site, spline_score=False)
+    assert cold.status == "solved" and not any(a.get("duals") for a in cold.attempts)
+    assert outs[-1].solution.objective == pytest.approx(cold.solution.objective, rel=1e-4)
+    assert outs[-1].iterations < cold.iterations
+    with pytest.raises(ValueError, match="alpha 60.00 deg outside"):
+        planner.plan(dict(st, alpha=math.radians(60.0)), site)
+
+
 def test_infeasibility_is_rechecked_warm_from_an_infeasible_neighbour(planner):
     """A readiness round that found a site infeasible hands its elastic solution on: the failure
     plan re-checks infeasibility warm (one elastic solve) instead of running the whole ladder."""

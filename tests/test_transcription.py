@@ -195,6 +195,28 @@ def test_parametric_resolve_matches_fresh_build():
         tr.solve(params={"nope": 1.0})
 
 
+def test_multipliers_transfer_by_name_between_nlps():
+    pr = min_energy_problem()
+    tr_a = Transcription(pr, {"p": Mesh.uniform(2, 4)})
+    tr_b = Transcription(pr, {"p": Mesh.uniform(3, 4)})  # rows of segments 0-1 share names
+    s1 = tr_a.solve()
+    same = tr_a.multipliers_from(s1)
+    assert same[0] is s1.lam_x and same[1] is s1.lam_g
+    lam_x, lam_g = tr_b.multipliers_from(s1)
+    src_g = dict(zip(s1._g_names, s1.lam_g))
+    shared = [i for i, n in enumerate(tr_b.g_names) if n in src_g]
+    new = [i for i, n in enumerate(tr_b.g_names) if n not in src_g]
+    assert shared and new  # seg2 rows are new
+    assert all(lam_g[i] == src_g[tr_b.g_names[i]] for i in shared)
+    assert np.all(lam_g[new] == 0.0) and np.any(lam_g[shared] != 0.0)
+    assert lam_x.shape == (tr_b.n_variables,)
+    # a primal-dual start from name-matched multipliers still solves the other NLP exactly
+    g = Guess(Guess.from_solution(s1).phases, multipliers=s1)
+    s2 = tr_b.solve(params={"xf": 2.0}, guess=g, warm_start_duals=True)
+    assert s2.success and s2.objective == pytest.approx(48.0, rel=1e-9)
+    assert tr_b.multipliers_from(None) is None
+
+
 def test_guess_from_arrays_is_used():
     pr = min_energy_problem()
     tr = Transcription(pr, {"p": Mesh.uniform(1, 5)})
