@@ -12,8 +12,10 @@ site, decision node, simulated vehicle, plus a probe subscriber), two thesis sit
          the simulated vehicle replays the last 2 s of nominal ascent and fails the engine;
          the failure plan is warm-started (primal-dual) from the readiness plan.
   replan in the warm runs the vehicle requests one in-flight re-plan `--replan-at` s after
-         the failure (sim's /abort/replan_request publish -> re-plan received on /abort/plan,
-         the sim's own wall timer); warm-started from the failure plan.
+         the failure (ascent, warm from the failure plan) and flies on to TAEM with its periodic
+         entry re-plans (every 150 s sim, warm from the previous plan); each is timed from the
+         sim's /abort/replan_request publish to the plan received on /abort/plan (the sim's
+         own wall timer). `replan_s` is the median over all of them.
 
 Every point is a new flight: the planner is cleaned up and configured again (new worker
 processes, no warm memory, no CasADi solver constructed yet), as a real first failure would
@@ -160,17 +162,19 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
     row["sites"] = sites
     if warm and replan_at > 0:
         sim.done.wait(300)
-        rp = [e for e in sim.events if e["what"] == "replan"]
-        row["replan_s"] = rp[0]["latency_wall_s"] if rp else None
-        row["replan_adopted"] = bool(rp and rp[0]["adopted"])
-        plans = probe.get(T.ABORT_PLAN, lambda m: m.failure_id == fid)
-        rps = [r for r in system.planner.results if r["kind"] == "replan" and r["failure_id"] == fid]
-        if rps:
-            r = rps[-1]
-            row["replan_solve_s"], row["replan_iterations"] = r["solve_time_s"], r["iterations"]
-            row["replan_status"], row["replan_warm"] = r["status"], bool(r.get("warm"))
-        if len(plans) >= 2:
-            row["replan_terms567"] = [float(x) for x in plans[-1][1].score_terms[4:7]]
+        # every in-flight re-plan of this flight, in order: the requested ascent re-plan
+        # (--replan-at) and the sim's periodic entry re-plans; request -> plan on the sim's clock
+        events = [e for e in sim.events if e["what"] == "replan"]
+        results = [r for r in system.planner.results if r["kind"] == "replan" and r["failure_id"] == fid]
+        plans = probe.get(T.ABORT_PLAN, lambda m: m.failure_id == fid)[1:]  # [0] is the decision's
+        replans, solved = [], iter(plans)
+        for e, r in zip(events, results):
+            m = next(solved, None) if r["status"] == "solved" else None
+            replans.append({"phase": e["phase"], "latency_s": e["latency_wall_s"], "adopted": bool(e["adopted"]),
+                            "status": r["status"], "solve_s": r["solve_time_s"], "iterations": r["iterations"],
+                            "warm": bool(r.get("warm")), "t0_s": r.get("t0"),
+                            "terms567": [float(x) for x in m[1].score_terms[4:7]] if m is not None else []})
+        row["replans"] = replans
         row["taem_inside"] = bool(sim.report.get("inside_box", False))
     else:
         # the plan is on /abort/plan; the flight itself is not measured here
@@ -196,11 +200,13 @@ def print_row(r):
             print(f"        {sid:<8} {c['status']:<10} solve {c['solve_s']:6.3f} s  {c['iterations']:>4} it  "
                   f"{'warm' if c['warm'] else 'cold'}  terms5-7 {t}  nodes {c['nodes']}"
                   + (f"  [{c['reason']}]" if c["status"] != "SOLVED" and c["reason"] else ""), flush=True)
-    if r.get("replan_s") is not None:
-        print(f"        re-plan  {r.get('replan_status', '?'):<10} {r['replan_s']:6.3f} s wall (solve "
-              f"{r.get('replan_solve_s', math.nan):.3f} s, {r.get('replan_iterations', 0)} it, "
-              f"{'warm' if r.get('replan_warm') else 'cold'}), adopted {r['replan_adopted']}, "
-              f"TAEM inside {r.get('taem_inside')}", flush=True)
+    for k, rp in enumerate(r.get("replans", [])):
+        t = ",".join(f"{x:.4f}" for x in rp["terms567"]) if rp["terms567"] else "-"
+        print(f"        re-plan {k + 1} ({rp['phase']:<6} t={rp['t0_s']:7.1f} s) {rp['status']:<10} {rp['latency_s']:6.3f} s "
+              f"wall (solve {rp['solve_s']:.3f} s, {rp['iterations']} it, {'warm' if rp['warm'] else 'cold'}), "
+              f"adopted {rp['adopted']}, terms5-7 {t}", flush=True)
+    if "taem_inside" in r:
+        print(f"        TAEM inside the box: {r['taem_inside']}", flush=True)
 
 
 def breakdown(pct=50, site_id="senegal", age=10.0):
@@ -309,19 +315,27 @@ def main():
     warm_rows = [r for r in rows if r["mode"] == "warm"]
     cold_rows = [r for r in rows if r["mode"] == "cold"]
     on_time = [(r, c) for r in rows for c in r.get("sites", {}).values() if c["status"] == "SOLVED" and c["on_time"]]
+    replans = [rp for r in warm_rows for rp in r.get("replans", [])]
+    solved_rp = [rp for rp in replans if rp["status"] == "solved"]
     terms_ok = all(c["terms567"] and max(c["terms567"]) <= 0.1 for _, c in on_time) and \
-        all(max(r["replan_terms567"]) <= 0.1 for r in warm_rows if r.get("replan_terms567"))
+        all(rp["terms567"] and max(rp["terms567"]) <= 0.1 for rp in solved_rp)
     worst = max([max(c["terms567"]) for _, c in on_time if c["terms567"]]
-                + [max(r["replan_terms567"]) for r in warm_rows if r.get("replan_terms567")] or [math.nan])
+                + [max(rp["terms567"]) for rp in solved_rp if rp["terms567"]] or [math.nan])
     summary = {
         "failure_to_decision_s": med(r["latency_s"] for r in warm_rows),
         "cold_failure_to_decision_s": med(r["latency_s"] for r in cold_rows),
-        "replan_s": med(r.get("replan_s") for r in warm_rows),
+        "replan_s": med(rp["latency_s"] for rp in solved_rp),
+        "ascent_replan_s": med(rp["latency_s"] for rp in solved_rp if rp["phase"] == "ascent"),
+        "entry_replan_s": med(rp["latency_s"] for rp in solved_rp if rp["phase"] == "entry"),
+        "replan_iterations": med(rp["iterations"] for rp in solved_rp),
+        "replans_solved": f"{len(solved_rp)}/{len(replans)}",
         "decision_node_latency_warm_s": med(r.get("decision_latency_s") for r in warm_rows),
         "decision_node_latency_cold_s": med(r.get("decision_latency_s") for r in cold_rows),
         "per_point": {f"{r['mode']}_{r['pct']}": {
             "latency_s": round(r["latency_s"], 4), "chosen": r.get("chosen"),
-            "replan_s": None if r.get("replan_s") is None else round(r["replan_s"], 4),
+            "replans": [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in rp.items() if k != "terms567"}
+                        | {"terms567_max": max(rp["terms567"]) if rp["terms567"] else None}
+                        for rp in r.get("replans", [])],
             "sites": {k: {"status": c["status"], "solve_s": round(c["solve_s"], 4), "iterations": c["iterations"],
                           "warm": c["warm"], "terms567_max": max(c["terms567"]) if c["terms567"] else None}
                       for k, c in r.get("sites", {}).items()}} for r in rows},
