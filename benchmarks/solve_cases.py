@@ -4,7 +4,9 @@ versus nodes per phase. Prints a table per part and ends with one JSON line.
     .venv/bin/python benchmarks/solve_cases.py [--quick]
 
 Per case: NLP size, IPOPT iterations (all ladder attempts), wall time of the NLP solves,
-of the whole plan (guess + solves + scoring), mesh-refinement passes, status.
+of the whole plan (guess + solves + scoring), mesh-refinement passes, status; once with the
+planner's mesh-sequenced cold solves and once with the planning mesh directly from the guess
+(median ratio of the plan times, same run).
 Scaling: 50 % -> Senegal on meshes with 1, 2, 5, 10 segments of N = 8 per phase
 (9, 17, 41, 81 nodes per phase), each solved from the same automatic guess; the exponent is
 the least-squares slope of log(solve time) against log(nodes).
@@ -32,22 +34,23 @@ from tal_planner.sites import DEFAULT_SITE_IDS, get_site  # noqa: E402
 from tal_planner.thesis_cases import THESIS_PCTS, thesis_state  # noqa: E402
 
 
-def cases(planner, pcts, sites):
+def cases(planner, pcts, sites, label=""):
     tr = planner.transcription(planner.meshes)
-    print(f"NLP: {tr.n_variables} variables, {tr.n_constraints} constraints "
+    print(f"{label}NLP: {tr.n_variables} variables, {tr.n_constraints} constraints "
           f"(built in {tr.build_time_s:.2f} s)")
-    print(f"{'case':<14}{'status':<11}{'iter':>6}{'nlp s':>8}{'plan s':>8}{'refine':>7}  attempts")
+    print(f"{'case':<14}{'status':<11}{'cost':>8}{'iter':>6}{'nlp s':>8}{'plan s':>8}{'refine':>7}  attempts (iterations)")
     rows = []
     for pct in pcts:
         for sid in sites:
             out = planner.plan(thesis_state(pct, planner.veh), get_site(sid))
             nlp = sum(a.get("time_s", 0.0) for a in out.attempts if a["step"] != "guess")
             refine = sum("refine" in a["step"] for a in out.attempts)
-            steps = ",".join(a["step"] for a in out.attempts)
-            print(f"{pct:>3} % {sid:<8}{out.status:<11}{out.iterations:>6}{nlp:>8.2f}{out.solve_time_s:>8.2f}"
+            steps = ",".join(f"{a['step']}({a['iterations']})" if "iterations" in a else a["step"]
+                             for a in out.attempts)
+            print(f"{pct:>3} % {sid:<8}{out.status:<11}{out.cost:>8.3f}{out.iterations:>6}{nlp:>8.2f}{out.solve_time_s:>8.2f}"
                   f"{refine:>7}  {steps}", flush=True)
             rows.append(dict(pct=pct, site=sid, status=out.status, iterations=out.iterations, nlp_s=nlp,
-                             plan_s=out.solve_time_s, refinements=refine))
+                             plan_s=out.solve_time_s, refinements=refine, cost=out.cost))
     return rows
 
 
@@ -82,7 +85,13 @@ def main():
     t0 = time.perf_counter()
     planner = AbortPlanner()
     pcts = (50,) if args.quick else THESIS_PCTS
-    rows = cases(planner, pcts, DEFAULT_SITE_IDS)
+    rows = cases(planner, pcts, DEFAULT_SITE_IDS, "mesh-sequenced cold plans (the planner's default). ")
+    direct = cases(AbortPlanner(mesh_sequencing=False), pcts, DEFAULT_SITE_IDS,
+                   "\nthe same, planning mesh directly from the guess (mesh_sequencing=False). ")
+    ratio = statistics.median(d["plan_s"] / r["plan_s"] for r, d in zip(rows, direct))
+    same = sum(r["status"] == d["status"] and (r["status"] != "solved" or abs(r["cost"] - d["cost"]) < 1e-3)
+               for r, d in zip(rows, direct))
+    print(f"direct / sequenced plan time: median ratio {ratio:.2f}; same outcome in {same}/{len(rows)} cases\n")
     srows, exp_total, exp_iter = scaling(planner, (1, 2, 5) if args.quick else (1, 2, 5, 10))
     solved = [r for r in rows if r["status"] == "solved"]
     summary = {
@@ -92,6 +101,9 @@ def main():
         "median_plan_s": statistics.median(r["plan_s"] for r in rows),
         "median_nlp_s": statistics.median(r["nlp_s"] for r in rows),
         "median_iterations": statistics.median(r["iterations"] for r in rows),
+        "direct_median_plan_s": statistics.median(r["plan_s"] for r in direct),
+        "direct_median_iterations": statistics.median(r["iterations"] for r in direct),
+        "direct_over_sequenced_plan_time": ratio, "same_outcome": same,
         "scaling_nodes": [r["nodes"] for r in srows], "scaling_solve_s": [r["solve_s"] for r in srows],
         "scaling_exponent": exp_total, "scaling_exponent_per_iteration": exp_iter,
         "cpu_count": os.cpu_count(), "wall_s": time.perf_counter() - t0,

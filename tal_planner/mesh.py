@@ -41,6 +41,14 @@ class Mesh:
     def key(self) -> tuple:
         return (tuple(round(s, 12) for s in self.segments), self.nodes)
 
+    def coarsened(self) -> "Mesh":
+        """Mesh with each pair of neighbouring segments merged (degree: the larger of the two):
+        about half the nodes, and every one of its segment boundaries is one of this mesh's.
+        The first stage of a mesh-sequenced solve (coarse, then this mesh from it)."""
+        seg, nod = list(self.segments), list(self.nodes)
+        return Mesh([sum(seg[i:i + 2]) for i in range(0, len(seg), 2)],
+                    [max(nod[i:i + 2]) for i in range(0, len(nod), 2)])
+
 
 # ---------------------------------------------------------------------------------------------
 # Error estimate

@@ -57,6 +57,13 @@ IPOPT_WARM = dict(IPOPT_FAST, warm_start_init_point="yes", mu_init=1e-6, warm_st
                   warm_start_bound_frac=1e-9, warm_start_slack_bound_frac=1e-9)
 
 
+# Fine stage of a mesh-sequenced cold solve: primal start from the coarse solution, barrier
+# small from the start (the same option set as IPOPT_WARM, so the same CasADi solver, but no
+# multipliers). Measured over the ten thesis cases: 19-55 iterations on the planning mesh after
+# 24-235 on the coarse one, against 55-469 directly from the guess (median plan 0.78 vs 1.11 s).
+IPOPT_SEQUENCE = dict(IPOPT_WARM)
+
+
 class PlanInterrupted(Exception):
     """Raised by AbortPlanner.plan when its should_stop callable asked to stop (e.g. a real
     failure pre-empting a readiness solve). Nothing was planned."""
@@ -147,9 +154,12 @@ class AbortPlanner:
     state["phase"] == "entry" it solves the entry-only re-plan from a gliding state."""
 
     def __init__(self, veh: VehicleConfig | None = None, meshes: dict[str, Mesh] | None = None,
-                 max_refinements: int = 2, prebuild: bool = True, box_margin: float = 0.0):
+                 max_refinements: int = 2, prebuild: bool = True, box_margin: float = 0.0,
+                 mesh_sequencing: bool = True):
         """box_margin: plan to the TAEM box shrunk by this fraction of its half-width (0 = the
-        thesis's box; the onboard nodes use a few % so closed-loop residuals stay inside)."""
+        thesis's box; the onboard nodes use a few % so closed-loop residuals stay inside).
+        mesh_sequencing: a cold plan solves the coarsened mesh (Mesh.coarsened) from the guess
+        first, then the planning mesh from that (False: the planning mesh from the guess)."""
         if not 0.0 <= box_margin < 0.5:
             raise ValueError(f"box_margin must be in [0, 0.5), got {box_margin}")
         frac = 1.0 - box_margin
@@ -168,18 +178,26 @@ class AbortPlanner:
         }
         self.problem, self.meshes = self.kinds["abort"].problem, self.kinds["abort"].meshes
         self.max_refinements = max_refinements
+        self.mesh_sequencing = mesh_sequencing
         self._transcriptions: dict[tuple, Transcription] = {}
         for kind in self.kinds:  # built at configure time, not at failure time
             tr = self.transcription(self.kinds[kind].meshes, kind)
+            coarse = self.transcription(self._coarse(self.kinds[kind].meshes), kind) if mesh_sequencing else None
             if prebuild:  # the IPOPT solvers of the first attempts too (measured: ~1.3 s each)
                 for opts in (IPOPT_FAST, IPOPT_WARM):
                     tr.prepare(opts, interruptible=True)
+                if coarse is not None:
+                    coarse.prepare(IPOPT_FAST, interruptible=True)
 
     def transcription(self, meshes: dict[str, Mesh], kind: str = "abort") -> Transcription:
         key = (kind,) + tuple((n, m.key()) for n, m in sorted(meshes.items()))
         if key not in self._transcriptions:
             self._transcriptions[key] = Transcription(self.kinds[kind].problem, meshes)
         return self._transcriptions[key]
+
+    @staticmethod
+    def _coarse(meshes: dict[str, Mesh]) -> dict[str, Mesh]:
+        return {n: m.coarsened() for n, m in meshes.items()}
 
     @staticmethod
     def _meshes_of(guess, default: dict[str, Mesh]) -> dict[str, Mesh]:
@@ -303,7 +321,17 @@ class AbortPlanner:
             warm = elastic if converged else None
         if warm is not None and (done := try_hard("hard-warm", warm, IPOPT_WARM)):
             return done
-        if done := try_hard("hard", auto_guess(), IPOPT_FAST):
+        direct = True  # the planning mesh from the guess
+        if self.mesh_sequencing:
+            coarse, _ = attempt("coarse", self.transcription(self._coarse(kind.meshes), kname), auto_guess(),
+                                IPOPT_FAST, hard)
+            if coarse.max_violation <= ACCEPT_VIOLATION:
+                if done := try_hard("hard", Guess.from_solution(coarse), IPOPT_SEQUENCE):
+                    return done
+            else:  # no hard solution on the coarse mesh: the elastic step decides (below)
+                direct = False
+        if direct and (done := try_hard("hard-direct" if self.mesh_sequencing else "hard", auto_guess(),
+                                        IPOPT_FAST)):
             return done
         elastic, converged, verdict = elastic_step("elastic", auto_guess(), IPOPT_ADAPTIVE)
         if verdict is not None:
