@@ -226,7 +226,9 @@ def breakdown(pct=50, site_id="senegal", age=10.0):
     def split(o):
         g = sum(a["time_s"] for a in o.attempts if a["step"] == "guess")
         nlp = sum(a["time_s"] for a in o.attempts if a["step"] != "guess")
-        return {"total_s": o.solve_time_s, "guess_s": g, "nlp_s": nlp, "rest_s": o.solve_time_s - g - nlp,
+        fn = sum(a.get("fn_eval_s", 0.0) for a in o.attempts if a["step"] != "guess")
+        return {"total_s": o.solve_time_s, "guess_s": g, "nlp_s": nlp, "fn_eval_s": fn,
+                "rest_s": o.solve_time_s - g - nlp,
                 "iterations": o.iterations, "status": o.status,
                 "steps": [(a["step"], round(a["time_s"], 3), a.get("iterations")) for a in o.attempts]}
 
@@ -242,9 +244,10 @@ def breakdown(pct=50, site_id="senegal", age=10.0):
     for k in ("cold", "warm"):
         out[f"{k}_nlpsol_construct_s"] = out[k]["total_s"] - out[f"{k}_again"]["total_s"]
     # scoring alone (the independent integration of the acceptance test), timed separately
+    from tal_planner.planner import ACCEPT_RTOL
     from tal_planner.scoring import score_plan
     t = time.perf_counter()
-    score_plan(pl.veh, warm.solution, "plan")
+    score_plan(pl.veh, warm.solution, "plan", rtol=ACCEPT_RTOL)
     out["score_plan_s"] = time.perf_counter() - t
     return out
 
@@ -303,8 +306,9 @@ def main():
         for k in ("cold", "cold_again", "warm", "warm_again"):
             b = bd[k]
             print(f"  {k}: total {b['total_s']:.3f} s = guess {b['guess_s']:.3f} + NLP {b['nlp_s']:.3f} "
+                  f"(function evaluations {b['fn_eval_s']:.3f}, IPOPT/MUMPS {b['nlp_s'] - b['fn_eval_s']:.3f}) "
                   f"+ acceptance/scoring/other {b['rest_s']:.3f}; {b['iterations']} it; steps {b['steps']}")
-        print(f"  score_plan (independent integration) alone: {bd['score_plan_s']:.3f} s")
+        print(f"  acceptance integration (score_plan at the acceptance rtol) alone: {bd['score_plan_s']:.3f} s")
         print(f"  nlpsol construction at first use of an option set: cold {bd['cold_nlpsol_construct_s']:.2f} s, "
               f"warm {bd['warm_nlpsol_construct_s']:.2f} s")
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -82,17 +83,18 @@ def main():
         c_s = statistics.median(s.wall_time_s for s in cold)
         w_s = statistics.median(s.wall_time_s for s in warm)
         if coarse is None:
-            coarse, seq, seq_s = cold[0], cold, c_s
+            coarse, seq, seq_s, fine_s = cold[0], cold, c_s, None
         else:
             seq = [tr.solve(params, Guess.from_solution(coarse), IPOPT_SEQUENCE, variable_bounds=hard)
                    for _ in range(a.repeats)]
-            seq_s = coarse.wall_time_s + statistics.median(s.wall_time_s for s in seq)
+            fine_s = statistics.median(s.wall_time_s for s in seq)
+            seq_s = coarse.wall_time_s + fine_s
         n = k * a.N + 1
         r = dict(nodes=n, segments=k, variables=tr.n_variables, constraints=tr.n_constraints,
                  build_s=tr.build_time_s, nlpsol_construct_s=construct,
                  cold_iterations=cold[0].iterations, cold_s=c_s, cold_per_iter_s=c_s / max(cold[0].iterations, 1),
                  cold_status=cold[0].status, cold_violation=cold[0].max_violation,
-                 seq_iterations=seq[0].iterations, seq_s=seq_s, seq_status=seq[0].status,
+                 seq_iterations=seq[0].iterations, seq_s=seq_s, seq_fine_s=fine_s, seq_status=seq[0].status,
                  seq_objective=seq[0].objective, cold_objective=cold[0].objective,
                  warm_iterations=warm[0].iterations, warm_s=w_s, warm_per_iter_s=w_s / max(warm[0].iterations, 1),
                  warm_status=warm[0].status, ready_status=ready.status)
@@ -105,6 +107,8 @@ def main():
     ex = {"cold": fit(nodes, [r["cold_s"] for r in rows]),
           "cold_per_iteration": fit(nodes, [r["cold_per_iter_s"] for r in rows]),
           "sequenced": fit(nodes, [r["seq_s"] for r in rows]),
+          # the part that grows: the fine stage alone, over the meshes that have one
+          "sequenced_fine_stage": fit(nodes[1:], [r["seq_fine_s"] for r in rows[1:]]) if len(rows) > 2 else math.nan,
           "warm": fit(nodes, [r["warm_s"] for r in rows]),
           "warm_per_iteration": fit(nodes, [r["warm_per_iter_s"] for r in rows]),
           "nlpsol_construct": fit(nodes, [r["nlpsol_construct_s"] for r in rows])}
@@ -132,6 +136,7 @@ def main():
     except Exception as exc:  # noqa: BLE001
         print(f"no plot: {exc!r}")
     print(json.dumps({"scaling_exponent": ex["cold"], "sequenced_scaling_exponent": ex["sequenced"],
+                      "sequenced_fine_stage_exponent": ex["sequenced_fine_stage"],
                       "warm_scaling_exponent": ex["warm"],
                       "per_iteration_exponent": ex["cold_per_iteration"], "exponents": ex,
                       "nodes": nodes, "solve_s": [r["cold_s"] for r in rows],

@@ -266,7 +266,10 @@ class AbortPlanner:
                 raise PlanInterrupted(f"{site.id}: {name} stopped on request after {sol.iterations} iterations")
             rec = {"step": name, "status": sol.status, "iterations": sol.iterations, "duals": duals,
                    "time_s": sol.wall_time_s, "max_violation": sol.max_violation,
-                   "nodes": sum(len(p.t) for p in sol.phases.values())}
+                   "nodes": sum(len(p.t) for p in sol.phases.values()),
+                   # CasADi's own timers: NLP function evaluations (the rest is IPOPT: mostly MUMPS)
+                   "fn_eval_s": sum(float(v) for k, v in sol.solver_stats.items()
+                                    if k.startswith("t_wall_nlp_"))}
             attempts.append(rec)
             say(f"{site.id}: {name}: {sol.status}, {sol.iterations} it, {sol.wall_time_s:.1f} s")
             return sol, rec
