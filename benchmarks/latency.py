@@ -244,10 +244,10 @@ def breakdown(pct=50, site_id="senegal", age=10.0):
     for k in ("cold", "warm"):
         out[f"{k}_nlpsol_construct_s"] = out[k]["total_s"] - out[f"{k}_again"]["total_s"]
     # scoring alone (the independent integration of the acceptance test), timed separately
-    from tal_planner.planner import ACCEPT_RTOL
+    from tal_planner.planner import ACCEPT_INTEGRATOR, ACCEPT_RTOL
     from tal_planner.scoring import score_plan
     t = time.perf_counter()
-    score_plan(pl.veh, warm.solution, "plan", rtol=ACCEPT_RTOL)
+    score_plan(pl.veh, warm.solution, "plan", rtol=ACCEPT_RTOL, integrator=ACCEPT_INTEGRATOR)
     out["score_plan_s"] = time.perf_counter() - t
     return out
 

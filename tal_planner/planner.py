@@ -27,6 +27,7 @@ import numpy as np
 
 from .abort_problem import (DEFAULT_MESHES, ENTRY_MESHES, SLACKS, abort_parameters, build_abort_problem,
                             build_entry_problem, entry_parameters)
+from . import playback
 from .geometry import central_angle
 from .guess import abort_guess, entry_guess
 from .mesh import Mesh, estimate_errors, refine_mesh
@@ -38,10 +39,11 @@ from .vehicle.config import VehicleConfig, load_vehicle
 
 ACCEPT_VIOLATION = 1e-5  # scaled constraint violation (rows are O(1): r/Re, v/v_circ, m/1e5 kg ...)
 ACCEPT_TERM = 0.1  # Eq. 7.1 terms 5-7, plan's own interpolant
-# Integration tolerance of the acceptance check: at 1e-8 instead of the report's 1e-10, terms 5-7
-# of the 50 % -> Senegal plan move by 2e-6 (3.75e-4 -> 3.77e-4; bar 0.1) and the check takes
-# 0.057 s instead of 0.094 s (1200 instead of 1800 right-hand-side calls).
-ACCEPT_RTOL = 1e-8
+# Integrator of the acceptance check: the plan's controls played back by CVODES, compiled
+# (`playback`), rtol = atol = 1e-10 — the same final state as scipy DOP853 to ~1e-8 (scaled),
+# in 6 ms instead of 90 ms for the 50 % -> Senegal plan.
+ACCEPT_INTEGRATOR = "cvodes"
+ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
 BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box
 STATUSES = ("solved", "infeasible", "failed")
@@ -188,6 +190,7 @@ class AbortPlanner:
                     tr.prepare(opts, interruptible=True)
                 if coarse is not None:
                     coarse.prepare(IPOPT_FAST, interruptible=True)
+                playback.prepare(veh, self.kinds[kind].meshes, ACCEPT_RTOL)
 
     def transcription(self, meshes: dict[str, Mesh], kind: str = "abort") -> Transcription:
         key = (kind,) + tuple((n, m.key()) for n, m in sorted(meshes.items()))
@@ -213,7 +216,7 @@ class AbortPlanner:
             worst = ", ".join(f"{n} ({a:.1e})" for n, a in sol.violations(3))
             return False, None, f"constraint violation {sol.max_violation:.1e}: {worst}"
         try:
-            score = score_plan(self.veh, sol, "plan", rtol=ACCEPT_RTOL)
+            score = score_plan(self.veh, sol, "plan", rtol=ACCEPT_RTOL, integrator=ACCEPT_INTEGRATOR)
         except RuntimeError as exc:
             return False, None, f"integration failed: {exc}"
         worst = max(score.terms[4:])

@@ -1,7 +1,8 @@
 """Independent integration of a plan and its Eq. 7.1 score (SPEC §6).
 
-The plan's controls are played back through the equations of motion (scipy DOP853,
-rtol = atol = 1e-10 on canonical magnitudes; the planner's acceptance check uses 1e-8), segment by segment, either with the plan's own
+The plan's controls are played back through the equations of motion (scipy DOP853, or
+CasADi/CVODES compiled for the plan's own interpolant — the planner's acceptance check —,
+rtol = atol = 1e-10 on canonical magnitudes), segment by segment, either with the plan's own
 interpolant (barycentric Lagrange per LGL segment: what the collocation assumed) or with a
 cubic spline through the nodal controls (what the thesis did). Phase switches are flown like
 the vehicle would: the tank and its ME propellant drop at separation (mass from the
@@ -18,18 +19,21 @@ the plan with its integration (with optionally scaled entry CL/CD for the robust
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
 from . import dynamics as dyn
+from . import playback
 from .integrate import Arc, integrate_phase
 from .lgl import barycentric_weights, lgl_nodes
 from .solution import PhaseSolution, Solution
 from .vehicle import environment as env
 
 CONTROL_MODES = ("plan", "spline")
-RTOL = 1e-10  # integration tolerance (rtol = atol on canonical magnitudes) of the reported score
+RTOL = 1e-10  # integration tolerance (rtol = atol on canonical magnitudes)
+INTEGRATORS = ("scipy", "cvodes")
 
 
 @dataclass
@@ -82,8 +86,11 @@ def _control_fn(ps: PhaseSolution, mode: str, seg: int):
     return lambda t, x: spline(t)
 
 
-def _fly_phase(veh, ps: PhaseSolution, x0, mode, cl_scale, cd_scale, t_eval_per_seg=0, rtol=RTOL) -> Arc:
+def _fly_phase(veh, ps: PhaseSolution, x0, mode, cl_scale, cd_scale, t_eval_per_seg=0, rtol=RTOL,
+               integrator="scipy") -> Arc:
     """Integrate one phase segment by segment (control kinks sit on segment boundaries)."""
+    if integrator == "cvodes" and mode == "plan":
+        return playback.fly_phase(veh, ps, x0, rtol, cl_scale, cd_scale, n_out=t_eval_per_seg or None)
     kw = {"cl_scale": cl_scale, "cd_scale": cd_scale} if ps.name == "entry" else {}
     kw.update(rtol=rtol, atol=rtol)
     if ps.duration <= 1e-6:  # a vanished phase is a point
@@ -99,25 +106,31 @@ def _fly_phase(veh, ps: PhaseSolution, x0, mode, cl_scale, cd_scale, t_eval_per_
 
 
 def fly_plan(veh, sol, control: str = "plan", cl_scale: float = 1.0, cd_scale: float = 1.0,
-             x0: np.ndarray | None = None, t_eval_per_seg: int = 0, rtol: float = RTOL) -> list[Arc]:
+             x0: np.ndarray | None = None, t_eval_per_seg: int = 0, rtol: float = RTOL,
+             integrator: str = "scipy") -> list[Arc]:
     """Integrate the plan's phases with its controls; x0 overrides the first phase's start.
     sol: a Solution or a mapping {phase name: PhaseSolution}; rtol (= atol, canonical units)
-    of the integrator."""
+    of the integrator: "scipy" (DOP853, dense output at its steps) or "cvodes" (compiled,
+    `playback`; plan controls only, output at N + 1 points per segment)."""
     if control not in CONTROL_MODES:
         raise ValueError(f"control must be one of {CONTROL_MODES}, got {control!r}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+    fly = partial(_fly_phase, mode=control, cl_scale=cl_scale, cd_scale=cd_scale, t_eval_per_seg=t_eval_per_seg,
+                  rtol=rtol, integrator=integrator)
     phases = sol.phases if isinstance(sol, Solution) else sol
     if "ascent" not in phases:  # an entry-only re-plan: glide from its own initial state
         ent_p = phases["entry"]
         x = ent_p.x[0] if x0 is None else np.asarray(x0, float)
-        return [_fly_phase(veh, ent_p, x, control, cl_scale, cd_scale, t_eval_per_seg, rtol)]
+        return [fly(veh, ent_p, x)]
     asc_p, oms_p, ent_p = (phases[n] for n in ("ascent", "oms", "entry"))
     x = asc_p.x[0] if x0 is None else np.asarray(x0, float)
-    asc = _fly_phase(veh, asc_p, x, control, cl_scale, cd_scale, t_eval_per_seg, rtol)
+    asc = fly(veh, asc_p, x)
     xa = dict(zip(dyn.ASCENT_STATES, asc.final))
     x2 = np.concatenate([asc.final[:6], [float(dyn.separation_mass(xa, veh))]])
-    oms = _fly_phase(veh, oms_p, x2, control, cl_scale, cd_scale, t_eval_per_seg, rtol)
+    oms = fly(veh, oms_p, x2)
     x3 = np.concatenate([oms.final, ent_p.x[0, 7:9]])  # plan's entry alpha and bank
-    ent = _fly_phase(veh, ent_p, x3, control, cl_scale, cd_scale, t_eval_per_seg, rtol)
+    ent = fly(veh, ent_p, x3)
     return [asc, oms, ent]
 
 
@@ -155,9 +168,10 @@ def _final(veh, x) -> dict:
 
 
 def score_plan(veh, sol: Solution, control: str = "plan", cl_scale: float = 1.0,
-               cd_scale: float = 1.0, load_terms: tuple | None = None, rtol: float = RTOL) -> Score:
-    """Eq. 7.1 for one plan (see module docstring); rtol of the integration."""
-    arcs = fly_plan(veh, sol, control, cl_scale, cd_scale, rtol=rtol)
+               cd_scale: float = 1.0, load_terms: tuple | None = None, rtol: float = RTOL,
+               integrator: str = "scipy") -> Score:
+    """Eq. 7.1 for one plan (see module docstring); rtol and integrator of the playback (fly_plan)."""
+    arcs = fly_plan(veh, sol, control, cl_scale, cd_scale, rtol=rtol, integrator=integrator)
     fo, fi = _final(veh, sol.phases["entry"].x[-1]), _final(veh, arcs[-1].final)
     e_box = veh.taem_box_half_width
     t14 = plan_load_terms(veh, sol) if load_terms is None else tuple(load_terms)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tal_planner import dynamics as dyn
+from tal_planner import playback
 from tal_planner.abort_problem import PARAMETERS, SLACKS, build_abort_problem
 from tal_planner.guess import abort_guess
 from tal_planner.planner import ACCEPT_TERM, AbortPlanner
@@ -71,7 +72,8 @@ def test_50pct_senegal_is_solved_flyable_and_meets_the_constraints(planner, plan
     assert set(j["objective"]) >= {"J1", "J3"}
 
 
-def test_score_detects_a_wrong_plan(planner, plan50):
+@pytest.mark.parametrize("integrator", ["scipy", "cvodes"])
+def test_score_detects_a_wrong_plan(planner, plan50, integrator):
     """Eq. 7.1 terms 5-7 must blow up when the plan's controls are not the ones it claims."""
     veh, sol = planner.veh, plan50.solution
     bad = dict(sol.phases)
@@ -79,11 +81,27 @@ def test_score_detects_a_wrong_plan(planner, plan50):
     x = ent.x.copy()
     x[0, ent.states.index("sigma")] += math.radians(10.0)  # entry flown with 10 deg more bank
     bad["entry"] = PhaseSolution.from_arrays("entry", ent.t, x, ent.u, ent.states, ent.controls, ent.seg_start)
-    xf_bad = fly_plan(veh, bad)[-1].final
-    xf_ok = fly_plan(veh, sol)[-1].final
+    xf_bad = fly_plan(veh, bad, integrator=integrator)[-1].final
+    xf_ok = fly_plan(veh, sol, integrator=integrator)[-1].final
     e = veh.taem_box_half_width
     assert max(abs(xf_bad[1] - ent.x[-1, 1]), abs(xf_bad[2] - ent.x[-1, 2])) / e > 1.0
     assert abs(xf_ok[2] - ent.x[-1, 2]) / e < ACCEPT_TERM
+
+
+@pytest.mark.parametrize("cl_scale", [1.0, 1.1])
+def test_compiled_playback_agrees_with_scipy(planner, plan50, cl_scale):
+    """The acceptance check's compiled CVODES playback and scipy DOP853 are independent
+    integrators of the same equations: every phase ends in the same state (canonical scale),
+    nominal and with perturbed entry aerodynamics; nonsense input is refused."""
+    veh, sol = planner.veh, plan50.solution
+    ref = fly_plan(veh, sol, cl_scale=cl_scale, cd_scale=cl_scale, rtol=1e-11)
+    got = fly_plan(veh, sol, cl_scale=cl_scale, cd_scale=cl_scale, integrator="cvodes")
+    for a, b in zip(ref, got):
+        sc = playback.state_scales(veh, a.phase)
+        assert np.abs((a.final - b.final) / sc).max() < 1e-7, a.phase
+        assert b.t[0] == pytest.approx(a.t[0]) and b.t[-1] == pytest.approx(a.t[-1])
+    with pytest.raises(ValueError, match="integrator"):
+        fly_plan(veh, sol, integrator="euler")
 
 
 def test_spline_and_perturbed_scores(planner, plan50):
