@@ -202,7 +202,8 @@ def print_row(r):
                   + (f"  [{c['reason']}]" if c["status"] != "SOLVED" and c["reason"] else ""), flush=True)
     for k, rp in enumerate(r.get("replans", [])):
         t = ",".join(f"{x:.4f}" for x in rp["terms567"]) if rp["terms567"] else "-"
-        print(f"        re-plan {k + 1} ({rp['phase']:<6} t={rp['t0_s']:7.1f} s) {rp['status']:<10} {rp['latency_s']:6.3f} s "
+        print(f"        re-plan {k + 1} ({rp['phase']:<6} t={rp['t0_s']:7.1f} s) {rp['status']:<10} "
+              f"{rp['latency_s']:6.3f} s "
               f"wall (solve {rp['solve_s']:.3f} s, {rp['iterations']} it, {'warm' if rp['warm'] else 'cold'}), "
               f"adopted {rp['adopted']}, terms5-7 {t}", flush=True)
     if "taem_inside" in r:

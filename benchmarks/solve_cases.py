@@ -38,7 +38,8 @@ def cases(planner, pcts, sites, label=""):
     tr = planner.transcription(planner.meshes)
     print(f"{label}NLP: {tr.n_variables} variables, {tr.n_constraints} constraints "
           f"(built in {tr.build_time_s:.2f} s)")
-    print(f"{'case':<14}{'status':<11}{'cost':>8}{'iter':>6}{'nlp s':>8}{'plan s':>8}{'refine':>7}  attempts (iterations)")
+    print(f"{'case':<14}{'status':<11}{'cost':>8}{'iter':>6}{'nlp s':>8}{'plan s':>8}{'refine':>7}"
+          "  attempts (iterations)")
     rows = []
     for pct in pcts:
         for sid in sites:
@@ -47,7 +48,8 @@ def cases(planner, pcts, sites, label=""):
             refine = sum("refine" in a["step"] for a in out.attempts)
             steps = ",".join(f"{a['step']}({a['iterations']})" if "iterations" in a else a["step"]
                              for a in out.attempts)
-            print(f"{pct:>3} % {sid:<8}{out.status:<11}{out.cost:>8.3f}{out.iterations:>6}{nlp:>8.2f}{out.solve_time_s:>8.2f}"
+            print(f"{pct:>3} % {sid:<8}{out.status:<11}{out.cost:>8.3f}{out.iterations:>6}{nlp:>8.2f}"
+                  f"{out.solve_time_s:>8.2f}"
                   f"{refine:>7}  {steps}", flush=True)
             rows.append(dict(pct=pct, site=sid, status=out.status, iterations=out.iterations, nlp_s=nlp,
                              plan_s=out.solve_time_s, refinements=refine, cost=out.cost))

@@ -13,7 +13,8 @@ state scaled by canonical magnitudes (r / Re, v / v_circ, masses / 1e4 kg) like
 `integrate.integrate_phase`, so rtol = atol act on comparable numbers. CVODES (Adams, error
 controlled) is a different method from the collocation: an independent check, evaluated in C.
 Measured on the thesis plans at rtol 1e-10: the same final states as scipy DOP853 to ~1e-8
-(canonical scale; Eq. 7.1 terms 5-7 equal to ~1e-6) in 10-25 ms instead of 90-190 ms. Units SI, time in s, states / controls in dynamics.*_STATES / *_CONTROLS order.
+(canonical scale; Eq. 7.1 terms 5-7 equal to ~1e-6) in 10-25 ms instead of 90-190 ms.
+Units SI, time in s, states / controls in dynamics.*_STATES / *_CONTROLS order.
 """
 from __future__ import annotations
 
