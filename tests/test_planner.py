@@ -128,6 +128,20 @@ def test_100pct_spain_is_infeasible_with_a_checkable_reason(planner):
     assert math.isinf(out.cost)
 
 
+def test_mesh_sequenced_cold_solve_matches_the_direct_one(planner, plan50):
+    """A cold plan solves the coarsened mesh from the guess, then the planning mesh from it; the
+    planning mesh straight from the guess (mesh_sequencing=False) reaches the same optimum."""
+    steps = [a["step"] for a in plan50.attempts]
+    assert steps == ["guess", "coarse", "hard"]
+    coarse, fine = plan50.attempts[1], plan50.attempts[2]
+    assert coarse["nodes"] < fine["nodes"] == sum(len(p.t) for p in plan50.solution.phases.values())
+    direct = AbortPlanner(mesh_sequencing=False, prebuild=False).plan(
+        thesis_state(50, planner.veh), get_site("senegal"), spline_score=False)
+    assert [a["step"] for a in direct.attempts] == ["guess", "hard"]
+    assert direct.solution.objective == pytest.approx(plan50.solution.objective, rel=1e-6)
+    assert direct.cost == pytest.approx(plan50.cost, rel=1e-4)
+
+
 def test_warm_start_from_a_neighbouring_plan_is_faster(planner, plan50):
     st = dict(thesis_state(50, planner.veh))
     st["v"] += 5.0  # a slightly different failure state
