@@ -40,8 +40,8 @@ from .vehicle.config import VehicleConfig, load_vehicle
 ACCEPT_VIOLATION = 1e-5  # scaled constraint violation (rows are O(1): r/Re, v/v_circ, m/1e5 kg ...)
 ACCEPT_TERM = 0.1  # Eq. 7.1 terms 5-7, plan's own interpolant
 # Integrator of the acceptance check: the plan's controls played back by CVODES, compiled
-# (`playback`), rtol = atol = 1e-10 — the same final state as scipy DOP853 to ~1e-8 (scaled),
-# in 6 ms instead of 90 ms for the 50 % -> Senegal plan.
+# (`playback`), rtol = atol = 1e-10 — the same final states as scipy DOP853 to ~1e-8 (scaled),
+# in 10-25 ms instead of 90-190 ms per thesis plan.
 ACCEPT_INTEGRATOR = "cvodes"
 ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
@@ -61,8 +61,9 @@ IPOPT_WARM = dict(IPOPT_FAST, warm_start_init_point="yes", mu_init=1e-6, warm_st
 
 # Fine stage of a mesh-sequenced cold solve: primal start from the coarse solution, barrier
 # small from the start (the same option set as IPOPT_WARM, so the same CasADi solver, but no
-# multipliers). Measured over the ten thesis cases: 19-55 iterations on the planning mesh after
-# 24-235 on the coarse one, against 55-469 directly from the guess (median plan 0.78 vs 1.11 s).
+# multipliers). Measured over the ten thesis cases: 20-44 iterations on the planning mesh after
+# 43-363 on the coarse one, against 57-633 directly from the guess; median plan 1.26-1.51x faster
+# (benchmarks/solve_cases.py runs both).
 IPOPT_SEQUENCE = dict(IPOPT_WARM)
 
 
