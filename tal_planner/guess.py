@@ -58,8 +58,12 @@ class GuessInfo:
     t_entry: float
 
 
-ENTRY_BANK = math.radians(45.0)
-H_TARGET = 115e3  # guessed main-engine cut-off altitude [m]  # guessed entry bank magnitude: authority left both ways
+ENTRY_BANK = math.radians(45.0)  # guessed entry bank magnitude: authority left both ways
+H_TARGET = 115e3  # guessed main-engine cut-off altitude [m]
+# Downrange miss at which the cut-off-speed bisection stops [m]. 300 km instead of 100 km: over
+# the ten thesis cases the same plans (costs) and IPOPT iterations (sum 1439 vs 1428) with 29 %
+# less guess time (fewer feedback-law flights); 1000 km changed the 75 % -> Senegal optimum.
+RANGE_TOL = 300e3
 
 
 def _range_left(veh, start, arcs, site):
@@ -239,7 +243,7 @@ def abort_guess(veh, state: dict, site) -> tuple[Guess, GuessInfo]:
             if cand[3] >= 0:
                 break
     else:  # later cut-off, longer glide: raise it when short
-        best, v_cut = _bisect(fly, lambda res: res[3], v_lo, v_hi, 100e3, raise_when_short=True)
+        best, v_cut = _bisect(fly, lambda res: res[3], v_lo, v_hi, RANGE_TOL, raise_when_short=True)
     asc, oms, ent, err = best
     guess = Guess.from_arrays({
         "ascent": (asc.t, asc.x, asc.u),
