@@ -40,41 +40,25 @@ import math
 import os
 import statistics
 import sys
-import threading
 import time
 import warnings
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 warnings.filterwarnings("ignore")
 
+from tal_planner.ros.probe import TopicProbe  # noqa: E402
 from tal_planner.ros.runner import wait_for  # noqa: E402
 
 SITES = ["senegal", "spain"]
 
 
-class Probe:
+class Probe(TopicProbe):
     def __init__(self, system, ctx):
-        import rclpy
         import tal_msgs_py as T
-        from tal_msgs.msg import AbortDecision, AbortPlan, EngineFailure, SiteReachability, VehicleState
+        from tal_msgs.msg import VehicleState
+        super().__init__(system, ctx, "latency_probe")
         self.T = T
-        self.node = system.add_node(rclpy.create_node("latency_probe", context=ctx))
-        self.msgs: dict = {}
-        self.lock = threading.Lock()
-        for topic, cls in ((T.ABORT_CANDIDATES, AbortPlan), (T.ABORT_PLAN, AbortPlan),
-                           (T.ABORT_DECISION, AbortDecision), (T.ABORT_READINESS, SiteReachability),
-                           (T.ENGINE_FAILURE, EngineFailure)):
-            self.node.create_subscription(cls, topic, lambda m, t=topic: self._add(t, m), T.qos_for_topic(topic))
-        self.pub_state = self.node.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
         self._VS = VehicleState
-
-    def _add(self, topic, m):
-        with self.lock:
-            self.msgs.setdefault(topic, []).append((time.perf_counter(), m))
-
-    def get(self, topic, pred=lambda m: True):
-        with self.lock:
-            return [(w, m) for w, m in self.msgs.get(topic, []) if pred(m)]
 
     def publish_state(self, st):
         from tal_planner.ros import convert as C
@@ -123,7 +107,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
         n0 = len(probe.get(T.ABORT_READINESS))
         w = time.perf_counter()
         probe.publish_state(asc.state_at(t_r))
-        got = wait_for(lambda: [m for _, m in probe.get(T.ABORT_READINESS)[n0:] if abs(m.t_s - t_r) < 1e-6], 300)
+        got = wait_for(lambda: [m for m in probe.get(T.ABORT_READINESS)[n0:] if abs(m.t_s - t_r) < 1e-6], 300)
         ready_wall = time.perf_counter() - w
         if not got:
             print(f"  {pct:>3} %: readiness round at t={t_r:.1f} s did not finish", flush=True)
@@ -137,7 +121,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
                            Parameter("decision_timeout_s", value=300.0), Parameter("replan_timeout_s", value=120.0)],
                           name=f"sim_lat_{fid}")
     sim.start()
-    dec = wait_for(lambda: probe.get(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
+    dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
     row = {"pct": pct, "mode": "warm" if warm else "cold", "failure_id": fid, "t_failure_s": t_fail,
            "readiness_age_s": ready_age, "readiness_round_wall_s": ready_wall, "configure_s": cfg_s}
     if not dec:
@@ -150,7 +134,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
     row["chosen"] = d.chosen_site_id
     row["feasible"] = bool(d.feasible)
     sites = {}
-    for w, m in probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == fid):
+    for w, m in probe.timed(T.ABORT_CANDIDATES, lambda m: m.failure_id == fid):
         res = next((r for r in system.planner.results if r["kind"] == "failure" and r["failure_id"] == fid
                     and r["site_id"] == m.site_id), {})
         sites[m.site_id] = {"status": T.PLAN_STATUS_NAMES.get(m.status, str(m.status)),
@@ -173,7 +157,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
             replans.append({"phase": e["phase"], "latency_s": e["latency_wall_s"], "adopted": bool(e["adopted"]),
                             "status": r["status"], "solve_s": r["solve_time_s"], "iterations": r["iterations"],
                             "warm": bool(r.get("warm")), "t0_s": r.get("t0"),
-                            "terms567": [float(x) for x in m[1].score_terms[4:7]] if m is not None else []})
+                            "terms567": [float(x) for x in m.score_terms[4:7]] if m is not None else []})
         row["replans"] = replans
         row["taem_inside"] = bool(sim.report.get("inside_box", False))
     else:

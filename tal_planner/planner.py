@@ -261,7 +261,7 @@ class AbortPlanner:
             # primal-dual warm start from a neighbouring plan (same NLP, or the entry phase of
             # an abort plan for an entry re-plan: multipliers matched by name)
             donor = guess if isinstance(guess, Solution) else getattr(guess, "multipliers", None)
-            duals = opts is IPOPT_WARM and tr.multipliers_from(donor) is not None
+            duals = opts is IPOPT_WARM and donor is not None and donor.lam_g is not None
             opts = IPOPT_FAST if (opts is IPOPT_WARM and not duals) else opts
             # always interruptible: one solver per option set serves readiness and failure plans
             sol = tr.solve(params, guess, opts, variable_bounds=bounds, warm_start_duals=duals,

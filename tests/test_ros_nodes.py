@@ -4,7 +4,6 @@ decision, simulated vehicle, recorder, replay. One configured system for the who
 import logging
 import math
 import os
-import threading
 import time
 from pathlib import Path
 
@@ -16,9 +15,10 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
 
 import tal_msgs_py as T  # noqa: E402
-from tal_msgs.msg import AbortDecision, AbortPlan, EngineFailure, SiteReachability, VehicleState  # noqa: E402
+from tal_msgs.msg import AbortPlan, EngineFailure, VehicleState  # noqa: E402
 from tal_planner.ros import convert as C  # noqa: E402
 from tal_planner.ros.demo import System, record_topics  # noqa: E402
+from tal_planner.ros.probe import TopicProbe  # noqa: E402
 from tal_planner.ros.recorder import BagRecorder, write_bag  # noqa: E402
 from tal_planner.ros.runner import wait_for  # noqa: E402
 from tal_planner.thesis_cases import thesis_state  # noqa: E402
@@ -29,28 +29,14 @@ REPO = Path(__file__).resolve().parents[1]
 T50, T75 = thesis_state(50)["t0"], thesis_state(75)["t0"]
 
 
-class Probe:
-    """Records every message of the TAL topics (with wall reception time)."""
+class Probe(TopicProbe):
+    """Records every message of the TAL topics (with wall reception time); publishes states,
+    failures and re-plan requests."""
 
     def __init__(self, system, ctx):
-        self.node = system.add_node(rclpy.create_node("probe", context=ctx))
-        self.msgs = {}
-        self.lock = threading.Lock()
-        for topic, cls in ((T.ABORT_CANDIDATES, AbortPlan), (T.ABORT_PLAN, AbortPlan),
-                           (T.ABORT_DECISION, AbortDecision), (T.ABORT_READINESS, SiteReachability),
-                           (T.ENGINE_FAILURE, EngineFailure)):
-            self.node.create_subscription(cls, topic, lambda m, t=topic: self._add(t, m), T.qos_for_topic(topic))
-        self.pub_state = self.node.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
+        super().__init__(system, ctx, "probe")
         self.pub_fail = self.node.create_publisher(EngineFailure, T.ENGINE_FAILURE, T.qos_for_topic(T.ENGINE_FAILURE))
         self.pub_replan = self.node.create_publisher(EngineFailure, C.REPLAN_REQUEST, T.qos_profile("events"))
-
-    def _add(self, topic, m):
-        with self.lock:
-            self.msgs.setdefault(topic, []).append((time.perf_counter(), m))
-
-    def get(self, topic, pred=lambda m: True):
-        with self.lock:
-            return [m for _, m in self.msgs.get(topic, []) if pred(m)]
 
     def decision(self, fid, timeout=120):
         return wait_for(lambda: (self.get(T.ABORT_DECISION, lambda m: m.failure_id == fid) or [None])[0], timeout)
@@ -130,9 +116,8 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     d = probe.decision(1, 30)
     assert d is not None and d.feasible, d
     # readiness plans (SiteReachability) arrived before the failure
-    with probe.lock:
-        t_fail = next(w for w, m in probe.msgs[T.ENGINE_FAILURE] if m.failure_id == 1)
-        ready = [(w, m) for w, m in probe.msgs.get(T.ABORT_READINESS, []) if w < t_fail]
+    t_fail = next(w for w, m in probe.timed(T.ENGINE_FAILURE) if m.failure_id == 1)
+    ready = [(w, m) for w, m in probe.timed(T.ABORT_READINESS) if w < t_fail]
     assert ready, "no readiness before the failure"
     assert list(ready[0][1].site_ids) == SITES and ready[0][1].reachable[0]
     # one candidate per configured site; the unknown one FAILED with a reason
@@ -226,23 +211,14 @@ def test_bad_inputs(system):
     assert d is not None and not d.feasible and d.chosen_site_id == ""
     assert all(c.status == AbortPlan.FAILED for c in d.candidates)
     assert "no vehicle state" in d.candidates[0].reason and "NO FEASIBLE" in d.summary
-    # NaN state
-    reactivate(system)
-    st = dict(thesis_state(50))
-    st["r"] = math.nan
-    probe.publish_state(st)
-    time.sleep(0.3)
-    probe.publish_failure(11, T50)
-    d = probe.decision(11, 30)
-    assert d is not None and not d.feasible and "not finite" in d.candidates[0].reason
-    # out-of-range state
-    reactivate(system)
-    st = dict(thesis_state(50), v=-5.0)
-    probe.publish_state(st)
-    time.sleep(0.3)
-    probe.publish_failure(14, T50)
-    d = probe.decision(14, 30)
-    assert d is not None and not d.feasible and "v_mps" in d.candidates[0].reason
+    # a NaN state, an out-of-range state
+    for fid, bad, why in ((11, {"r": math.nan}, "not finite"), (14, {"v": -5.0}, "v_mps")):
+        reactivate(system)
+        probe.publish_state(dict(thesis_state(50), **bad))
+        time.sleep(0.3)
+        probe.publish_failure(fid, T50)
+        d = probe.decision(fid, 30)
+        assert d is not None and not d.feasible and why in d.candidates[0].reason
     # a good failure, then a second failure and a duplicate of the first
     reactivate(system)
     probe.publish_state(thesis_state(50))
