@@ -6,6 +6,12 @@ Each node's table is a list of ``Param``; ``declare_all(node, table)`` declares 
 standard ROS 2 layout (``<node name>: ros__parameters: {...}``) and are loaded with
 ``load_yaml_overrides(path, node_name)`` -> ``[rclpy.parameter.Parameter]`` for the
 ``parameter_overrides=`` argument of a node (no ``--ros-args`` needed in-process).
+
+Validation: ``check(table, name, value)`` -> '' or the reason (type, finite, range, list length,
+non-empty lists, per-item range); ``install_validation(node, table, apply)`` registers it as
+the node's on-set-parameters callback (a bad value is refused with that reason) and calls
+``apply(name, value)`` for every accepted change. An integer (YAML ``5``) is accepted where a
+double is declared, at declaration (overrides, ``--params-file``) and when set.
 """
 from __future__ import annotations
 
@@ -23,20 +29,30 @@ class Param:
     hi: float | None = None
     step: float | None = None
     read_only: bool = False
+    n: int | None = None            # lists: exact length
+    nonempty: bool = False          # lists: at least one item
+    item_lo: float | None = None    # numeric lists: per-item range
+    item_hi: float | None = None
+    live: bool = True               # applied when set (else at the next transition; see docs/ros.md)
 
 
 PLANNER_PARAMS = [
     Param("sites", list(DEFAULT_SITE_IDS), "landing-site ids (tal_planner/data/sites.csv) to plan to; "
-          "one planner worker process per known site; unknown ids give FAILED candidates", read_only=True),
-    Param("weights", [1.0, 1.0, 1.0], "objective weights k1, k2, k3 (Eq. 5.x J1, J2, J3)"),
+          "one planner worker process per known site; unknown ids give FAILED candidates", read_only=True,
+          nonempty=True),
+    Param("weights", [1.0, 1.0, 1.0], "objective weights k1, k2, k3 (Eq. 5.x J1, J2, J3); finite, >= 0, "
+          "not all 0", n=3, item_lo=0.0, item_hi=1.0e6),
     Param("readiness_enabled", True, "re-plan to every site during the nominal ascent (abort readiness)"),
     Param("readiness_period_s", 20.0, "sim-time period of the readiness re-plans [s]", 1.0, 600.0),
     Param("replan_period_s", 0.0, "sim-time period of in-flight re-plans to the chosen site after the "
           "decision (0 = only on request)", 0.0, 3600.0),
     Param("max_state_age_s", 5.0, "a failure is planned from the latest state only if it is at most "
-          "this much sim time older than the failure [s]", 0.0, 600.0),
+          "this much sim time older than the failure [s]; an older-but-allowed state is propagated to "
+          "the failure time with the nominal three-engine controls", 0.0, 600.0),
     Param("worker_start_timeout_s", 180.0, "wall time allowed for the worker processes to build their "
-          "NLPs at configure [s]", 1.0, 3600.0),
+          "NLPs at configure [s] (applied at the next configure)", 1.0, 3600.0, live=False),
+    Param("solve_timeout_s", 90.0, "per-solve watchdog [s wall]: a worker that has not answered a "
+          "request within this time is killed (FAILED 'hung') and restarted", 1.0, 3600.0),
     Param("taem_box_margin", 0.05, "plan to the TAEM box shrunk by this fraction of its half-width, so "
           "the residual errors of the flown trajectory stay inside the box (0 = the thesis's box)",
           0.0, 0.4, read_only=True),
@@ -45,11 +61,17 @@ PLANNER_PARAMS = [
 ]
 
 DECISION_PARAMS = [
-    Param("sites", list(DEFAULT_SITE_IDS), "site ids whose candidates the decision waits for"),
+    Param("sites", list(DEFAULT_SITE_IDS), "site ids whose candidates the decision waits for "
+          "(non-empty; candidates of other sites are rejected)", nonempty=True),
     Param("deadline_s", 90.0, "wall-clock deadline from the failure to the decision [s]; at the "
-          "deadline the best plan available is chosen", 0.1, 3600.0),
+          "deadline the best plan available is chosen (applies to failures received after the change)",
+          0.1, 3600.0),
     Param("readiness_fallback", True, "at the deadline with no feasible candidate, fall back on the "
-          "latest feasible readiness plan (from_readiness, deadline_fallback)"),
+          "latest feasible readiness plan of this flight if it is fresh (from_readiness, deadline_fallback)"),
+    Param("readiness_max_age_s", 45.0, "a readiness plan is a fallback only if its state is at most this "
+          "much sim time before the failure [s]", 0.0, 600.0),
+    Param("readiness_max_distance_m", 250.0e3, "... and if its state is within this distance of the "
+          "vehicle state at the failure [m]", 0.0, 5.0e6),
 ]
 
 SIM_PARAMS = [
@@ -68,7 +90,7 @@ SIM_PARAMS = [
     Param("cl_scale", 1.0, "entry lift-coefficient scale (perturbed aerodynamics)", 0.5, 1.5),
     Param("cd_scale", 1.0, "entry drag-coefficient scale (perturbed aerodynamics)", 0.5, 1.5),
     Param("replan_at_s", [60.0], "plan-relative sim times [s] (during the abort ascent) at which the "
-          "vehicle requests a re-plan; [] = none"),
+          "vehicle requests a re-plan; [] = none", item_lo=0.0, item_hi=1.0e4),
     Param("entry_replan_period_s", 150.0, "sim-time period [s] of entry-only re-plan requests during the "
           "entry glide (first one this long after entry interface; none in the last 60 s of the "
           "planned glide); the vehicle flies the entry-only plan that comes back; 0 = off", 0.0, 3600.0),
@@ -95,9 +117,22 @@ def _descriptor(p: Param):
 
 def declare_all(node, table) -> None:
     from rclpy.parameter import Parameter
+    overrides = getattr(node, "_parameter_overrides", None)
     for p in table:
         if node.has_parameter(p.name):
             continue
+        if isinstance(overrides, dict) and p.name in overrides:  # YAML/CLI int for a double
+            v = overrides[p.name].value
+            why = check(table, p.name, v)
+            if why:
+                raise ValueError(f"parameter {why}")
+            c = _coerce_value(p, v)
+            if isinstance(p.default, list) and not c:  # [] from YAML has no element type
+                typ = Parameter.Type.STRING_ARRAY if p.default and isinstance(p.default[0], str) \
+                    else Parameter.Type.DOUBLE_ARRAY
+                overrides[p.name] = Parameter(p.name, typ, [])
+            elif c is not v:
+                overrides[p.name] = Parameter(p.name, value=c)
         default = p.default
         if isinstance(default, list) and not default:
             node.declare_parameter(p.name, Parameter.Type.DOUBLE_ARRAY, _descriptor(p))
@@ -111,6 +146,10 @@ def values(node, table) -> dict:
         v = node.get_parameter(p.name).value
         if isinstance(p.default, list):
             v = list(v) if v is not None else []
+            if p.default and isinstance(p.default[0], float):
+                v = [float(a) for a in v]
+        elif isinstance(p.default, float) and _is_num(v):
+            v = float(v)
         out[p.name] = v
     return out
 
@@ -128,14 +167,100 @@ def load_yaml_overrides(path, node_name: str) -> list:
     return [Parameter(k, value=_coerce(k, v)) for k, v in merged.items()]
 
 
-def _coerce(name: str, v):
-    """YAML ints where the declared default is a float (or float array) become floats."""
-    for p in PLANNER_PARAMS + DECISION_PARAMS + SIM_PARAMS:
-        if p.name != name:
-            continue
-        if isinstance(p.default, float) and isinstance(v, int) and not isinstance(v, bool):
-            return float(v)
-        if isinstance(p.default, list) and (not p.default or isinstance(p.default[0], float)) \
-                and isinstance(v, list) and all(isinstance(a, (int, float)) for a in v):
-            return [float(a) for a in v]
+def _coerce_value(p: Param, v):
+    """A YAML int where the declared default is a float (or float array) becomes a float."""
+    if isinstance(p.default, float) and isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    if isinstance(p.default, list) and (not p.default or isinstance(p.default[0], float)) \
+            and isinstance(v, (list, tuple)) and v and all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                                                           for a in v) and any(isinstance(a, int) for a in v):
+        return [float(a) for a in v]
     return v
+
+
+def _coerce(name: str, v):
+    for p in PLANNER_PARAMS + DECISION_PARAMS + SIM_PARAMS:
+        if p.name == name:
+            return _coerce_value(p, v)
+    return v
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check(table, name: str, value) -> str:
+    """'' if ``value`` is acceptable for parameter ``name`` of ``table``, else the reason."""
+    import math
+    p = next((q for q in table if q.name == name), None)
+    if p is None:
+        return ""  # not one of ours (use_sim_time, ...): rclpy checks it
+    d = p.default
+    if isinstance(d, bool):
+        return "" if isinstance(value, bool) else f"{name} must be a bool, got {value!r}"
+    if isinstance(d, (int, float)):
+        if not _is_num(value) or (isinstance(d, int) and not isinstance(value, int)):
+            return f"{name} must be {'an integer' if isinstance(d, int) else 'a number'}, got {value!r}"
+        if not math.isfinite(value):
+            return f"{name} must be finite, got {value!r}"
+        if p.lo is not None and not p.lo <= value <= p.hi:
+            return f"{name} = {value!r} outside [{p.lo:g}, {p.hi:g}]"
+        return ""
+    if isinstance(d, str):
+        return "" if isinstance(value, str) else f"{name} must be a string, got {value!r}"
+    if isinstance(d, list):
+        try:
+            items = list(value) if not isinstance(value, (str, bytes)) else None
+        except TypeError:
+            items = None
+        if items is None:
+            return f"{name} must be a list, got {value!r}"
+        if p.nonempty and not items:
+            return f"{name} must not be empty"
+        if p.n is not None and len(items) != p.n:
+            return f"{name} must have {p.n} values, got {len(items)}"
+        if d and isinstance(d[0], str):
+            bad = [a for a in items if not isinstance(a, str) or not a.strip()]
+            if bad:
+                return f"{name}: items must be non-empty strings, got {bad[0]!r}"
+            if len(set(items)) != len(items):
+                return f"{name}: duplicate entries in {items}"
+            return ""
+        for a in items:
+            if not _is_num(a) or not math.isfinite(a):
+                return f"{name}: every value must be a finite number, got {a!r}"
+            if p.item_lo is not None and not p.item_lo <= a <= p.item_hi:
+                return f"{name}: value {a!r} outside [{p.item_lo:g}, {p.item_hi:g}]"
+        if name == "weights" and not any(a > 0 for a in items):
+            return "weights: at least one weight must be > 0"
+        return ""
+    return ""
+
+
+def install_validation(node, table, apply=None):
+    """On-set-parameters callback: refuse a change that fails ``check`` (with its reason);
+    otherwise call ``apply(name, python value)`` for each accepted parameter."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    def on_set(params):
+        for prm in params:
+            why = check(table, prm.name, prm.value)
+            if why:
+                try:
+                    node.get_logger().warning(f"parameter refused: {why}")
+                except Exception:  # noqa: BLE001
+                    pass
+                return SetParametersResult(successful=False, reason=why)
+        if apply is not None:
+            for prm in params:
+                p = next((q for q in table if q.name == prm.name), None)
+                if p is not None:
+                    v = prm.value
+                    apply(prm.name, [float(a) for a in v] if isinstance(p.default, list) and p.default
+                          and isinstance(p.default[0], float) else (float(v) if isinstance(p.default, float)
+                                                                  else (list(v) if isinstance(v, (list, tuple))
+                                                                        else v)))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+    return on_set
