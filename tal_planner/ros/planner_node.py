@@ -12,28 +12,64 @@ Lifecycle:
 
 Topics out: /abort/candidates (AbortPlan: one per site and failure; readiness plans with
 failure_id 0 and from_readiness), /abort/readiness (SiteReachability), /abort/plan
-(solved in-flight re-plans to the chosen site). Every result leaves the node from the
-worker pool's reader thread (rclpy publishers are thread-safe).
+(solved in-flight re-plans to the chosen site), /diagnostics (DiagnosticArray, 1 Hz wall:
+per-site worker health, last solve, readiness age, watchdog kills). Every result leaves the
+node from the worker pool's monitor thread (rclpy publishers are thread-safe); publishers are
+lifecycle publishers (an inactive node publishes nothing). Every callback is guarded: an
+exception is logged (and, for a failure, answered with FAILED candidates), never fatal.
 """
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
+import traceback
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
 from tal_planner.ros import convert as C
-from tal_planner.ros.params import PLANNER_PARAMS, declare_all, values
+from tal_planner.ros.params import PLANNER_PARAMS, declare_all, install_validation, values
 from tal_planner.ros.site_workers import SiteWorkerPool
+
+DIAGNOSTICS = "/diagnostics"
+
+
+def guarded(fn):
+    """A callback that logs its exception (with the traceback) instead of raising it."""
+    @functools.wraps(fn)
+    def wrapper(self, *a, **kw):
+        try:
+            return fn(self, *a, **kw)
+        except Exception as exc:  # noqa: BLE001 - a callback must never kill the node
+            self.errors_caught += 1
+            try:
+                self.get_logger().error(f"{fn.__name__} failed: {exc!r}\n{traceback.format_exc(limit=6)}")
+            except Exception:  # noqa: BLE001
+                pass
+            on_error = getattr(self, f"{fn.__name__}_failed", None)
+            if on_error is not None:
+                try:
+                    on_error(exc, *a, **kw)
+                except Exception:  # noqa: BLE001
+                    pass
+            return None
+    return wrapper
 
 
 class PlannerNode(LifecycleNode):
+    #: worker process entry point (None: site_workers._worker_main; tests put a stand-in here)
+    worker_target = None
+    #: arguments for the stand-in (its planner_kwargs)
+    worker_kwargs: dict | None = None
+
     def __init__(self, node_name: str = "tal_planner", **kw):
+        self.pool: SiteWorkerPool | None = None
+        self.errors_caught = 0
         super().__init__(node_name, **kw)
         declare_all(self, PLANNER_PARAMS)
-        self.pool: SiteWorkerPool | None = None
+        install_validation(self, PLANNER_PARAMS, self._apply_param)
         self.p: dict = {}
         self.sites: dict = {}          # known: id -> Site
         self.unknown: dict = {}        # unknown id -> reason
@@ -55,6 +91,23 @@ class PlannerNode(LifecycleNode):
         self.results: list[dict] = []    # every result published (for tests and the demo)
         self.published: dict[str, int] = {}
         self._bad_state_logged = 0.0
+        self._active = False
+        self.diagnostics_published = 0
+        self._pub_diag = None
+        self._diag_timer = None
+        self.health_events: list[tuple] = []   # (wall, what, site, detail)
+        self.last_solve: dict[str, dict] = {}   # site -> {kind, status, solve_time_s, wall}
+        self.watchdog_kills = 0
+        self.propagated: list[dict] = []       # failures planned from a propagated state
+
+    def _apply_param(self, name, value) -> None:
+        """Accepted parameter change: live ones take effect now (read-only/configure ones later)."""
+        with self._lock:
+            if self.p and name in self.p and name not in ("sites", "taem_box_margin", "start_method",
+                                                          "worker_start_timeout_s"):
+                self.p[name] = value
+                if name == "solve_timeout_s" and self.pool is not None:
+                    self.pool.solve_timeout_s = float(value)
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state) -> TransitionCallbackReturn:
@@ -72,18 +125,26 @@ class PlannerNode(LifecycleNode):
                                f"({self.p['start_method']}): {', '.join(self.sites) or 'none'}")
         t = time.perf_counter()
         self.pool = SiteWorkerPool(list(self.sites), self._on_result, start_method=self.p["start_method"],
-                                   log=lambda m: self.get_logger().error(m),
-                                   planner_kwargs={"box_margin": float(self.p["taem_box_margin"])})
+                                   log=lambda m: self.get_logger().error(m), on_event=self._on_worker_event,
+                                   solve_timeout_s=self.p["solve_timeout_s"], target=self.worker_target,
+                                   planner_kwargs=self.worker_kwargs or {"box_margin": float(self.p["taem_box_margin"])})
         self.pool.start(self.p["worker_start_timeout_s"])
         for s, err in self.pool.errors.items():
             self.get_logger().error(f"worker for {s}: {err}")
         self.get_logger().info(f"configure: workers ready in {time.perf_counter() - t:.1f} s "
                                f"(build per site: " + ", ".join(f"{k} {v:.1f} s" for k, v in
                                                                 self.pool.build_times.items()) + ")")
-        self._pub_cand = self.create_publisher(*_pubargs(T.ABORT_CANDIDATES))
-        self._pub_ready = self.create_publisher(*_pubargs(T.ABORT_READINESS))
-        self._pub_plan = self.create_publisher(*_pubargs(T.ABORT_PLAN))
+        self._pub_cand = self.create_lifecycle_publisher(*_pubargs(T.ABORT_CANDIDATES))
+        self._pub_ready = self.create_lifecycle_publisher(*_pubargs(T.ABORT_READINESS))
+        self._pub_plan = self.create_lifecycle_publisher(*_pubargs(T.ABORT_PLAN))
+        self._make_diagnostics()
         return TransitionCallbackReturn.SUCCESS
+
+    def _make_diagnostics(self):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.clock import Clock, ClockType
+        self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         from tal_msgs.msg import AbortDecision, EngineFailure, VehicleState
@@ -104,24 +165,39 @@ class PlannerNode(LifecycleNode):
             self.latest_msg = self.latest_state = None
             self.pending_replan = None
             self.p = values(self, PLANNER_PARAMS) | {"sites": self.p.get("sites", [])}
+            if self.pool is not None:  # flight isolation: no warm start from the previous flight
+                self.pool.reset_memory()
+            self._active = True
         self.get_logger().info("active")
         return super().on_activate(state)
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
+        with self._lock:
+            self._active = False
         for s in self._subs:
             self.destroy_subscription(s)
         self._subs = []
         return super().on_deactivate(state)
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
+        with self._lock:
+            self._active = False
         self._stop_pool()
         for p in (self._pub_cand, self._pub_ready, self._pub_plan):
             if p is not None:
-                self.destroy_publisher(p)
+                self.destroy_lifecycle_publisher(p) if hasattr(self, "destroy_lifecycle_publisher") \
+                    else self.destroy_publisher(p)
         self._pub_cand = self._pub_ready = self._pub_plan = None
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        if self._pub_diag is not None:
+            self.destroy_publisher(self._pub_diag)
+            self._pub_diag = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
+        self._active = False
         self._stop_pool()
         return TransitionCallbackReturn.SUCCESS
 
@@ -134,7 +210,55 @@ class PlannerNode(LifecycleNode):
         self._stop_pool()
         return super().destroy_node()
 
+    # ------------------------------------------------------------------ worker health
+    def _on_worker_event(self, what: str, site: str, detail: str) -> None:
+        self.health_events.append((time.perf_counter(), what, site, detail))
+        if what == "hung":
+            self.watchdog_kills += 1
+        msg = f"worker {site}: {what} ({detail})"
+        if what == "restarted":
+            self.get_logger().info(msg)
+        else:
+            self.get_logger().error(msg)
+
+    @guarded
+    def _publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        if self._pub_diag is None:
+            return
+        arr = DiagnosticArray()
+        arr.header.stamp = C.now_stamp(self)
+        health = self.pool.health() if self.pool is not None else {}
+        with self._lock:
+            t_now = self.latest_state["t0"] if self.latest_state else math.nan
+            ready_age = t_now - self.last_readiness_t if math.isfinite(self.last_readiness_t) else math.nan
+        for s in list(self.sites) + list(self.unknown):
+            st = DiagnosticStatus()
+            st.name = f"{self.get_name()}: worker {s}"
+            st.hardware_id = s
+            h = health.get(s, {})
+            last = self.last_solve.get(s, {})
+            if s in self.unknown:
+                st.level, st.message = DiagnosticStatus.ERROR, self.unknown[s]
+            elif h.get("alive"):
+                st.level, st.message = DiagnosticStatus.OK, "worker alive" + (" (busy)" if h.get("outstanding") else "")
+            elif h.get("building"):
+                st.level, st.message = DiagnosticStatus.WARN, "worker restarting (building its NLP)"
+            else:
+                st.level, st.message = DiagnosticStatus.ERROR, "worker not running: " + str(h.get("error", ""))
+            kv = {"alive": str(bool(h.get("alive"))), "deaths": str(h.get("deaths", 0)),
+                  "last_death": h.get("last_death", ""), "running_s": f"{h.get('running_s', 0.0):.2f}",
+                  "last_solve_kind": last.get("kind", ""), "last_solve_status": last.get("status", ""),
+                  "last_solve_time_s": f"{last.get('solve_time_s', math.nan):.3f}",
+                  "readiness_age_s": f"{ready_age:.1f}", "watchdog_kills": str(self.watchdog_kills),
+                  "callback_errors": str(self.errors_caught)}
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+            arr.status.append(st)
+        self._pub_diag.publish(arr)
+        self.diagnostics_published += 1  # not in `published` (that lists the TAL topics)
+
     # ------------------------------------------------------------------ inputs
+    @guarded
     def _on_state(self, msg) -> None:
         with self._lock:
             self.latest_msg = msg
@@ -172,10 +296,35 @@ class PlannerNode(LifecycleNode):
         self.last_readiness_t = st["t0"]
         self.readiness_round = {"t": st["t0"], "wall": time.perf_counter(), "pending": set(ready), "results": {}}
         for s in ready:
-            self.pool.submit(s, "readiness", st, weights=self.p["weights"])
-        if not ready:
+            try:
+                self.pool.submit(s, "readiness", st, weights=self.p["weights"])
+            except (RuntimeError, OSError):  # died meanwhile: its round entry says so
+                self.readiness_round["pending"].discard(s)
+        if not self.readiness_round["pending"]:
             self._finish_readiness()
 
+    def _failure_state(self, t_fail: float):
+        """(state at the failure, note): the latest state, propagated to t_fail with the nominal
+        three-engine controls when it is older (by at most max_state_age_s, checked before)."""
+        st = dict(self.latest_state)
+        if t_fail - st["t0"] <= 1e-6:
+            return st, ""
+        from tal_planner.propagate import propagate_three_engine
+        t_w = time.perf_counter()
+        out = propagate_three_engine(st, t_fail)
+        note = (f"state of t={st['t0']:.2f} s propagated {t_fail - st['t0']:.2f} s to the failure "
+                f"(nominal three-engine controls, {time.perf_counter() - t_w:.2f} s wall)")
+        self.propagated.append({"from_t": st["t0"], "to_t": t_fail, "state": dict(out)})
+        return out, note
+
+    def _on_failure_failed(self, exc, msg) -> None:
+        """The failure callback raised: every site is answered FAILED with the reason."""
+        fid = int(getattr(msg, "failure_id", 0))
+        reason = f"planner node error while handling the failure: {type(exc).__name__}: {exc}"
+        for s in list(self.sites) + list(self.unknown):
+            self._publish_result(C.failed_result(s, reason, failure_id=fid, weights=self.p.get("weights", (1, 1, 1))))
+
+    @guarded
     def _on_failure(self, msg) -> None:
         fid, t_fail = int(msg.failure_id), float(msg.t_failure_s)
         with self._lock:
@@ -202,13 +351,24 @@ class PlannerNode(LifecycleNode):
             elif self.latest_msg.flight_phase != 0:
                 reason = "engine failure outside the nominal ascent (flight phase " \
                          f"{T.FLIGHT_PHASE_NAMES.get(self.latest_msg.flight_phase)})"
+            elif self.latest_state["t0"] - t_fail > self.p["max_state_age_s"]:
+                reason = (f"engine failure at t={t_fail:.2f} s is {self.latest_state['t0'] - t_fail:.2f} s before "
+                          f"the latest vehicle state (t={self.latest_state['t0']:.2f} s): more than "
+                          f"max_state_age_s={self.p['max_state_age_s']} s")
+            st, note = None, ""
+            if not reason:
+                try:
+                    st, note = self._failure_state(t_fail)
+                except (ValueError, RuntimeError) as exc:
+                    reason = f"cannot propagate the latest state to the failure time: {exc}"
             if reason:
                 self.get_logger().error(f"failure {fid}: {reason}")
                 for s in list(self.sites) + list(self.unknown):
                     self._publish_result(C.failed_result(s, reason, failure_id=fid, weights=self.p["weights"],
                                                          site_name=getattr(self.sites.get(s), "name", s)))
                 return
-            st = dict(self.latest_state)
+            if note:
+                self.get_logger().warning(f"failure {fid}: {note}")
             for s in self.unknown:
                 self._publish_result(C.failed_result(s, self.unknown[s], failure_id=fid, weights=self.p["weights"]))
             for s, site in self.sites.items():
@@ -220,7 +380,13 @@ class PlannerNode(LifecycleNode):
                     continue
                 if self.pool.busy(s):
                     self.get_logger().info(f"failure {fid}: worker {s} busy (readiness), request queued")
-                self.pool.submit(s, "failure", st, failure_id=fid, weights=self.p["weights"])
+                try:
+                    self.pool.submit(s, "failure", st, failure_id=fid, weights=self.p["weights"])
+                except (RuntimeError, OSError) as exc:
+                    self._publish_result(C.failed_result(s, f"planner worker for {s} is not running: {exc}",
+                                                         failure_id=fid, site_name=site.name,
+                                                         weights=self.p["weights"]))
+                    continue
                 rec["submitted"].append(s)
             if rec["submitted"]:
                 self.active_failure = fid
@@ -228,12 +394,14 @@ class PlannerNode(LifecycleNode):
             self.get_logger().info(f"failure {fid}: planning from t={st['t0']:.2f} s to "
                                    f"{', '.join(rec['submitted'])}")
 
+    @guarded
     def _on_decision(self, msg) -> None:
         with self._lock:
             if msg.failure_id == self.active_failure and msg.feasible:
                 self.chosen_site = msg.chosen_site_id
                 self.last_replan_t = self.latest_state["t0"] if self.latest_state else -math.inf
 
+    @guarded
     def _on_replan_request(self, msg) -> None:
         with self._lock:
             key = (int(msg.failure_id), T.time_to_ns(msg.header.stamp), float(msg.t_failure_s))
@@ -281,16 +449,25 @@ class PlannerNode(LifecycleNode):
                                                  weights=self.p["weights"], t0=float(self.latest_msg.t_s)
                                                  if self.latest_msg is not None else math.nan))
             return
-        if self.pool.busy(site):
-            return
+        if self.pool.busy(site):  # queued behind the solve in progress (never dropped)
+            self.get_logger().info(f"re-plan ({why}) of failure {fid}: worker {site} busy, request queued")
         self.last_replan_t = st["t0"]
         self.get_logger().info(f"re-plan ({why}, {st.get('phase', 'abort')}) of failure {fid} to {site} from "
                                f"t={st['t0']:.1f} s (warm start: previous plan)")
-        self.pool.submit(site, "replan", st, failure_id=fid, weights=self.p["weights"])
+        try:
+            self.pool.submit(site, "replan", st, failure_id=fid, weights=self.p["weights"])
+        except (RuntimeError, OSError) as exc:
+            self._publish_result(C.failed_result(site, f"planner worker for {site} is not running: {exc}",
+                                                 kind="replan", failure_id=fid, weights=self.p["weights"],
+                                                 t0=st["t0"]))
 
     # ------------------------------------------------------------------ results (reader thread)
+    @guarded
     def _on_result(self, res: dict) -> None:
         with self._lock:
+            self.last_solve[res.get("site_id", "")] = {"kind": res.get("kind"), "status": res.get("status"),
+                                                        "solve_time_s": res.get("solve_time_s", math.nan),
+                                                        "wall": time.perf_counter()}
             if res["kind"] == "readiness":
                 r = self.readiness_round
                 if r is None or abs(res["t0"] - r["t"]) > 1e-9:
@@ -309,6 +486,8 @@ class PlannerNode(LifecycleNode):
         from tal_msgs.msg import SiteReachability
         r = self.readiness_round
         self.readiness_round = None
+        if r is None or self._pub_ready is None or not self._active:
+            return
         m = SiteReachability()
         m.header.stamp = C.now_stamp(self)
         m.header.frame_id = "earth"
@@ -336,7 +515,7 @@ class PlannerNode(LifecycleNode):
         self.published[topic] = self.published.get(topic, 0) + 1
 
     def _publish_result(self, res: dict) -> None:
-        if self._pub_cand is None:
+        if self._pub_cand is None or not self._active:
             return
         kind = res["kind"]
         msg = C.result_to_plan_msg(res, C.now_stamp(self), from_readiness=(kind == "readiness"))

@@ -15,28 +15,52 @@ Why spawn: forking a process that already runs DDS threads (rclpy) is unsafe; sp
 children import only the core (no rclpy). Why one process per site (not a pool): the
 warm-start memory belongs to a site, and a site's NLP is built once at configure.
 
-Protocol: ``submit(site_id, kind, state, ...)`` puts a request on the site's queue; the
-child answers on a shared result queue with ``convert.outcome_to_result`` dicts; a reader
-thread in the parent hands them to ``on_result`` (called from that thread). A request made
-while the site's worker is busy waits in its queue; a real failure or re-plan *pre-empts* a
-readiness solve in progress (a shared Event checked by IPOPT's iteration callback), so it
-waits at most one IPOPT iteration for the worker (see docs/ros.md).
+Protocol: ``submit(site_id, kind, state, ...)`` sends a request down the site's own request
+pipe; the child answers on its own result pipe with ``convert.outcome_to_result`` dicts; one
+monitor thread in the parent waits on every result pipe and every process sentinel at once
+and hands results to ``on_result`` (called from that thread). A request made while the
+site's worker is busy waits in its pipe; a real failure or re-plan *pre-empts* a readiness
+solve in progress (a shared flag checked by IPOPT's iteration callback), so it waits at most
+one IPOPT iteration for the worker (see docs/ros.md).
+
+Health (no locks shared with a child, so a killed child can not wedge the parent):
+
+* a worker that dies (its process sentinel) has every request it held answered at once with a
+  FAILED result "planner worker for X died ...", and is restarted in the background (it builds
+  its NLP again; ``alive()`` is False until then; ``on_event("restarted", site)``);
+* a request that runs longer than ``solve_timeout_s`` (per-solve watchdog) kills its worker,
+  which then goes the same way ("... hung ...");
+* a worker exits within ~0.5 s when its parent dies by any signal (a thread in the child
+  polls ``os.getppid()``; an idle child also sees EOF on its request pipe).
 """
 from __future__ import annotations
 
 import itertools
 import math
 import multiprocessing as mp
-import queue
+import os
 import threading
 import time
 import traceback
+from multiprocessing.connection import wait as _mp_wait
 from typing import Callable
 
-KINDS = ("readiness", "failure", "replan")
+KINDS = ("readiness", "failure", "replan", "reset")
+PARENT_POLL_S = 0.25
 
 
-def _worker_main(site_id: str, req_q, res_q, veh_path, preempt=None, planner_kwargs=None) -> None:  # child
+def _watch_parent(parent_pid: int) -> None:  # child: exit when the parent is gone
+    def run():
+        while True:
+            if os.getppid() != parent_pid:
+                os._exit(3)
+            time.sleep(PARENT_POLL_S)
+    threading.Thread(target=run, name="parent-watch", daemon=True).start()
+
+
+def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None, preempt=None,
+                 parent_pid=None) -> None:  # child
+    _watch_parent(parent_pid if parent_pid is not None else os.getppid())
     try:
         from tal_planner.planner import AbortPlanner, PlanInterrupted
         from tal_planner.ros.convert import failed_result, outcome_to_result
@@ -45,27 +69,34 @@ def _worker_main(site_id: str, req_q, res_q, veh_path, preempt=None, planner_kwa
         t = time.perf_counter()
         site = get_site(site_id)
         planner = AbortPlanner(veh=load_vehicle(veh_path) if veh_path else None, **(planner_kwargs or {}))
-        res_q.put(("ready", site_id, time.perf_counter() - t))
+        res_conn.send(("ready", site_id, time.perf_counter() - t))
     except Exception as exc:  # noqa: BLE001
-        res_q.put(("error", site_id, f"{type(exc).__name__}: {exc}"))
+        res_conn.send(("error", site_id, f"{type(exc).__name__}: {exc}"))
         return
     memory: dict = {}
     while True:
-        req = req_q.get()
+        try:
+            req = req_conn.recv()
+        except (EOFError, OSError):  # parent gone
+            break
         if req is None:
             break
+        if req["kind"] == "reset":  # a new flight: forget the warm starts
+            memory.clear()
+            continue
         kind, rid, fid, state, weights, use_warm = (req["kind"], req["request_id"], req["failure_id"],
                                                     req["state"], req["weights"], req["use_warm"])
+        res_conn.send(("started", site_id, rid))
         warm = None
         if use_warm:
             warm = memory.get("plan") if kind == "replan" else None
             warm = warm or memory.get("readiness")
         t0 = float(state.get("t0", math.nan)) if isinstance(state, dict) else math.nan
         # A real failure (or re-plan) pre-empts a readiness solve in progress: the parent sets
-        # `preempt` before queueing it; the readiness solve stops at its next IPOPT iteration.
-        stop = preempt.is_set if (preempt is not None and kind == "readiness") else None
+        # `preempt` before sending it; the readiness solve stops at its next IPOPT iteration.
+        stop = (lambda: preempt.value != 0) if (preempt is not None and kind == "readiness") else None
         if preempt is not None and kind != "readiness":
-            preempt.clear()
+            preempt.value = 0
         try:
             out = planner.plan(state, site, weights=weights, warm=warm, should_stop=stop,
                                spline_score=False)
@@ -85,114 +116,329 @@ def _worker_main(site_id: str, req_q, res_q, veh_path, preempt=None, planner_kwa
             res = failed_result(site_id, f"planner error: {type(exc).__name__}: {exc}; "
                                          f"{traceback.format_exc(limit=3)[-300:]}", kind=kind,
                                 failure_id=fid, site_name=site.name, weights=weights, request_id=rid, t0=t0)
-        res_q.put(("result", site_id, res))
+        try:
+            res_conn.send(("result", site_id, res))
+        except (BrokenPipeError, OSError):
+            break
+
+
+class _Worker:
+    """One site's process, its pipes, its pre-empt flag and the requests it holds."""
+
+    def __init__(self, ctx, site_id, target, args):
+        self.site_id = site_id
+        self.req_r, self.req_w = ctx.Pipe(duplex=False)
+        self.res_r, self.res_w = ctx.Pipe(duplex=False)
+        self.preempt = ctx.RawValue("b", 0)
+        # target(site_id, request pipe, result pipe, veh_path, planner_kwargs, preempt flag, parent pid)
+        self.proc = ctx.Process(target=target, args=(site_id, self.req_r, self.res_w, *args, self.preempt,
+                                                     os.getpid()), name=f"tal-planner-{site_id}", daemon=True)
+        self.built = False
+        self.build_time = math.nan
+        self.error = ""
+        self.started_wall = math.nan
+        self.outstanding: dict[int, dict] = {}   # request id -> request (without the state)
+        self.running: tuple[int, float] | None = None  # (request id, wall start)
+        self.dead = False
+        self.hung = False
+
+    def start(self):
+        self.proc.start()
+        self.started_wall = time.monotonic()
+        for c in (self.req_r, self.res_w):  # the child's ends: EOF/sentinel semantics
+            c.close()
+
+    def close(self):
+        for c in (self.req_w, self.res_r):
+            try:
+                c.close()
+            except OSError:
+                pass
 
 
 class SiteWorkerPool:
-    """Worker processes, one per site id; results delivered to ``on_result(dict)``."""
+    """Worker processes, one per site id; results delivered to ``on_result(dict)``;
+    health events (``died``, ``restarted``, ``hung``) to ``on_event(what, site, detail)``."""
 
     def __init__(self, site_ids, on_result: Callable[[dict], None], *, start_method: str = "spawn",
-                 veh_path=None, log: Callable[[str], None] = print, planner_kwargs: dict | None = None):
+                 veh_path=None, log: Callable[[str], None] = print, planner_kwargs: dict | None = None,
+                 on_event: Callable[[str, str, str], None] | None = None, solve_timeout_s: float = math.inf,
+                 restart: bool = True, target=None, build_timeout_s: float = 180.0):
         self.site_ids = list(site_ids)
         self.on_result = on_result
+        self.on_event = on_event or (lambda what, site, detail: None)
         self.log = log
+        self.solve_timeout_s = float(solve_timeout_s)
+        self.restart = bool(restart)
+        self.build_timeout_s = float(build_timeout_s)
         self._ctx = mp.get_context(start_method)
-        self._res_q = self._ctx.Queue()
-        self._req_q = {s: self._ctx.Queue() for s in self.site_ids}
-        self._preempt = {s: self._ctx.Event() for s in self.site_ids}
-        self._procs = {s: self._ctx.Process(target=_worker_main,
-                                            args=(s, self._req_q[s], self._res_q, veh_path, self._preempt[s],
-                                                  dict(planner_kwargs or {})),
-                                            name=f"tal-planner-{s}", daemon=True) for s in self.site_ids}
-        self._busy = {s: 0 for s in self.site_ids}
-        self._lock = threading.Lock()
+        self._target = target or _worker_main
+        self._args = (veh_path, dict(planner_kwargs or {}))
+        self._workers = {s: self._new(s) for s in self.site_ids}
+        self._lock = threading.RLock()
         self._ids = itertools.count(1)
         self._reader: threading.Thread | None = None
         self._stop = threading.Event()
         self.build_times: dict[str, float] = {}
         self.errors: dict[str, str] = {}
+        self.deaths: dict[str, int] = {s: 0 for s in self.site_ids}
+        self.last_death: dict[str, str] = {}
 
+    def _new(self, s) -> _Worker:
+        return _Worker(self._ctx, s, self._target, self._args)
+
+    # ------------------------------------------------------------------ start / state
     def start(self, timeout_s: float = 180.0) -> dict[str, float]:
         """Start the processes and wait until each built its NLP (or reported an error)."""
-        for p in self._procs.values():
-            p.start()
-        pending = set(self.site_ids)
+        self.build_timeout_s = float(timeout_s)
+        for w in self._workers.values():
+            w.start()
         deadline = time.monotonic() + timeout_s
+        pending = set(self.site_ids)
         while pending and time.monotonic() < deadline:
-            try:
-                tag, site, payload = self._res_q.get(timeout=0.2)
-            except queue.Empty:
-                dead = [s for s in pending if not self._procs[s].is_alive()]
-                for s in dead:
-                    self.errors[s] = "worker process died while building"
-                    pending.discard(s)
-                continue
-            if tag == "ready":
-                self.build_times[site] = payload
-            else:
-                self.errors[site] = str(payload)
-            pending.discard(site)
+            conns = {self._workers[s].res_r: s for s in pending}
+            sentinels = {self._workers[s].proc.sentinel: s for s in pending}
+            for obj in _mp_wait(list(conns) + list(sentinels), timeout=0.2):
+                s = conns.get(obj) or sentinels.get(obj)
+                if s not in pending:
+                    continue
+                w = self._workers[s]
+                if obj in conns:
+                    try:
+                        tag, _site, payload = obj.recv()
+                    except (EOFError, OSError):
+                        tag, payload = "error", "worker process died while building"
+                else:
+                    if w.res_r.poll():
+                        continue  # read its last message first
+                    tag, payload = "error", "worker process died while building"
+                if tag == "ready":
+                    w.built, w.build_time = True, float(payload)
+                    self.build_times[s] = float(payload)
+                else:
+                    w.error = self.errors[s] = str(payload)
+                    w.dead = True
+                pending.discard(s)
         for s in pending:
             self.errors[s] = f"worker did not build its planner within {timeout_s:.0f} s"
-        self._reader = threading.Thread(target=self._read, name="tal-planner-results", daemon=True)
+            self._workers[s].error = self.errors[s]
+        self._reader = threading.Thread(target=self._monitor, name="tal-planner-workers", daemon=True)
         self._reader.start()
         return dict(self.build_times)
 
     @property
     def ready_sites(self) -> list[str]:
-        return [s for s in self.site_ids if s in self.build_times and self._procs[s].is_alive()]
+        return [s for s in self.site_ids if self.alive(s)]
 
     def alive(self, site_id: str) -> bool:
-        return site_id in self.build_times and self._procs[site_id].is_alive()
+        w = self._workers.get(site_id)
+        return w is not None and w.built and not w.dead and w.proc.is_alive()
 
     def busy(self, site_id: str) -> bool:
         with self._lock:
-            return self._busy.get(site_id, 0) > 0
+            w = self._workers.get(site_id)
+            return bool(w is not None and w.outstanding)
 
+    def pid(self, site_id: str):
+        w = self._workers.get(site_id)
+        return w.proc.pid if w is not None else None
+
+    def pids(self) -> list[int]:
+        return [w.proc.pid for w in self._workers.values() if w.proc.pid is not None]
+
+    def health(self) -> dict[str, dict]:
+        """Per site: alive, building, deaths, last death reason, running request age [s]."""
+        now = time.monotonic()
+        with self._lock:
+            return {s: {"alive": self.alive(s), "building": not w.built and not w.dead and w.proc.is_alive(),
+                        "deaths": self.deaths.get(s, 0), "last_death": self.last_death.get(s, ""),
+                        "outstanding": len(w.outstanding),
+                        "running_s": (now - w.running[1]) if w.running else 0.0, "error": w.error}
+                    for s, w in self._workers.items()}
+
+    # ------------------------------------------------------------------ requests
     def submit(self, site_id: str, kind: str, state: dict, *, failure_id: int = 0,
                weights=(1.0, 1.0, 1.0), use_warm: bool = True) -> int:
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}")
         rid = next(self._ids)
-        if kind != "readiness":
-            self._preempt[site_id].set()  # stop a readiness solve in progress for this site
         with self._lock:
-            self._busy[site_id] += 1
-        self._req_q[site_id].put({"kind": kind, "request_id": rid, "failure_id": int(failure_id),
-                                  "state": dict(state), "weights": tuple(float(w) for w in weights),
-                                  "use_warm": bool(use_warm)})
+            w = self._workers[site_id]
+            if not self.alive(site_id):
+                raise RuntimeError(f"planner worker for {site_id} is not running")
+            if kind == "reset":
+                w.req_w.send({"kind": "reset"})
+                return rid
+            if kind != "readiness":
+                w.preempt.value = 1  # stop a readiness solve in progress for this site
+            req = {"kind": kind, "request_id": rid, "failure_id": int(failure_id),
+                   "state": dict(state), "weights": tuple(float(x) for x in weights),
+                   "use_warm": bool(use_warm)}
+            w.outstanding[rid] = {k: v for k, v in req.items() if k != "state"} | {
+                "t0": float(state.get("t0", math.nan)), "submitted": time.monotonic()}
+            try:
+                w.req_w.send(req)
+            except (OSError, ValueError) as exc:  # died just now: the monitor answers the others
+                w.outstanding.pop(rid, None)
+                raise RuntimeError(f"planner worker for {site_id} is not running ({exc!r})") from exc
         return rid
 
-    def _read(self) -> None:
+    def reset_memory(self) -> None:
+        """A new flight: every live worker forgets its warm starts (readiness and plan)."""
+        for s in self.site_ids:
+            if self.alive(s):
+                try:
+                    self.submit(s, "reset", {})
+                except (RuntimeError, OSError) as exc:
+                    self.log(f"reset of {s}'s worker: {exc!r}")
+
+    def kill(self, site_id: str) -> None:
+        """Kill a worker (the watchdog's and the tests' way); its death is handled as any other."""
+        w = self._workers[site_id]
+        if w.proc.is_alive():
+            w.proc.kill()
+
+    # ------------------------------------------------------------------ monitor thread
+    def _monitor(self) -> None:
         while not self._stop.is_set():
             try:
-                tag, site, payload = self._res_q.get(timeout=0.2)
-            except (queue.Empty, EOFError, OSError):
-                continue
-            if tag != "result":
-                continue
-            with self._lock:
-                self._busy[site] = max(0, self._busy[site] - 1)
-            try:
-                self.on_result(payload)
-            except Exception as exc:  # noqa: BLE001
-                self.log(f"result handler failed for {site}: {exc!r}")
+                self._monitor_once()
+            except Exception as exc:  # noqa: BLE001 - the monitor never dies
+                self.log(f"worker monitor: {exc!r}\n{traceback.format_exc(limit=4)}")
+                time.sleep(0.1)
 
+    def _monitor_once(self) -> None:
+        with self._lock:
+            ws = list(self._workers.values())
+        conns = {w.res_r: w for w in ws if not w.dead}
+        sentinels = {w.proc.sentinel: w for w in ws if not w.dead and w.proc.pid is not None}
+        ready = _mp_wait(list(conns) + list(sentinels), timeout=0.1) if conns or sentinels else []
+        if not conns and not sentinels:
+            time.sleep(0.1)
+        for obj in ready:
+            if obj in conns:
+                w = conns[obj]
+                try:
+                    msg = obj.recv()
+                except (EOFError, OSError):
+                    self._died(w, "its result pipe closed")
+                    continue
+                self._handle(w, msg)
+        for obj in ready:
+            if obj in sentinels:
+                w = sentinels[obj]
+                if not w.dead:
+                    while not w.dead and w.res_r.poll():  # its last words first
+                        try:
+                            self._handle(w, w.res_r.recv())
+                        except (EOFError, OSError):
+                            break
+                    self._died(w, f"exit code {w.proc.exitcode}")
+        now = time.monotonic()
+        for w in ws:
+            if w.dead:
+                continue
+            if w.running and now - w.running[1] > self.solve_timeout_s:
+                self.on_event("hung", w.site_id, f"no answer within {self.solve_timeout_s:.1f} s")
+                w.hung = True
+                w.proc.kill()
+            elif not w.built and now - w.started_wall > self.build_timeout_s and w.proc.is_alive():
+                w.proc.kill()
+
+    def _handle(self, w: _Worker, msg) -> None:
+        tag, site, payload = msg
+        if tag == "ready":
+            w.built, w.build_time = True, float(payload)
+            self.build_times[site] = float(payload)
+            self.errors.pop(site, None)
+            if self.deaths.get(site):
+                self.log(f"planner worker for {site} restarted (build {payload:.1f} s)")
+                self.on_event("restarted", site, f"{payload:.1f} s")
+            return
+        if tag == "error":
+            w.error = self.errors[site] = str(payload)
+            return
+        if tag == "started":
+            w.running = (int(payload), time.monotonic())
+            return
+        if tag == "result":
+            with self._lock:
+                w.outstanding.pop(int(payload.get("request_id", -1)), None)
+                w.running = None
+            self._deliver(payload)
+
+    def _deliver(self, res: dict) -> None:
+        try:
+            self.on_result(res)
+        except Exception as exc:  # noqa: BLE001
+            self.log(f"result handler failed for {res.get('site_id')}: {exc!r}\n"
+                     f"{traceback.format_exc(limit=4)}")
+
+    def _died(self, w: _Worker, detail: str) -> None:
+        from tal_planner.ros.convert import failed_result
+        if w.dead:
+            return
+        if w.proc.is_alive():
+            w.proc.kill()
+        w.proc.join(1.0)
+        code = w.proc.exitcode
+        if code is not None:
+            import signal
+            detail = (f"killed by {signal.Signals(-code).name}" if code < 0 and -code in signal.valid_signals()
+                      else f"exit code {code}")
+        s = w.site_id
+        hung = w.hung
+        what = (f"planner worker for {s} hung (no answer within {self.solve_timeout_s:.1f} s) and was "
+                f"killed" if hung else f"planner worker for {s} died ({detail})")
+        with self._lock:
+            w.dead = True
+            held = list(w.outstanding.values())
+            w.outstanding.clear()
+            w.running = None
+            if self._stop.is_set():
+                return
+            self.deaths[s] = self.deaths.get(s, 0) + 1
+            self.last_death[s] = what
+            self.errors[s] = what + ("; restarting" if self.restart else "")
+        self.log(what + (f"; {len(held)} request(s) answered FAILED" if held else "")
+                 + ("; restarting it" if self.restart else ""))
+        self.on_event("died", s, what)
+        for r in held:
+            self._deliver(failed_result(s, what + ("; restarting" if self.restart else ""), kind=r["kind"],
+                                        failure_id=r["failure_id"], weights=r["weights"],
+                                        request_id=r["request_id"], t0=r["t0"]))
+        w.close()
+        if self.restart and not self._stop.is_set():
+            nw = self._new(s)
+            with self._lock:
+                self._workers[s] = nw
+            try:
+                nw.start()
+            except Exception as exc:  # noqa: BLE001
+                nw.dead, nw.error = True, f"restart failed: {exc!r}"
+                self.errors[s] = nw.error
+
+    # ------------------------------------------------------------------ stop
     def stop(self, timeout_s: float = 5.0) -> None:
         self._stop.set()
-        for s, q in self._req_q.items():
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(2.0)
+        with self._lock:
+            ws = list(self._workers.values())
+        for w in ws:
             try:
-                q.put(None)
+                w.req_w.send(None)
             except (OSError, ValueError):
                 pass
-        for p in self._procs.values():
-            if p.is_alive() or p.pid is not None:
-                p.join(timeout_s)
-                if p.is_alive():
-                    p.terminate()
-                    p.join(1.0)
-        if self._reader is not None:
-            self._reader.join(1.0)
-        self._res_q.close()
-        for q in self._req_q.values():
-            q.close()
+        t_end = time.monotonic() + timeout_s
+        for w in ws:
+            if w.proc.pid is None:
+                continue
+            w.proc.join(max(0.0, t_end - time.monotonic()))
+            if w.proc.is_alive():
+                w.proc.terminate()
+                w.proc.join(1.0)
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(1.0)
+            w.close()
