@@ -367,12 +367,15 @@ class SimVehicleNode(Node):
                            entry_replans=sum(1 for e in adopted if e.get("phase") == "entry"))
         self._publish_abort(tf, xf, PHASE_CODES["taem"], arcs[-1], dyn)
         self._event("taem", **self.report)
-        (log.info if self.report["inside_box"] else log.warning)(
-            "TAEM: " + ("INSIDE the box" if self.report["inside_box"] else
-                        f"MISSES the box by {self.report['box_miss_half_widths']:.2f} half-widths")
-            + f"; h err {self.report['h_err_m']:.0f} m, v err {self.report['v_err_mps']:.1f} m/s, "
-              f"gamma err {self.report['gamma_err_deg']:.2f} deg, lon/lat {self.report['lon_err_half_widths']:+.3f}/"
-              f"{self.report['lat_err_half_widths']:+.3f} half-widths")
+        taem_msg = ("TAEM: " + ("INSIDE the box" if self.report["inside_box"] else
+                                f"MISSES the box by {self.report['box_miss_half_widths']:.2f} half-widths")
+                    + f"; h err {self.report['h_err_m']:.0f} m, v err {self.report['v_err_mps']:.1f} m/s, "
+                      f"gamma err {self.report['gamma_err_deg']:.2f} deg, lon/lat "
+                      f"{self.report['lon_err_half_widths']:+.3f}/{self.report['lat_err_half_widths']:+.3f} half-widths")
+        if self.report["inside_box"]:  # one severity per call site (rclpy refuses to change it between calls)
+            log.info(taem_msg)
+        else:
+            log.warning(taem_msg)
         self._publish_report()
 
     def _fly_arcs(self, plan, t, x, p) -> list:

@@ -5,55 +5,161 @@ lowest-cost feasible (SOLVED) plan, publishes it on /abort/plan and an AbortDeci
 The decision is made when every expected site (parameter ``sites``) has answered or at the
 wall-clock ``deadline_s`` after the failure (or its first candidate), whichever comes
 first. At the deadline, missing sites are listed as TIMEOUT; if no candidate is feasible
-and ``readiness_fallback`` is on, the latest feasible readiness plan (failure_id 0 on
-/abort/candidates) is chosen, marked from_readiness + deadline_fallback. With no feasible
-site the decision says so (feasible=false, chosen_site_id "", summary). Candidates that
-arrive after the decision are logged and ignored (in-flight re-plans go to /abort/plan).
+and ``readiness_fallback`` is on, the best *fresh* readiness plan of this flight (failure_id
+0 on /abort/candidates; its state at most ``readiness_max_age_s`` before the failure and
+within ``readiness_max_distance_m`` of the vehicle state at the failure) is chosen, marked
+from_readiness + deadline_fallback, with its age in ``reason`` and the summary. With no
+feasible site the decision says so (feasible=false, chosen_site_id "", summary with the
+reason). Candidates that arrive after the decision are logged and ignored (in-flight
+re-plans go to /abort/plan).
+
+Robustness: every candidate is validated before it counts (``check_candidate``: a known site,
+a known status, for SOLVED phases that form a plan, matching boundary times and a finite
+non-negative cost); a rejected one is logged with its reason and never chosen. Every callback
+and the deadline thread are guarded (an exception is logged and, for a failure in progress,
+answered with a "no feasible site" decision); log severity is chosen per call site. An
+activation is a new flight: pending failures and readiness plans are dropped, and latched
+re-deliveries of earlier flights' messages (same stamp) are ignored. Publishers are lifecycle
+publishers. /diagnostics (1 Hz wall): readiness age, last decision and latency, deadline misses,
+rejected candidates.
 """
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import threading
 import time
+import traceback
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
 from tal_planner.ros import convert as C
-from tal_planner.ros.params import DECISION_PARAMS, declare_all, values
+from tal_planner.ros.params import DECISION_PARAMS, declare_all, install_validation, values
+
+DIAGNOSTICS = "/diagnostics"
+EARTH_RADIUS_M = 6378137.0
+
+
+def check_candidate(msg, sites) -> str:
+    """'' if an AbortPlan may count as a candidate (of a site in ``sites``), else why not."""
+    sid = msg.site_id
+    if not sid:
+        return "empty site_id"
+    if sid not in sites:
+        return f"site {sid!r} is not one of the decision's sites {list(sites)}"
+    if msg.status not in T.PLAN_STATUS_NAMES:
+        return f"unknown status {msg.status}"
+    if msg.status != msg.SOLVED:
+        return ""
+    if not msg.phases:
+        return "SOLVED without phases"
+    try:
+        C.plan_msg_to_phases(msg)
+    except Exception as exc:  # noqa: BLE001 - any malformed content
+        return f"SOLVED with malformed phases: {exc}"
+    if len(msg.phase_boundary_times_s) != len(msg.phases) + 1:
+        return (f"SOLVED with {len(msg.phase_boundary_times_s)} phase boundary times for "
+                f"{len(msg.phases)} phases")
+    tb = list(msg.phase_boundary_times_s)
+    if not all(math.isfinite(t) for t in tb) or any(b < a for a, b in zip(tb, tb[1:])):
+        return f"SOLVED with bad phase boundary times {tb}"
+    if not math.isfinite(msg.score_total) or msg.score_total < 0:
+        return f"SOLVED with cost {msg.score_total!r} (not a finite non-negative score)"
+    return ""
+
+
+def plan_start_state(msg) -> dict:
+    """{t, r, theta, phi, v} at the first node of a plan's first phase."""
+    ph = C.plan_msg_to_phases(msg)
+    first = next(iter(ph.values()))
+    x = {n: float(v) for n, v in zip(first.states, first.x[0])}
+    return {"t": float(first.t[0]), **{k: x[k] for k in ("r", "theta", "phi", "v") if k in x}}
+
+
+def state_distance_m(a: dict, b: dict) -> float:
+    """Straight-line distance between two (r, theta, phi) positions [m]."""
+    def xyz(s):
+        return (s["r"] * math.cos(s["phi"]) * math.cos(s["theta"]),
+                s["r"] * math.cos(s["phi"]) * math.sin(s["theta"]), s["r"] * math.sin(s["phi"]))
+    return math.dist(xyz(a), xyz(b))
+
+
+def guarded(fn):
+    @functools.wraps(fn)
+    def wrapper(self, *a, **kw):
+        try:
+            return fn(self, *a, **kw)
+        except Exception as exc:  # noqa: BLE001 - a callback must never kill the node
+            self.errors_caught += 1
+            try:
+                self.get_logger().error(f"{fn.__name__} failed: {exc!r}\n{traceback.format_exc(limit=6)}")
+            except Exception:  # noqa: BLE001
+                pass
+            return None
+    return wrapper
 
 
 class DecisionNode(LifecycleNode):
     def __init__(self, node_name: str = "tal_decision", **kw):
+        self.errors_caught = 0
         super().__init__(node_name, **kw)
         declare_all(self, DECISION_PARAMS)
         self.p: dict = {}
+        install_validation(self, DECISION_PARAMS, self._apply_param)
         self._lock = threading.RLock()
         self._subs = []
-        self._pub_plan = self._pub_dec = None
+        self._pub_plan = self._pub_dec = self._pub_diag = None
+        self._diag_timer = None
         self.pending: dict[int, dict] = {}
-        self.decided: dict[int, object] = {}     # failure_id -> AbortDecision
+        self.decided: dict[int, object] = {}     # failure_id -> AbortDecision (kept across flights)
         self.readiness_plans: dict[str, object] = {}
+        self.rejected: list[tuple[str, str]] = []  # (site_id, reason) of rejected candidates
+        self._seen: set[tuple] = set()            # (topic, failure_id, site_id, stamp ns) of every flight
+        self.states: list = []                    # recent VehicleState (t_s, r, theta, phi, v)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.published: dict[str, int] = {}
+        self.deadline_misses = 0
+        self.last_decision = None
+        self._active = False
+        self.diagnostics_published = 0
+
+    def _apply_param(self, name, value) -> None:
+        with self._lock:
+            if self.p and name in self.p:
+                self.p[name] = value
 
     def on_configure(self, state) -> TransitionCallbackReturn:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.clock import Clock, ClockType
         from tal_msgs.msg import AbortDecision, AbortPlan
         self.p = values(self, DECISION_PARAMS)
-        self._pub_plan = self.create_publisher(AbortPlan, T.ABORT_PLAN, T.qos_for_topic(T.ABORT_PLAN))
-        self._pub_dec = self.create_publisher(AbortDecision, T.ABORT_DECISION, T.qos_for_topic(T.ABORT_DECISION))
+        self._pub_plan = self.create_lifecycle_publisher(AbortPlan, T.ABORT_PLAN, T.qos_for_topic(T.ABORT_PLAN))
+        self._pub_dec = self.create_lifecycle_publisher(AbortDecision, T.ABORT_DECISION,
+                                                        T.qos_for_topic(T.ABORT_DECISION))
+        self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"configure: sites {self.p['sites']}, deadline {self.p['deadline_s']} s")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
-        from tal_msgs.msg import AbortPlan, EngineFailure
+        from tal_msgs.msg import AbortPlan, EngineFailure, VehicleState
+        with self._lock:  # a new flight
+            self.pending.clear()
+            self.readiness_plans.clear()
+            self.states.clear()
+            self.p = values(self, DECISION_PARAMS)
+            self._active = True
         self._subs = [
             self.create_subscription(AbortPlan, T.ABORT_CANDIDATES, self._on_candidate,
                                      T.qos_for_topic(T.ABORT_CANDIDATES)),
             self.create_subscription(EngineFailure, T.ENGINE_FAILURE, self._on_failure,
                                      T.qos_for_topic(T.ENGINE_FAILURE)),
+            self.create_subscription(VehicleState, T.VEHICLE_STATE, self._on_state,
+                                     T.qos_for_topic(T.VEHICLE_STATE)),
         ]
         self._stop.clear()
         self._thread = threading.Thread(target=self._deadline_loop, name="tal-decision-deadline", daemon=True)
@@ -62,6 +168,8 @@ class DecisionNode(LifecycleNode):
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         self._stop.set()
+        with self._lock:
+            self._active = False
         for s in self._subs:
             self.destroy_subscription(s)
         self._subs = []
@@ -69,6 +177,9 @@ class DecisionNode(LifecycleNode):
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
         self._stop.set()
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
@@ -79,49 +190,139 @@ class DecisionNode(LifecycleNode):
     def _entry(self, fid: int) -> dict:
         e = self.pending.get(fid)
         if e is None:
-            e = {"wall": time.perf_counter(), "t_failure": math.nan, "candidates": {}}
+            e = {"wall": time.perf_counter(), "t_failure": math.nan, "candidates": {}, "rejected": []}
             self.pending[fid] = e
         return e
 
+    def _latched(self, topic: str, msg, key) -> bool:
+        """True for a re-delivery (same topic, ids and stamp) of a message already handled in this
+        or an earlier flight (transient_local after a re-activation)."""
+        k = (topic, *key, T.time_to_ns(msg.header.stamp))
+        if k in self._seen:
+            return True
+        self._seen.add(k)
+        return False
+
+    @guarded
+    def _on_state(self, msg) -> None:
+        vals = (msg.t_s, msg.r_m, msg.theta_rad, msg.phi_rad, msg.v_mps)
+        if not all(math.isfinite(v) for v in vals):
+            return
+        with self._lock:
+            self.states.append(vals)
+            if len(self.states) > 200:
+                del self.states[:100]
+
+    @guarded
     def _on_failure(self, msg) -> None:
         with self._lock:
             fid = int(msg.failure_id)
-            if fid in self.decided:
+            if fid in self.decided or self._latched("failure", msg, (fid,)):
                 return
             e = self._entry(fid)
             e["t_failure"] = float(msg.t_failure_s)
 
+    @guarded
     def _on_candidate(self, msg) -> None:
         with self._lock:
             fid = int(msg.failure_id)
+            if self._latched("candidate", msg, (fid, msg.site_id, msg.status)):
+                return
+            why = check_candidate(msg, self.p["sites"])
             if fid == 0:  # readiness plan
-                if msg.status == msg.SOLVED:
+                if not why and msg.status == msg.SOLVED:
                     self.readiness_plans[msg.site_id] = msg
+                elif why:
+                    self._reject(None, msg, why)
                 return
             if fid in self.decided:
                 self.get_logger().info(f"candidate {msg.site_id} for failure {fid} after the decision: ignored")
                 return
             e = self._entry(fid)
+            if why:
+                self._reject(e, msg, why)
+                return
             e["candidates"][msg.site_id] = msg
             if set(self.p["sites"]) <= set(e["candidates"]):
                 self._decide(fid, deadline=False)
 
+    def _reject(self, e, msg, why: str) -> None:
+        self.rejected.append((msg.site_id, why))
+        if e is not None:
+            e["rejected"].append(f"{msg.site_id or '?'}: {why}")
+        self.get_logger().warning(f"candidate {msg.site_id!r} (failure {msg.failure_id}) rejected: {why}")
+
     def _deadline_loop(self) -> None:
         while not self._stop.wait(0.05):
-            with self._lock:
-                now = time.perf_counter()
-                for fid, e in list(self.pending.items()):
-                    if now - e["wall"] >= self.p["deadline_s"]:
-                        self._decide(fid, deadline=True)
+            try:
+                with self._lock:
+                    now = time.perf_counter()
+                    for fid, e in list(self.pending.items()):
+                        if now - e["wall"] >= self.p["deadline_s"]:
+                            self._decide(fid, deadline=True)
+            except Exception as exc:  # noqa: BLE001 - the deadline thread never dies
+                self.errors_caught += 1
+                self.get_logger().error(f"deadline loop: {exc!r}\n{traceback.format_exc(limit=6)}")
 
     # ------------------------------------------------------------------ decision
     def _decide(self, fid: int, deadline: bool) -> None:
-        from tal_msgs.msg import AbortCandidate, AbortDecision
         e = self.pending.pop(fid)
+        try:
+            d, plan = self._make_decision(fid, e, deadline)
+        except Exception as exc:  # noqa: BLE001 - still answer, never silently
+            self.errors_caught += 1
+            self.get_logger().error(f"decision for failure {fid} failed: {exc!r}\n{traceback.format_exc(limit=6)}")
+            d, plan = self._error_decision(fid, e, exc), None
+        self._publish(d, plan)
+
+    def _error_decision(self, fid, e, exc):
+        from tal_msgs.msg import AbortDecision
+        d = AbortDecision()
+        d.header.stamp = C.now_stamp(self)
+        d.failure_id, d.feasible, d.chosen_site_id = fid, False, ""
+        d.failure_time_s = float(e.get("t_failure", math.nan))
+        d.decision_latency_s = time.perf_counter() - e["wall"]
+        d.summary = f"failure {fid}: NO FEASIBLE ABORT SITE (decision error: {type(exc).__name__}: {exc})"
+        return d
+
+    def _fresh_readiness(self, t_fail: float):
+        """[(cost, site, plan, age_s, distance_m)] of the readiness plans usable as a fallback, and
+        the reasons of those that are not (or of why none can be)."""
+        if not math.isfinite(t_fail):
+            return [], ["failure time unknown (no engine failure event received)"]
+        before = [s for s in self.states if s[0] <= t_fail + 1e-6]
+        if not before or t_fail - before[-1][0] > self.p["readiness_max_age_s"]:
+            return [], ["no vehicle state near the failure to check the readiness plans against"]
+        ts, r, th, ph, _v = before[-1]
+        ref = {"r": r, "theta": th, "phi": ph}
+        ok, why = [], []
+        for sid, rp in self.readiness_plans.items():
+            try:
+                st = plan_start_state(rp)
+            except Exception as exc:  # noqa: BLE001
+                why.append(f"{sid}: unreadable readiness plan ({exc})")
+                continue
+            age = t_fail - st["t"]
+            dist = state_distance_m(st, ref)
+            if age < -1e-6:
+                why.append(f"{sid}: readiness plan from t={st['t']:.1f} s, after the failure")
+            elif age > self.p["readiness_max_age_s"]:
+                why.append(f"{sid}: readiness plan {age:.1f} s old (limit {self.p['readiness_max_age_s']:.0f} s)")
+            elif dist > self.p["readiness_max_distance_m"]:
+                why.append(f"{sid}: readiness plan state {dist / 1e3:.0f} km from the state at the failure "
+                           f"(limit {self.p['readiness_max_distance_m'] / 1e3:.0f} km)")
+            else:
+                ok.append((C.plan_cost(rp), sid, rp, age, dist))
+        if not self.readiness_plans:
+            why.append("no readiness plan in this flight")
+        return sorted(ok, key=lambda a: (a[0], a[1])), why
+
+    def _make_decision(self, fid: int, e: dict, deadline: bool):
+        from tal_msgs.msg import AbortCandidate, AbortDecision
         latency = time.perf_counter() - e["wall"]
         cands = dict(e["candidates"])
         entries = []
-        for sid in list(self.p["sites"]) + [s for s in cands if s not in self.p["sites"]]:
+        for sid in list(self.p["sites"]):
             c = AbortCandidate()
             c.site_id = sid
             m = cands.get(sid)
@@ -141,6 +342,8 @@ class DecisionNode(LifecycleNode):
         d.decision_latency_s = latency
         listing = "; ".join(f"{c.site_id} {T.PLAN_STATUS_NAMES.get(c.status, c.status)}"
                             + (f" {c.cost:.4f}" if math.isfinite(c.cost) else "") for c in entries)
+        if e["rejected"]:
+            listing += "; rejected: " + "; ".join(e["rejected"])
         plan = None
         if feasible:
             cost, sid = feasible[0]
@@ -148,27 +351,77 @@ class DecisionNode(LifecycleNode):
             plan.deadline_fallback = bool(deadline and len(cands) < len(entries))
             d.summary = (f"failure {fid}: abort to {sid} (cost {cost:.4f}) after {latency:.2f} s"
                          + (" at the deadline" if deadline else "") + f"; candidates: {listing}")
-        elif deadline and self.p["readiness_fallback"] and self.readiness_plans:
-            sid, rp = min(self.readiness_plans.items(), key=lambda kv: C.plan_cost(kv[1]))
-            plan = copy.deepcopy(rp)
-            plan.failure_id, plan.from_readiness, plan.deadline_fallback = fid, True, True
-            d.summary = (f"failure {fid}: deadline {self.p['deadline_s']:.1f} s reached without a feasible "
-                         f"plan; falling back on the readiness plan to {sid} (from t={plan.phase_boundary_times_s[0]:.1f} s"
-                         f", cost {rp.score_total:.4f}); candidates: {listing}")
         else:
-            d.summary = (f"failure {fid}: NO FEASIBLE ABORT SITE"
-                         + (" by the deadline" if deadline else "") + f"; candidates: {listing}")
+            why = "no SOLVED candidate"
+            if deadline and self.p["readiness_fallback"]:
+                fresh, stale = self._fresh_readiness(e["t_failure"])
+                if fresh:
+                    cost, sid, rp, age, dist = fresh[0]
+                    plan = copy.deepcopy(rp)
+                    plan.failure_id, plan.from_readiness, plan.deadline_fallback = fid, True, True
+                    plan.reason = (f"deadline fallback: readiness plan from t={plan.phase_boundary_times_s[0]:.1f} s, "
+                                   f"{age:.1f} s before the failure, state {dist / 1e3:.0f} km from the failure state")
+                    d.summary = (f"failure {fid}: deadline {self.p['deadline_s']:.1f} s reached without a feasible "
+                                 f"plan; FALLBACK on the readiness plan to {sid} (from t="
+                                 f"{plan.phase_boundary_times_s[0]:.1f} s, {age:.1f} s before the failure, cost "
+                                 f"{cost:.4f}); candidates: {listing}")
+                else:
+                    why += "; no fresh readiness plan (" + "; ".join(stale) + ")"
+            elif deadline:
+                why += "; readiness fallback off"
+            if plan is None:
+                d.summary = (f"failure {fid}: NO FEASIBLE ABORT SITE" + (" by the deadline" if deadline else "")
+                             + f" ({why}); candidates: {listing}")
+        if deadline and len(cands) < len(entries):
+            self.deadline_misses += 1
         if plan is not None:
             plan.header.stamp = d.header.stamp
             d.chosen_site_id, d.feasible = plan.site_id, True
-            self._pub_plan.publish(plan)
-            self.published[T.ABORT_PLAN] = self.published.get(T.ABORT_PLAN, 0) + 1
         else:
             d.chosen_site_id, d.feasible = "", False
-        self._pub_dec.publish(d)
-        self.published[T.ABORT_DECISION] = self.published.get(T.ABORT_DECISION, 0) + 1
-        self.decided[fid] = d
-        (self.get_logger().info if d.feasible else self.get_logger().error)(d.summary)
+        return d, plan
+
+    def _publish(self, d, plan) -> None:
+        self.decided[d.failure_id] = d
+        self.last_decision = d
+        if plan is not None and self._active:
+            self._pub_plan.publish(plan)
+            self.published[T.ABORT_PLAN] = self.published.get(T.ABORT_PLAN, 0) + 1
+        if self._active:
+            self._pub_dec.publish(d)
+            self.published[T.ABORT_DECISION] = self.published.get(T.ABORT_DECISION, 0) + 1
+        if d.feasible:  # one severity per call site (rclpy refuses to change it between calls)
+            self.get_logger().info(d.summary)
+        else:
+            self.get_logger().error(d.summary)
+
+    @guarded
+    def _publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        if self._pub_diag is None:
+            return
+        arr = DiagnosticArray()
+        arr.header.stamp = C.now_stamp(self)
+        st = DiagnosticStatus()
+        st.name = f"{self.get_name()}: decision"
+        st.hardware_id = self.get_name()
+        with self._lock:
+            t_now = self.states[-1][0] if self.states else math.nan
+            ages = {s: t_now - rp.phase_boundary_times_s[0] for s, rp in self.readiness_plans.items()}
+            d = self.last_decision
+            kv = {"pending_failures": str(len(self.pending)), "decisions": str(len(self.decided)),
+                  "deadline_misses": str(self.deadline_misses), "rejected_candidates": str(len(self.rejected)),
+                  "callback_errors": str(self.errors_caught),
+                  "last_decision": d.summary[:200] if d is not None else "",
+                  "last_decision_latency_s": f"{d.decision_latency_s:.3f}" if d is not None else "nan",
+                  "last_decision_feasible": str(d.feasible) if d is not None else ""}
+            kv.update({f"readiness_age_s/{s}": f"{a:.1f}" for s, a in ages.items()})
+        st.level = DiagnosticStatus.OK if self.deadline_misses == 0 and self.errors_caught == 0 else DiagnosticStatus.WARN
+        st.message = "ok" if st.level == DiagnosticStatus.OK else "deadline misses or callback errors"
+        st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
+        arr.status = [st]
+        self._pub_diag.publish(arr)
+        self.diagnostics_published += 1  # not in `published` (that lists the TAL topics)
 
 
 def main(args=None):
