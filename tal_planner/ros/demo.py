@@ -186,8 +186,11 @@ def run(argv=None) -> dict:
     from tal_planner.thesis_cases import THESIS_PCTS, thesis_state
     import numpy as np
 
+    from rclpy.signals import SignalHandlerOptions
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=a.domain_id if a.domain_id is not None else 50 + os.getpid() % 50)
+    rclpy.init(context=ctx, domain_id=a.domain_id if a.domain_id is not None else 50 + os.getpid() % 50,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = _stop_on_signals()
     site_over = []
     if a.sites:
         ids = [s.strip() for s in a.sites.split(",") if s.strip()]
@@ -214,13 +217,21 @@ def run(argv=None) -> dict:
     sim = sysm.make_sim(sim_over)
     Path(a.out).mkdir(parents=True, exist_ok=True)
     bag = Path(a.out) / (datetime.now().strftime("%Y%m%d-%H%M%S") + ".mcap")
-    rec_node = sysm.add_node(rclpy.create_node("tal_recorder", context=ctx))
+    # the recorder spins on its own single-threaded executor: rclpy's multi-threaded one costs
+    # more per message and is shared with the planner (benchmarks/recorder_flood.py)
+    rec_node = rclpy.create_node("tal_recorder", context=ctx)
+    rec_spin = _spin_alone(rec_node, ctx)
     rec = BagRecorder(str(bag), rec_node, topics=record_topics())
     time.sleep(0.5)  # let the recorder's subscriptions match
     sim.start()
-    sim.done.wait()
-    time.sleep(1.0)
-    rec.wait_for({k: v for k, v in sim.published.items()}, timeout_s=10)
+    while not sim.done.wait(0.1) and not stop.is_set():
+        pass
+    if stop.is_set():  # SIGINT/SIGTERM: finish the bag, clean up, exit 0
+        print(f"tal-demo: {stop.signal_name}: stopping, finishing the bag {bag}", flush=True)
+        sim.stop()
+    else:
+        time.sleep(1.0)
+        rec.wait_for({k: v for k, v in sim.published.items()}, timeout_s=10)
     counts = rec.close()
     summary = format_summary(sysm, sim, counts, bag)
     print(summary, flush=True)
@@ -228,15 +239,62 @@ def run(argv=None) -> dict:
     d = sysm.decision.decided.get(1)
     out = {"report": dict(sim.report), "bag": str(bag), "counts": counts,
            "latency_s": d.decision_latency_s if d is not None else math.nan,
-           "chosen": d.chosen_site_id if d is not None else ""}
+           "chosen": d.chosen_site_id if d is not None else "", "interrupted": stop.signal_name}
     sysm.shutdown()
+    rec_spin()
     rec_node.destroy_node()
     rclpy.shutdown(context=ctx)
     return out
 
 
+def _spin_alone(node, ctx):
+    """Spin `node` on its own SingleThreadedExecutor in a thread; returns the stop function."""
+    from rclpy.executors import SingleThreadedExecutor
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            try:
+                ex.spin_once(timeout_sec=0.05)
+            except Exception as exc:  # noqa: BLE001 - shutdown races
+                if stop.is_set():
+                    break
+                print(f"recorder executor: {exc!r}", file=sys.stderr)
+
+    th = threading.Thread(target=spin, name="tal-recorder-executor", daemon=True)
+    th.start()
+
+    def halt():
+        stop.set()
+        th.join(2.0)
+        ex.remove_node(node)
+        ex.shutdown()
+    return halt
+
+
+def _stop_on_signals() -> threading.Event:
+    """An Event set by SIGINT/SIGTERM (instead of KeyboardInterrupt in the middle of rclpy):
+    the demo then stops the flight, closes the bag and exits 0."""
+    import signal
+    ev = threading.Event()
+    ev.signal_name = ""
+
+    def handler(signum, _frame):
+        ev.signal_name = signal.Signals(signum).name
+        ev.set()
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, handler)
+    return ev
+
+
 def main(argv=None) -> int:
     out = run(argv)
+    if out.get("interrupted"):
+        return 0
     return 0 if out["report"].get("inside_box") else 1
 
 

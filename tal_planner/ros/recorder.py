@@ -20,15 +20,24 @@ directory ``<path>/metadata.yaml`` + ``<path>/<name>_0.mcap``. Both are read by
 
 ``McapBagWriter`` / ``write_bag`` write messages without a node (reference bags);
 ``BagRecorder`` subscribes with an rclpy node and records what it receives.
+
+Crash safety: the writer uses small chunks (64 KiB) and ``BagRecorder`` flushes the chunk in
+progress to the file every ``flush_period_s`` (0.5 s, a wall-clock thread, so a held sim
+clock does not stop it). A recorder killed at any moment leaves a file holding every message
+received up to the last flush; its summary and footer are missing, which ``rosbags`` refuses,
+so ``tal-bag-recover`` (``bag_recover.recover``) rewrites the readable records into a complete
+bag, and ``replay.read_bag`` salvages such a file by itself.
 """
 from __future__ import annotations
 
+import collections
 import importlib
 import json
 import os
 import re
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -207,7 +216,7 @@ class McapBagWriter:
     Not thread-safe by itself (``BagRecorder`` serialises access).
     """
 
-    def __init__(self, path, *, compression: str = "none", chunk_size: int = 1 << 20):
+    def __init__(self, path, *, compression: str = "none", chunk_size: int = 1 << 16):
         path = Path(path)
         if path.suffix == ".mcap":
             self.bag_dir = None
@@ -233,7 +242,36 @@ class McapBagWriter:
         self._t_max: int | None = None
         self.closed = False
 
+    def flush(self) -> None:
+        """Write the chunk in progress (if any) and flush the file: everything written so far
+        survives a crash of this process (``bag_recover`` reads it back)."""
+        if self.closed:
+            return
+        fl = getattr(self._writer, "flush", None)
+        if fl is not None:
+            fl()
+        else:  # older mcap: finish the chunk by hand
+            self._writer._Writer__finalize_chunk()
+            self._writer._Writer__flush()
+        self._file.flush()
+
     # -- registration
+    def add_topic_raw(self, topic: str, type_name: str, schema_data: bytes, metadata: dict) -> int:
+        """Register a topic with a given schema text and channel metadata (bag recovery)."""
+        if topic in self._topics:
+            return self._topics[topic]["id"]
+        type_name = "/".join(_split_type(type_name))
+        if type_name not in self._schemas:
+            self._schemas[type_name] = self._writer.register_schema(name=type_name, encoding="ros2msg",
+                                                                    data=bytes(schema_data))
+        cid = self._writer.register_channel(topic=topic, message_encoding="cdr",
+                                            schema_id=self._schemas[type_name], metadata=dict(metadata))
+        self._topics[topic] = {"id": cid, "type": type_name, "qos": metadata.get("offered_qos_profiles", ""),
+                               "hash": metadata.get("topic_type_hash", "")}
+        self._seq[topic] = 0
+        self.counts[topic] = 0
+        return cid
+
     def _schema_id(self, type_name: str) -> int:
         type_name = "/".join(_split_type(type_name))
         if type_name not in self._schemas:
@@ -383,9 +421,9 @@ class BagRecorder:
     flushes and returns the counts per topic.
     """
 
-    def __init__(self, path, node, topics: Sequence | None = None, *, depth: int = 1000,
+    def __init__(self, path, node, topics: Sequence | None = None, *, depth: int = 5000,
                  discovery_period_s: float = 0.1, exclude: Sequence[str] = DEFAULT_EXCLUDE,
-                 compression: str = "none"):
+                 compression: str = "none", flush_period_s: float = 0.5):
         self.node = node
         self.depth = int(depth)
         self.exclude = set(exclude)
@@ -409,6 +447,41 @@ class BagRecorder:
         if self.all_topics or self._pending:
             self._discover()
             self._timer = node.create_timer(discovery_period_s, self._discover)
+        self.flush_period_s = float(flush_period_s)
+        self._queue: collections.deque = collections.deque()
+        self._received: dict[str, int] = {}
+        self._count_lock = threading.Lock()
+        self._flush_stop = threading.Event()
+        self._flusher = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
+        self._flusher.start()
+
+    def _write_loop(self) -> None:
+        """Writer thread: moves received messages from the queue into the file (the executor's
+        callback only stamps and queues them) and flushes every ``flush_period_s``."""
+        last_flush = time.monotonic()
+        while not self._flush_stop.wait(0.02):
+            try:
+                self._drain()
+                if self.flush_period_s > 0 and time.monotonic() - last_flush >= self.flush_period_s:
+                    last_flush = time.monotonic()
+                    self.flush()
+            except Exception as exc:  # noqa: BLE001 - keep recording
+                self.node.get_logger().error(f"recorder: write/flush failed: {exc!r}")
+
+    def _drain(self) -> None:
+        with self._lock:
+            q = self._queue
+            while q:
+                topic, data, log_ns, pub_ns = q.popleft()
+                if not self._closed:
+                    self._writer.write_serialized(topic, data, log_ns, pub_ns)
+
+    def flush(self) -> None:
+        """Write everything received so far to the file (see McapBagWriter.flush)."""
+        self._drain()
+        with self._lock:
+            if not self._closed:
+                self._writer.flush()
 
     # -- subscriptions
     def _qos_for(self, topic: str):
@@ -464,22 +537,27 @@ class BagRecorder:
                     del self._pending[topic]
 
     def _on_message(self, topic: str, data: bytes, info) -> None:
-        log_ns = self.node.get_clock().now().nanoseconds
+        # log time = the node's clock at reception; without sim time that is the system clock,
+        # read directly (25 us less per message than rclpy's clock call)
+        clock = self.node.get_clock()
+        log_ns = clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
         pub_ns = None
         if isinstance(info, dict):
             pub_ns = info.get("source_timestamp") or None
-        with self._lock:
-            if self._closed:
-                return
-            self._writer.write_serialized(topic, data, log_ns, pub_ns)
+        if self._closed:
+            return
+        self._queue.append((topic, data, log_ns, pub_ns))
+        with self._count_lock:
+            self._received[topic] = self._received.get(topic, 0) + 1
 
     # -- reporting / closing
     @property
     def counts(self) -> dict[str, int]:
-        """Messages recorded so far per topic (subscribed topics with none show 0)."""
-        with self._lock:
-            out = {t: 0 for t in self._subs}
-            out.update(self._writer.counts)
+        """Messages recorded so far per topic (subscribed topics with none show 0): received,
+        whether already in the file or still queued for the writer thread."""
+        with self._count_lock:
+            out = {t: 0 for t in list(self._subs)}
+            out.update(self._received)
             return out
 
     @property
@@ -494,14 +572,18 @@ class BagRecorder:
 
     def close(self) -> dict[str, int]:
         """Stop recording, finish the bag, return the counts per topic."""
+        self._flush_stop.set()
+        if self._flusher is not None and self._flusher is not threading.current_thread():
+            self._flusher.join(5.0)
         with self._lock:
             if self._closed:
                 return self.counts
-            self._closed = True
             if self._timer is not None:
                 self.node.destroy_timer(self._timer)
             for sub in self._subs.values():
                 self.node.destroy_subscription(sub)
+            self._drain()
+            self._closed = True
             return self._writer.close()
 
     def summary(self) -> str:

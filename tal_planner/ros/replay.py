@@ -46,7 +46,11 @@ def bag_files(path) -> list[Path]:
 
 def _iter_raw(path) -> Iterator[tuple]:
     """(channel, schema, message) in log-time order over all files of the bag."""
+    from .bag_recover import is_complete, iter_salvaged
     for f in bag_files(path):
+        if not is_complete(f):  # a killed recorder's file: what was flushed (bag_recover)
+            yield from iter_salvaged(f)
+            continue
         with open(f, "rb") as fh:
             reader = make_reader(fh)
             for schema, channel, message in reader.iter_messages(log_time_order=True):
@@ -261,6 +265,17 @@ def main(argv=None) -> int:
     if not bag_files(args.bag):
         sys.stderr.write(f"tal-replay: error: no MCAP bag at {args.bag!r}\n")
         return 2
+    from .bag_recover import MAGIC
+    for f in bag_files(args.bag):
+        try:
+            with open(f, "rb") as fh:
+                ok = fh.read(len(MAGIC)) == MAGIC
+        except OSError as exc:
+            sys.stderr.write(f"tal-replay: error: cannot read {f}: {exc}\n")
+            return 2
+        if not ok:
+            sys.stderr.write(f"tal-replay: error: {f} is not an MCAP file\n")
+            return 2
     if not args.fast and not (args.rate > 0 and math.isfinite(args.rate)):
         sys.stderr.write(f"tal-replay: error: --rate must be a positive number, got {args.rate}\n")
         return 2
@@ -280,3 +295,8 @@ def main(argv=None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+if __name__ == "__main__":
+    import sys as _sys
+    _sys.exit(main())
