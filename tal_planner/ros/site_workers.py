@@ -50,6 +50,11 @@ PARENT_POLL_S = 0.25
 
 
 def _watch_parent(parent_pid: int) -> None:  # child: exit when the parent is gone
+    """Runs in the child: exit when the parent is gone; ignore Ctrl-C (SIGINT goes to the whole
+    process group; the parent stops its workers itself)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
     def run():
         while True:
             if os.getppid() != parent_pid:
