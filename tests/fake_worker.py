@@ -1,0 +1,35 @@
+"""A planner worker stand-in for the fault tests (SiteWorkerPool(target=fake_worker_main)):
+builds in no time, answers every request from the state dict itself, so worker deaths, hangs
+and restarts can be tested without building NLPs. The state may carry test controls:
+``sleep_s`` (solve time), ``crash`` (os._exit in the solve), ``hang`` (never answer)."""
+import os
+import time
+
+from tal_planner.ros.site_workers import _watch_parent
+
+
+def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, preempt, parent_pid):
+    from tal_planner.ros.convert import failed_result
+    _watch_parent(parent_pid)
+    time.sleep(float((planner_kwargs or {}).get("build_s", 0.0)))
+    res_conn.send(("ready", site_id, 0.01))
+    while True:
+        try:
+            req = req_conn.recv()
+        except (EOFError, OSError):
+            break
+        if req is None:
+            break
+        if req["kind"] == "reset":
+            continue
+        res_conn.send(("started", site_id, req["request_id"]))
+        st = req["state"]
+        if st.get("crash"):
+            os._exit(7)
+        if st.get("hang"):
+            time.sleep(3600)
+        time.sleep(float(st.get("sleep_s", 0.0)))
+        res = failed_result(site_id, "fake worker", kind=req["kind"], failure_id=req["failure_id"],
+                            request_id=req["request_id"], t0=float(st.get("t0", 0.0)))
+        res["status"] = "infeasible"
+        res_conn.send(("result", site_id, res))

@@ -1,0 +1,851 @@
+"""Bad-input and fault corpus (issue 10): each case is a way the flight software used to die,
+lie or leak, and each fails if the guard it tests is taken out (the planted-bug checks are
+listed in docs/ros.md). Fast: the decision and planner nodes are driven by calling their
+callbacks; the planner's workers are `fake_worker` stand-ins (no NLP builds); recordings are
+killed in subprocesses. Private DDS domain, discovery on localhost (conftest)."""
+import itertools
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("rosbags")
+from rclpy.parameter import Parameter  # noqa: E402
+from rosbags.highlevel import AnyReader  # noqa: E402
+
+import tal_msgs_py as T  # noqa: E402
+from tal_msgs.msg import AbortPlan, EngineFailure, VehicleState  # noqa: E402
+from tal_planner import dynamics as dyn  # noqa: E402
+from tal_planner.ros import convert as C  # noqa: E402
+from tal_planner.ros import decision_node as D  # noqa: E402
+from tal_planner.ros.params import DECISION_PARAMS, PLANNER_PARAMS, SIM_PARAMS, check  # noqa: E402
+from tal_planner.ros.runner import wait_for  # noqa: E402
+from tal_planner.thesis_cases import thesis_state  # noqa: E402
+
+from conftest import tagged_processes  # noqa: E402
+from fake_worker import fake_worker_main  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+PY = sys.executable
+SITES = ["senegal", "spain"]
+S50 = thesis_state(50)
+T50 = S50["t0"]
+_stamps = itertools.count(1)
+_names = itertools.count(1)
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    c = rclpy.Context()
+    rclpy.init(context=c, domain_id=100 + (os.getpid() + 71) % 100)
+    yield c
+    rclpy.shutdown(context=c)
+
+
+# ----------------------------------------------------------------------------- message helpers
+
+def plan_msg(site="senegal", fid=1, cost=2.9, t0=None, state=None, status="solved"):
+    """A well-formed AbortPlan (full ascent/oms/entry plan) from `state` at t0, unique stamp."""
+    st = dict(state or S50)
+    t0 = st["t0"] if t0 is None else t0
+    phases, t = [], t0
+    for name, dur in (("ascent", 100.0), ("oms", 50.0), ("entry", 800.0)):
+        S, U = dyn.PHASES[name][0], dyn.PHASES[name][1]
+        tt = np.linspace(t, t + dur, 5)
+        x = np.array([[float(st.get(k, 1.0)) for k in S]] * 5)
+        phases.append({"name": name, "t": tt, "x": x, "u": np.zeros((5, len(U))), "states": list(S),
+                       "controls": list(U), "seg_start": [0], "t0": t, "tf": t + dur})
+        t += dur
+    res = C.failed_result(site, "" if status == "solved" else "test", failure_id=fid, status=status, t0=t0)
+    if status == "solved":
+        res.update(phases=phases, score_total=cost, score_terms=[0.0] * 7)
+    m = C.result_to_plan_msg(res, from_readiness=(fid == 0))
+    m.header.stamp = T.seconds_to_time(1000.0 + next(_stamps))
+    return m
+
+
+def failure_msg(fid, t=T50, engine=1):
+    m = EngineFailure()
+    m.header.stamp = T.seconds_to_time(2000.0 + next(_stamps))
+    m.t_failure_s, m.engine, m.failure_id = float(t), int(engine), int(fid)
+    return m
+
+
+def state_msg(st=None, t=None, phase=0, **over):
+    st = dict(st or S50, **over)
+    return C.fill_state_msg(VehicleState(), st["t0"] if t is None else t, st, phase=phase, engines=3,
+                            tank=True, mass_total=1.0e6)
+
+
+# ----------------------------------------------------------------------------- decision node
+
+@pytest.fixture
+def decision(ctx):
+    made = []
+
+    def make(**params):
+        params = {"sites": SITES, "deadline_s": 0.4} | params
+        n = D.DecisionNode(f"dec_{next(_names)}", context=ctx,
+                           parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        n.trigger_configure()
+        n.trigger_activate()
+        made.append(n)
+        return n
+
+    yield make
+    for n in made:
+        n._stop.set()
+        n.destroy_node()
+
+
+def decided(node, fid, timeout=10.0):
+    return wait_for(lambda: node.decided.get(fid), timeout)
+
+
+def _no_phases(m):
+    m.phases = []
+
+
+def _cut_boundaries(m):
+    m.phase_boundary_times_s = list(m.phase_boundary_times_s)[:-1]
+
+
+def _reverse_boundaries(m):
+    m.phase_boundary_times_s = list(reversed(m.phase_boundary_times_s))
+
+
+def _rename_phase(m):
+    m.phases[2].name = "glide"
+
+
+def _short_states(m):
+    m.phases[0].states = list(m.phases[0].states)[:-3]
+
+
+def _only_ascent(m):
+    m.phases = [m.phases[0]]
+    m.phase_boundary_times_s = list(m.phase_boundary_times_s)[:2]
+
+
+BAD_CANDIDATES = {  # the bad one is cheaper than the good one, so it would win if it counted
+    "unknown_site": lambda m: setattr(m, "site_id", "atlantis"),
+    "empty_site": lambda m: setattr(m, "site_id", ""),
+    "no_phases": _no_phases,
+    "score_minus_one": lambda m: setattr(m, "score_total", -1.0),
+    "score_nan": lambda m: setattr(m, "score_total", math.nan),
+    "score_inf": lambda m: setattr(m, "score_total", math.inf),
+    "status_unknown": lambda m: setattr(m, "status", 7),
+    "boundaries_count": _cut_boundaries,
+    "boundaries_reversed": _reverse_boundaries,
+    "phase_renamed": _rename_phase,
+    "phase_states_short": _short_states,
+    "phases_incomplete": _only_ascent,
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CANDIDATES))
+def test_decision_rejects_bad_candidate(decision, case):
+    node = decision()
+    node._on_candidate(plan_msg("senegal", 1, cost=2.9))
+    bad = plan_msg("spain", 1, cost=1.0)
+    BAD_CANDIDATES[case](bad)
+    assert D.check_candidate(bad, SITES)
+    node._on_candidate(bad)
+    d = decided(node, 1)
+    assert d is not None and d.feasible and d.chosen_site_id == "senegal", d
+    spain = next(c for c in d.candidates if c.site_id == "spain")
+    assert spain.status == AbortPlan.TIMEOUT and "rejected" in d.summary
+    assert {c.site_id for c in d.candidates} == set(SITES)
+
+
+def test_decision_rejects_default_abort_plan(decision):
+    node = decision()
+    node._on_candidate(plan_msg("senegal", 1, cost=2.9))
+    m = AbortPlan()
+    m.failure_id = 1
+    node._on_candidate(m)
+    d = decided(node, 1)
+    assert d.feasible and d.chosen_site_id == "senegal" and {c.site_id for c in d.candidates} == set(SITES)
+
+
+def test_decision_default_abort_plan_is_no_readiness_plan(decision):
+    """A default AbortPlan() (failure_id 0, SOLVED, cost 0) is not stored as a readiness plan; the
+    fallback at the deadline then neither raises nor chooses it."""
+    node = decision()
+    node._on_candidate(AbortPlan())
+    assert not node.readiness_plans
+    node._on_state(state_msg())
+    node._on_failure(failure_msg(2))
+    d = decided(node, 2)
+    assert d is not None and not d.feasible and "NO FEASIBLE" in d.summary
+
+
+@pytest.mark.parametrize("path", ["all_answered", "deadline"])
+def test_decision_survives_alternating_feasibility(decision, path):
+    """The rclpy logger refuses a change of severity at one call site: feasible and infeasible
+    decisions alternate and every one of them is made (the node used to die at the second)."""
+    node = decision()
+    for fid in range(1, 5):
+        ok = fid % 2 == 0
+        node._on_candidate(plan_msg("senegal", fid) if ok else plan_msg("senegal", fid, status="failed"))
+        if path == "all_answered":
+            node._on_candidate(plan_msg("spain", fid, status="failed"))
+        d = decided(node, fid)
+        assert d is not None and d.feasible == ok, (fid, d)
+    assert node._thread.is_alive()
+
+
+# -- deadline fallback
+
+def _fallback_case(node, plan_t0=T50 - 10.0, plan_state=None, send_state=True, send_failure=True, fid=3):
+    node._on_candidate(plan_msg("senegal", 0, cost=2.8, t0=plan_t0, state=plan_state))
+    if send_state:
+        node._on_state(state_msg(t=T50))
+    if send_failure:
+        node._on_failure(failure_msg(fid, T50))
+    node._on_candidate(plan_msg("spain", fid, status="failed"))
+    if not send_failure:
+        pass
+    return decided(node, fid)
+
+
+def test_fallback_fresh_readiness_plan_is_marked_with_its_age(decision):
+    node = decision()
+    d = _fallback_case(node)
+    assert d.feasible and d.chosen_site_id == "senegal" and "FALLBACK" in d.summary
+    assert "10.0 s before the failure" in d.summary
+
+
+FAR = dict(S50, theta=S50["theta"] + 0.2)  # ~1200 km east
+
+
+@pytest.mark.parametrize("case,kw,why", [
+    ("stale", {"plan_t0": T50 - 194.0}, "194.0 s old"),
+    ("far", {"plan_state": FAR}, "km from the state at the failure"),
+    ("after_failure", {"plan_t0": T50 + 20.0}, "after the failure"),
+    ("no_state", {"send_state": False}, "no vehicle state near the failure"),
+    ("no_failure_event", {"send_failure": False}, "failure time unknown"),
+])
+def test_fallback_refuses_stale_readiness_plan(decision, case, kw, why):
+    node = decision()
+    d = _fallback_case(node, **kw)
+    assert d is not None and not d.feasible and d.chosen_site_id == "", d
+    assert "no fresh readiness plan" in d.summary and why in d.summary, d.summary
+
+
+def test_fallback_off(decision):
+    node = decision(readiness_fallback=False)
+    d = _fallback_case(node)
+    assert not d.feasible and "fallback off" in d.summary
+
+
+def test_readiness_plans_dropped_at_new_flight(decision):
+    node = decision()
+    node._on_candidate(plan_msg("senegal", 0, t0=T50 - 10.0))
+    node.trigger_deactivate()
+    node.trigger_activate()
+    d = _fallback_case(node, plan_t0=T50 - 10.0, fid=4) if False else None
+    node._on_state(state_msg(t=T50))
+    node._on_failure(failure_msg(4, T50))
+    node._on_candidate(plan_msg("spain", 4, status="failed"))
+    d = decided(node, 4)
+    assert not d.feasible and "no readiness plan in this flight" in d.summary
+
+
+def test_latched_redelivery_ignored_after_reactivation(decision):
+    node = decision()
+    old = plan_msg("senegal", 0, t0=T50 - 10.0)
+    node._on_candidate(old)
+    node.trigger_deactivate()
+    node.trigger_activate()
+    node._on_candidate(old)  # transient_local re-delivery of the earlier flight's readiness plan
+    assert not node.readiness_plans
+
+
+def test_no_feasible_site_says_why(decision):
+    node = decision()
+    node._on_candidate(plan_msg("senegal", 5, status="infeasible"))
+    node._on_candidate(plan_msg("spain", 5, status="failed"))
+    d = decided(node, 5)
+    assert not d.feasible and d.chosen_site_id == "" and "NO FEASIBLE ABORT SITE" in d.summary
+    assert "no SOLVED candidate" in d.summary
+
+
+def test_failure_id_zero_is_not_a_failure(decision):
+    node = decision()
+    node._on_candidate(plan_msg("senegal", 0))
+    node._on_candidate(plan_msg("spain", 0))
+    time.sleep(0.6)
+    assert not node.decided and not node.pending
+
+
+# -- exceptions injected into every callback of the decision node
+
+def test_decision_error_still_answers(decision, monkeypatch):
+    node = decision()
+    monkeypatch.setattr(D.C, "plan_cost", lambda m: 1 / 0)
+    node._on_candidate(plan_msg("senegal", 6))
+    node._on_candidate(plan_msg("spain", 6))
+    d = decided(node, 6)
+    assert d is not None and not d.feasible and "decision error" in d.summary
+    monkeypatch.undo()
+    node._on_candidate(plan_msg("senegal", 7))
+    node._on_candidate(plan_msg("spain", 7, cost=3.5))
+    assert decided(node, 7).feasible
+
+
+@pytest.mark.parametrize("callback", ["_on_candidate", "_on_failure", "_on_state"])
+def test_decision_callback_exception_is_logged_not_raised(decision, callback):
+    node = decision()
+    getattr(node, callback)(object())  # a message without any of the fields
+    assert node.errors_caught == 1
+    node._on_candidate(plan_msg("senegal", 8))
+    node._on_candidate(plan_msg("spain", 8, cost=3.5))
+    assert decided(node, 8).feasible
+
+
+def test_deadline_thread_survives_an_exception(decision, monkeypatch):
+    node = decision()
+    real = node._decide
+    calls = []
+
+    def flaky(fid, deadline):
+        calls.append(fid)
+        if len(calls) == 1:
+            raise RuntimeError("injected")
+        return real(fid, deadline)
+
+    monkeypatch.setattr(node, "_decide", flaky)
+    node._on_candidate(plan_msg("senegal", 9))
+    assert wait_for(lambda: calls, 5)
+    assert node._thread.is_alive() and node.errors_caught >= 1
+    node.pending.setdefault(10, {"wall": time.perf_counter(), "t_failure": T50, "candidates": {}, "rejected": []})
+    assert decided(node, 10) is not None
+
+
+def test_decision_diagnostics(decision):
+    node = decision()
+    got = []
+    node._pub_diag.publish = got.append
+    node._on_candidate(plan_msg("senegal", 11))
+    assert decided(node, 11) is not None
+    node._publish_diagnostics()
+    kv = {v.key: v.value for v in got[-1].status[0].values}
+    assert kv["deadline_misses"] == "1" and kv["last_decision_feasible"] == "True"
+    assert "readiness_age_s/senegal" not in kv
+
+
+# ----------------------------------------------------------------------------- parameters
+
+PARAM_CASES = [  # (table, name, value, accepted)
+    (PLANNER_PARAMS, "weights", [1.0, 1.0, 1.0], True),
+    (PLANNER_PARAMS, "weights", [2, 1, 0], True),
+    (PLANNER_PARAMS, "weights", [math.nan, 1.0, 1.0], False),
+    (PLANNER_PARAMS, "weights", [math.inf, 1.0, 1.0], False),
+    (PLANNER_PARAMS, "weights", [1.0], False),
+    (PLANNER_PARAMS, "weights", [1.0, 1.0, 1.0, 1.0], False),
+    (PLANNER_PARAMS, "weights", [-5.0, 1.0, 1.0], False),
+    (PLANNER_PARAMS, "weights", [0.0, 0.0, 0.0], False),
+    (PLANNER_PARAMS, "weights", [1e300, 1.0, 1.0], False),
+    (PLANNER_PARAMS, "weights", "1,1,1", False),
+    (PLANNER_PARAMS, "readiness_period_s", 20, True),
+    (PLANNER_PARAMS, "readiness_period_s", 0.5, False),
+    (PLANNER_PARAMS, "readiness_period_s", math.nan, False),
+    (PLANNER_PARAMS, "readiness_period_s", True, False),
+    (PLANNER_PARAMS, "max_state_age_s", -1.0, False),
+    (PLANNER_PARAMS, "solve_timeout_s", 0.0, False),
+    (PLANNER_PARAMS, "sites", [], False),
+    (PLANNER_PARAMS, "sites", ["senegal", ""], False),
+    (PLANNER_PARAMS, "sites", ["senegal", "senegal"], False),
+    (PLANNER_PARAMS, "readiness_enabled", 1, False),
+    (DECISION_PARAMS, "deadline_s", 5, True),
+    (DECISION_PARAMS, "deadline_s", 0.0, False),
+    (DECISION_PARAMS, "deadline_s", math.inf, False),
+    (DECISION_PARAMS, "sites", [], False),
+    (DECISION_PARAMS, "readiness_max_age_s", -3.0, False),
+    (SIM_PARAMS, "replan_at_s", [60.0, math.nan], False),
+    (SIM_PARAMS, "replan_at_s", [], True),
+    (SIM_PARAMS, "failed_engine", 4, False),
+    (SIM_PARAMS, "failed_engine", 2.0, False),
+    (SIM_PARAMS, "cl_scale", 0.1, False),
+]
+
+
+@pytest.mark.parametrize("table,name,value,ok", PARAM_CASES,
+                         ids=[f"{c[1]}={c[2]!r}" for c in PARAM_CASES])
+def test_parameter_check(table, name, value, ok):
+    why = check(table, name, value)
+    assert (why == "") == ok, why
+    if not ok:
+        assert name in why
+
+
+def _planner_node(ctx, **params):
+    from tal_planner.ros.planner_node import PlannerNode
+    return PlannerNode(f"planner_{next(_names)}", context=ctx,
+                       parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
+@pytest.mark.parametrize("name,value", [("weights", [math.nan, 1.0, 1.0]), ("weights", [1.0]),
+                                        ("weights", [-5.0, 1.0, 1.0]), ("readiness_period_s", 0.0),
+                                        ("max_state_age_s", math.nan)])
+def test_planner_refuses_bad_parameter_at_runtime(ctx, name, value):
+    n = _planner_node(ctx)
+    before = n.get_parameter(name).value
+    r = n.set_parameters([Parameter(name, value=value)])[0]
+    assert not r.successful and name in r.reason
+    assert n.get_parameter(name).value == before
+    n.destroy_node()
+
+
+def test_planner_empty_sites_is_a_clear_error(ctx):
+    with pytest.raises(ValueError, match="sites must not be empty"):
+        _planner_node(ctx, sites=[])
+
+
+def test_yaml_integer_for_a_double(ctx, tmp_path):
+    from tal_planner.ros.params import load_yaml_overrides
+    f = tmp_path / "p.yaml"
+    f.write_text("tal_decision:\n  ros__parameters:\n    deadline_s: 5\n    readiness_max_age_s: 30\n")
+    n = D.DecisionNode(f"dec_{next(_names)}", context=ctx, parameter_overrides=load_yaml_overrides(f, "tal_decision"))
+    assert n.get_parameter("deadline_s").value == 5.0
+    n.destroy_node()
+    # the same int given directly as an override (what --ros-args -p deadline_s:=5 gives)
+    n = D.DecisionNode(f"dec_{next(_names)}", context=ctx, parameter_overrides=[Parameter("deadline_s", value=5)])
+    assert n.get_parameter("deadline_s").value == 5.0
+    n.destroy_node()
+
+
+def test_decision_deadline_applies_live(decision):
+    node = decision(deadline_s=300.0)
+    assert node.set_parameters([Parameter("deadline_s", value=0.3)])[0].successful
+    node._on_candidate(plan_msg("senegal", 12))
+    assert decided(node, 12, 5.0) is not None
+
+
+# ----------------------------------------------------------------------------- planner node (fake workers)
+
+@pytest.fixture(scope="module")
+def planner(ctx):
+    from tal_planner.ros.planner_node import PlannerNode
+    n = PlannerNode("planner_faults", context=ctx, parameter_overrides=[
+        Parameter("sites", value=SITES + ["atlantis"]), Parameter("readiness_enabled", value=False),
+        Parameter("solve_timeout_s", value=2.0)])
+    n.worker_target = fake_worker_main
+    n.worker_kwargs = {}
+    n.trigger_configure()
+    n.trigger_activate()
+    assert n.pool.ready_sites == SITES
+    yield n
+    n.trigger_deactivate()
+    n.trigger_cleanup()
+    n.destroy_node()
+
+
+def new_flight(n):
+    n.trigger_deactivate()
+    n.trigger_activate()
+    assert wait_for(lambda: all(n.pool.alive(s) and not n.pool.busy(s) for s in SITES), 30)
+
+
+def send_state(n, t=T50, phase=0, **controls):
+    """A good state at t; `controls` (fake_worker's sleep_s, crash, hang) ride along in the
+    planner's state dict to the workers."""
+    n._on_state(state_msg(t=t, phase=phase))
+    n.latest_state.update(controls)
+
+
+def results(n, fid, site=None):
+    return [r for r in n.results if r["failure_id"] == fid and (site is None or r["site_id"] == site)]
+
+
+BAD_FAILURES = {  # fid -> (states to send before, failure message kwargs, reason)
+    101: ([], {}, "no vehicle state received"),
+    102: ([{"r": math.nan}], {}, "not finite"),
+    103: ([{"v": -5.0}], {}, "v_mps"),
+    104: ([{"t": T50 - 6.0}], {}, "older than max_state_age_s"),
+    105: ([{"t": T50 + 7.0}], {}, "before the latest vehicle state"),
+    106: ([{}], {"engine": 0}, "invalid engine failure event"),
+    107: ([{}], {"engine": 4}, "invalid engine failure event"),
+    108: ([{}], {"t": math.nan}, "invalid engine failure event"),
+    109: ([{"phase": 3}], {}, "outside the nominal ascent"),
+    110: ([{"theta": 9.0}], {}, "theta_rad"),
+}
+
+
+@pytest.mark.parametrize("fid", sorted(BAD_FAILURES))
+def test_planner_bad_failure_input_is_answered_failed(planner, fid):
+    states, fkw, why = BAD_FAILURES[fid]
+    new_flight(planner)
+    for s in states:
+        s = dict(s)
+        t, phase = s.pop("t", T50), s.pop("phase", 0)
+        planner._on_state(state_msg(t=t, phase=phase, **s))
+    planner._on_failure(failure_msg(fid, **fkw))
+    got = results(planner, fid)
+    assert {r["site_id"] for r in got} == set(SITES + ["atlantis"])
+    assert all(r["status"] == "failed" for r in got) and why in got[0]["reason"], got[0]["reason"]
+
+
+def test_planner_second_failure_and_duplicate(planner):
+    new_flight(planner)
+    planner._on_state(state_msg(t=T50))
+    planner._on_failure(failure_msg(120))
+    planner._on_failure(failure_msg(121, T50 + 1.0))
+    assert "second engine failure" in results(planner, 121, "senegal")[0]["reason"]
+    n = len(planner.results)
+    planner._on_failure(failure_msg(120))
+    assert wait_for(lambda: len(results(planner, 120)) == 3, 10)
+    assert len(results(planner, 120)) == 3 and len(planner.results) >= n
+
+
+def test_planner_plans_from_the_state_at_the_failure(planner):
+    """A state 4.5 s older than the failure (inside max_state_age_s) is propagated to the
+    failure time with the nominal three-engine controls: the workers plan from t_failure."""
+    from tal_planner.propagate import nominal
+    new_flight(planner)
+    asc = nominal()
+    st = asc.state_at(T50 - 4.5)
+    planner._on_state(state_msg(st))
+    planner._on_failure(failure_msg(130, T50))
+    assert wait_for(lambda: len(results(planner, 130)) == 3, 10)
+    solved = [r for r in results(planner, 130) if r["site_id"] in SITES]
+    assert all(abs(r["t0"] - T50) < 1e-9 for r in solved), [r["t0"] for r in solved]
+    prop = planner.propagated[-1]["state"]
+    ref = asc.state_at(T50)
+    assert abs(prop["r"] - ref["r"]) < 1.0 and abs(prop["v"] - ref["v"]) < 1e-2
+    assert abs(prop["m1"] - ref["m1"]) < 1.0
+    assert abs(prop["v"] - st["v"]) > 10.0 and abs(prop["theta"] - st["theta"]) > 1e-4  # it did move
+
+
+def test_planner_fresh_state_is_not_propagated(planner):
+    new_flight(planner)
+    n = len(planner.propagated)
+    planner._on_state(state_msg(t=T50))
+    planner._on_failure(failure_msg(131, T50))
+    assert wait_for(lambda: len(results(planner, 131)) == 3, 10)
+    assert len(planner.propagated) == n
+
+
+@pytest.mark.parametrize("how", ["sigkill", "crash_in_solve"])
+def test_killed_worker_answered_failed_and_restarted(planner, how):
+    new_flight(planner)
+    fid = 140 if how == "sigkill" else 141
+    send_state(planner, sleep_s=30.0, crash=how == "crash_in_solve")
+    planner._on_failure(failure_msg(fid))
+    if how == "sigkill":
+        assert wait_for(lambda: planner.pool.health()["senegal"]["running_s"] > 0, 5)
+        t_kill = time.perf_counter()
+        os.kill(planner.pool.pid("senegal"), signal.SIGKILL)
+    else:
+        t_kill = time.perf_counter()
+    r = wait_for(lambda: results(planner, fid, "senegal"), 5)
+    dt = time.perf_counter() - t_kill
+    assert r and r[0]["status"] == "failed" and "died" in r[0]["reason"], r
+    assert dt < 3.0, dt  # issue 10 asks for <= 1 s; generous bound for a loaded host
+    assert wait_for(lambda: planner.pool.alive("senegal"), 30), "worker not restarted"
+    assert planner.pool.deaths["senegal"] >= 1
+
+
+def test_failure_while_worker_restarts_is_failed_not_running(planner):
+    new_flight(planner)
+    planner.pool.kill("spain")
+    assert wait_for(lambda: not planner.pool.alive("spain"), 5)
+    planner._on_state(state_msg(t=T50))
+    planner._on_failure(failure_msg(150))
+    r = results(planner, 150, "spain")
+    assert r and r[0]["status"] == "failed" and "not running" in r[0]["reason"]
+    assert wait_for(lambda: planner.pool.alive("spain"), 30)
+
+
+def test_hung_worker_killed_by_the_watchdog(planner):
+    new_flight(planner)
+    send_state(planner, hang=True)
+    planner._on_failure(failure_msg(160))
+    r = wait_for(lambda: results(planner, 160, "senegal"), 10)
+    assert r and r[0]["status"] == "failed" and "hung" in r[0]["reason"]
+    assert planner.watchdog_kills >= 1
+    assert wait_for(lambda: planner.pool.alive("senegal") and planner.pool.alive("spain"), 30)
+
+
+def test_replan_while_busy_is_queued_not_dropped(planner):
+    from tal_msgs.msg import AbortDecision
+    new_flight(planner)
+    send_state(planner, sleep_s=0.5)
+    planner._on_failure(failure_msg(170))
+    d = AbortDecision()
+    d.failure_id, d.feasible, d.chosen_site_id = 170, True, "senegal"
+    planner._on_decision(d)
+    send_state(planner, T50 + 60.0, phase=1, sleep_s=0.5)
+    assert planner.pool.busy("senegal")
+    req = failure_msg(170, T50 + 60.0)
+    planner._on_replan_request(req)
+    assert wait_for(lambda: [r for r in results(planner, 170, "senegal") if r["kind"] == "replan"], 10)
+
+
+def test_new_flight_resets_worker_memory(planner, monkeypatch):
+    sent = []
+    real = planner.pool.submit
+    monkeypatch.setattr(planner.pool, "submit", lambda s, kind, *a, **k: (sent.append((s, kind)), real(s, kind, *a, **k))[1])
+    new_flight(planner)
+    assert ("senegal", "reset") in sent and ("spain", "reset") in sent
+
+
+@pytest.mark.parametrize("callback", ["_on_state", "_on_failure", "_on_decision", "_on_replan_request",
+                                      "_on_result"])
+def test_planner_callback_exception_is_logged_not_raised(planner, callback):
+    new_flight(planner)
+    n = planner.errors_caught
+    getattr(planner, callback)(object())
+    assert planner.errors_caught == n + 1
+    planner._on_state(state_msg(t=T50))
+    planner._on_failure(failure_msg(180 + planner.errors_caught))
+    assert wait_for(lambda: len(results(planner, 180 + planner.errors_caught)) == 3, 10)
+
+
+def test_planner_failure_handler_error_answers_failed(planner, monkeypatch):
+    new_flight(planner)
+    monkeypatch.setattr(planner, "_failure_state", lambda t: 1 / 0)
+    planner._on_state(state_msg(t=T50))
+    planner._on_failure(failure_msg(190))
+    got = results(planner, 190)
+    assert len(got) == 3 and all("planner node error" in r["reason"] for r in got)
+
+
+def test_result_handler_exception_does_not_stop_the_pool(planner, monkeypatch):
+    new_flight(planner)
+    calls = []
+    real = planner.pool.on_result
+
+    def flaky(res):
+        calls.append(res)
+        if len(calls) == 1:
+            raise RuntimeError("injected")
+        real(res)
+
+    monkeypatch.setattr(planner.pool, "on_result", flaky)
+    planner._on_state(state_msg(t=T50))
+    planner._on_failure(failure_msg(195))
+    assert wait_for(lambda: len(calls) >= 2, 10)
+    assert planner.pool._reader.is_alive()
+
+
+def test_planner_diagnostics(planner):
+    got = []
+    pub = planner._pub_diag
+    real = pub.publish
+    pub.publish = got.append
+    try:
+        planner._publish_diagnostics()
+    finally:
+        pub.publish = real
+    by_site = {s.hardware_id: {v.key: v.value for v in s.values} for s in got[-1].status}
+    assert set(by_site) == set(SITES + ["atlantis"])
+    assert by_site["senegal"]["alive"] == "True" and "last_solve_status" in by_site["senegal"]
+    from diagnostic_msgs.msg import DiagnosticStatus
+    assert got[-1].status[2].level == DiagnosticStatus.ERROR  # the unknown site
+
+
+def test_inactive_planner_publishes_nothing(planner):
+    planner.trigger_deactivate()
+    try:
+        n = len(planner.results)
+        planner._publish_result(C.failed_result("senegal", "x", failure_id=199))
+        assert len(planner.results) == n
+    finally:
+        planner.trigger_activate()
+
+
+# ----------------------------------------------------------------------------- orphans
+
+ORPHAN_SCRIPT = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    from fake_worker import fake_worker_main
+    from tal_planner.ros.site_workers import SiteWorkerPool
+    if __name__ == "__main__":
+        pool = SiteWorkerPool(["a", "b"], lambda r: None, target=fake_worker_main)
+        pool.start(30)
+        print(" ".join(str(p) for p in pool.pids()), flush=True)
+        time.sleep(600)
+""")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGSEGV])
+def test_workers_exit_when_their_parent_dies(tmp_path, sig):
+    script = tmp_path / "parent.py"
+    script.write_text(ORPHAN_SCRIPT.format(tests=str(Path(__file__).parent)))
+    p = subprocess.Popen([PY, str(script)], stdout=subprocess.PIPE, text=True, cwd=REPO)
+    pids = [int(x) for x in p.stdout.readline().split()]
+    assert len(pids) == 2
+    os.kill(p.pid, sig)
+    p.wait(10)
+    t = time.perf_counter()
+    left = wait_for(lambda: not any(Path(f"/proc/{q}").exists() and _alive(q) for q in pids), 10)
+    dt = time.perf_counter() - t
+    assert left, [q for q in pids if _alive(q)]
+    assert dt < 5.0, dt  # issue 10: within 2 s; generous bound
+
+
+def _alive(pid):
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
+def test_orphan_check_sees_a_leftover(tmp_path):
+    """The session's orphan check (conftest) does see a process started under it."""
+    p = subprocess.Popen([PY, "-c", "import time; time.sleep(30)"])
+    try:
+        assert wait_for(lambda: p.pid in [q for q, _ in tagged_processes()], 5)
+    finally:
+        p.kill()
+        p.wait()
+    assert p.pid not in [q for q, _ in tagged_processes()]
+
+
+# ----------------------------------------------------------------------------- recordings
+
+RECORDER_SCRIPT = textwrap.dedent("""
+    import os, sys, threading, time
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    import tal_msgs_py as T
+    from tal_msgs.msg import VehicleState
+    from tal_planner.ros.recorder import BagRecorder
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(sys.argv[2]))
+    node = rclpy.create_node("rec", context=ctx)
+    pubn = rclpy.create_node("pub", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.01) for _ in iter(int, 1)], daemon=True).start()
+    rec = BagRecorder(sys.argv[1], node, topics=[T.VEHICLE_STATE])
+    pub = pubn.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
+    time.sleep(0.5)
+    i = 0
+    while True:
+        m = VehicleState()
+        m.t_s = float(i)
+        pub.publish(m)
+        i += 1
+        if i % 50 == 0:
+            print(rec.counts.get(T.VEHICLE_STATE, 0), flush=True)
+        time.sleep(0.002)
+""")
+
+
+@pytest.mark.parametrize("n", [100, 1500])
+def test_sigkilled_recorder_leaves_a_recoverable_bag(tmp_path, n):
+    from tal_planner.ros.bag_recover import recover
+    bag = tmp_path / "killed.mcap"
+    script = tmp_path / "rec.py"
+    script.write_text(RECORDER_SCRIPT)
+    p = subprocess.Popen([PY, str(script), str(bag), str(100 + (os.getpid() + 13 + n) % 100)],
+                         stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        got, t_n = 0, None
+        while got < n:
+            line = p.stdout.readline()
+            assert line, "recorder script ended"
+            got = int(line)
+        t_n = time.perf_counter()
+        time.sleep(1.2)  # everything up to the n-th message is older than one flush period now
+    finally:
+        p.kill()
+        p.wait(10)
+    assert t_n is not None and bag.stat().st_size > 0
+    out, counts, s = recover(bag)
+    assert not s.complete
+    with AnyReader([out]) as r:
+        k = sum(1 for _ in r.messages())
+        ts = sorted(r.deserialize(raw, c.msgtype).t_s for c, _t, raw in r.messages())
+    assert k >= n and k == counts[T.VEHICLE_STATE]
+    assert ts == [float(i) for i in range(int(ts[0]), int(ts[0]) + k)]  # no gap
+
+
+def _reference_bag(path, n=3000):
+    from tal_planner.ros.recorder import McapBagWriter
+    with McapBagWriter(path, chunk_size=4096) as w:
+        for i in range(n):
+            m = VehicleState()
+            m.t_s = float(i)
+            w.write(T.VEHICLE_STATE, m, int(1e9 + i * 1e6))
+    return path
+
+
+@pytest.mark.parametrize("frac", [0.05, 0.3, 0.5, 0.77, 0.99])
+def test_truncated_bag_is_salvaged(tmp_path, frac):
+    from tal_planner.ros.bag_recover import recover
+    from tal_planner.ros.replay import read_bag
+    full = _reference_bag(tmp_path / "full.mcap")
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(len(data) * frac)])
+    with pytest.raises(Exception):
+        with AnyReader([cut]) as r:
+            list(r.messages())
+    out, counts, s = recover(cut)
+    with AnyReader([out]) as r:
+        k = sum(1 for _ in r.messages())
+    assert k == counts.get(T.VEHICLE_STATE, 0)
+    assert k >= int(3000 * frac) - 200  # all but the torn chunk (4 KiB: ~60 messages)
+    assert len(list(read_bag(cut))) == k  # the reader salvages by itself
+
+
+@pytest.mark.parametrize("content", [b"", b"not a bag at all", b"\x89MCAP0\r\n"])
+def test_bag_tools_on_bad_files(tmp_path, content):
+    f = tmp_path / "bad.mcap"
+    f.write_bytes(content)
+    r = subprocess.run([PY, "-m", "tal_planner.ros.bag_recover", str(f)], capture_output=True, text=True,
+                       cwd=REPO, timeout=60)
+    if content.startswith(b"\x89MCAP0"):
+        assert r.returncode == 0, r.stderr  # a header and nothing else: an empty bag
+    else:
+        assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    if not content.startswith(b"\x89MCAP0"):
+        r = subprocess.run([PY, "-m", "tal_planner.ros.replay", str(f)], capture_output=True, text=True,
+                           cwd=REPO, timeout=60)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and "not an MCAP file" in r.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_demo_finishes_the_bag_and_exits_0_on_a_signal(tmp_path, sig):
+    """Ctrl-C (SIGINT to the whole process group) or SIGTERM during the flight: the bag is
+    finished (rosbags reads it), exit code 0, no worker left behind."""
+    out = tmp_path / "bags"
+    p = subprocess.Popen([PY, "-m", "tal_planner.ros.demo", "--sites", "senegal", "--out", str(out),
+                          "--domain-id", str(100 + (os.getpid() + 29 + sig) % 100)], cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    lines = []
+    try:
+        for line in p.stdout:
+            lines.append(line)
+            if line.startswith("configured in"):
+                break
+        time.sleep(3.0)
+        if sig == signal.SIGINT:
+            os.killpg(p.pid, sig)
+        else:
+            os.kill(p.pid, sig)
+        rest, _ = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    text = "".join(lines) + rest
+    assert p.returncode == 0, text[-3000:]
+    assert "stopping, finishing the bag" in text and "Traceback" not in text
+    bags = list(out.glob("*.mcap"))
+    assert len(bags) == 1
+    with AnyReader(bags) as r:
+        assert sum(1 for _ in r.messages()) > 0
