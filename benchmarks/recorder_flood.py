@@ -4,8 +4,8 @@ message.
 A publisher node floods /vehicle/state (state QoS: reliable, keep_last 10) at each rate for
 --seconds; a BagRecorder (its own node and executor thread, as in tal-demo) records it to an
 MCAP file; after the flood the recorder gets --drain seconds to catch up, then the bag is closed
-and read back. A rate is "sustained" when the bag holds every message published. Prints one
-line per rate and the highest sustained rate.
+and read back. A rate is lossless when the bag holds every message published; the sustained
+rate is the highest rate up to which every rate tried was lossless. Prints one line per flood.
 
     .venv/bin/python benchmarks/recorder_flood.py [--rates 500,1000,1250,1500,2000] [--seconds 10]
         [--executor single|multi] [--repeat 1] [--depth N] [--pub-depth N]
@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     import inspect
     from tal_planner.ros.recorder import BagRecorder
     DEFAULT_DEPTH = inspect.signature(BagRecorder).parameters["depth"].default
-    best = 0.0
+    best, failed = 0.0, False
     domain = 100 + (os.getpid() + 91) % 100
     for rate in [float(r) for r in a.rates.split(",")]:
         ok = True
@@ -107,9 +107,10 @@ def main(argv=None) -> int:
             print(f"rate {rate:7.0f} Hz (achieved {r['achieved_hz']:7.0f}): published {r['published']:6d}, "
                   f"in bag {r['in_bag']:6d}, lost {lost:6d} ({100.0 * lost / r['published']:.1f} %), "
                   f"{r['bytes'] / 1e6:.1f} MB", flush=True)
-        if ok:
-            best = max(best, rate)
-    print(f"highest rate recorded without loss: {best:.0f} Hz ({a.executor}-threaded executor, "
+        if ok and not failed:
+            best = rate
+        failed = failed or not ok
+    print(f"sustained without loss (every rate up to it lossless): {best:.0f} Hz ({a.executor}-threaded executor, "
           f"{a.seconds:.0f} s floods, depth {a.depth or DEFAULT_DEPTH})")
     return 0
 

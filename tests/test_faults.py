@@ -200,7 +200,7 @@ def test_decision_survives_alternating_feasibility(decision, path):
             node._on_candidate(plan_msg("spain", fid, status="failed"))
         d = decided(node, fid)
         assert d is not None and d.feasible == ok, (fid, d)
-    assert node._thread.is_alive()
+    assert node._thread.is_alive() and node.errors_caught == 0
 
 
 # -- deadline fallback
@@ -674,6 +674,9 @@ ORPHAN_SCRIPT = textwrap.dedent("""
     if __name__ == "__main__":
         pool = SiteWorkerPool(["a", "b"], lambda r: None, target=fake_worker_main)
         pool.start(30)
+        for s in ("a", "b"):  # busy: an idle worker would also see EOF on its request pipe
+            pool.submit(s, "failure", {{"t0": 0.0, "sleep_s": 600.0}}, failure_id=1)
+        time.sleep(0.5)
         print(" ".join(str(p) for p in pool.pids()), flush=True)
         time.sleep(600)
 """)
@@ -732,15 +735,16 @@ RECORDER_SCRIPT = textwrap.dedent("""
     rec = BagRecorder(sys.argv[1], node, topics=[T.VEHICLE_STATE])
     pub = pubn.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
     time.sleep(0.5)
-    i = 0
-    while True:
+    n = int(sys.argv[3])
+    for i in range(n):
         m = VehicleState()
         m.t_s = float(i)
         pub.publish(m)
-        i += 1
-        if i % 50 == 0:
-            print(rec.counts.get(T.VEHICLE_STATE, 0), flush=True)
         time.sleep(0.002)
+    while rec.counts.get(T.VEHICLE_STATE, 0) < n:
+        time.sleep(0.01)
+    print(n, flush=True)  # all n received: the parent kills this process a little later
+    time.sleep(600)
 """)
 
 
@@ -750,16 +754,13 @@ def test_sigkilled_recorder_leaves_a_recoverable_bag(tmp_path, n):
     bag = tmp_path / "killed.mcap"
     script = tmp_path / "rec.py"
     script.write_text(RECORDER_SCRIPT)
-    p = subprocess.Popen([PY, str(script), str(bag), str(100 + (os.getpid() + 13 + n) % 100)],
+    p = subprocess.Popen([PY, str(script), str(bag), str(100 + (os.getpid() + 13 + n) % 100), str(n)],
                          stdout=subprocess.PIPE, text=True, cwd=REPO)
     try:
-        got, t_n = 0, None
-        while got < n:
-            line = p.stdout.readline()
-            assert line, "recorder script ended"
-            got = int(line)
+        line = p.stdout.readline()
+        assert line.strip() == str(n), "recorder script ended"
         t_n = time.perf_counter()
-        time.sleep(1.2)  # everything up to the n-th message is older than one flush period now
+        time.sleep(1.2)  # the n-th message is more than one flush period old now
     finally:
         p.kill()
         p.wait(10)
