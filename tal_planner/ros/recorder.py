@@ -425,6 +425,10 @@ class BagRecorder:
                  discovery_period_s: float = 0.1, exclude: Sequence[str] = DEFAULT_EXCLUDE,
                  compression: str = "none", flush_period_s: float = 0.5):
         self.node = node
+        self.flush_period_s = float(flush_period_s)
+        self._queue: collections.deque = collections.deque()   # before any subscription exists
+        self._received: dict[str, int] = {}
+        self._count_lock = threading.Lock()
         self.depth = int(depth)
         self.exclude = set(exclude)
         self._lock = threading.RLock()
@@ -447,10 +451,6 @@ class BagRecorder:
         if self.all_topics or self._pending:
             self._discover()
             self._timer = node.create_timer(discovery_period_s, self._discover)
-        self.flush_period_s = float(flush_period_s)
-        self._queue: collections.deque = collections.deque()
-        self._received: dict[str, int] = {}
-        self._count_lock = threading.Lock()
         self._flush_stop = threading.Event()
         self._flusher = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
         self._flusher.start()
