@@ -217,7 +217,10 @@ class DecisionNode(LifecycleNode):
     def _on_failure(self, msg) -> None:
         with self._lock:
             fid = int(msg.failure_id)
-            if fid in self.decided or self._latched("failure", msg, (fid,)):
+            if fid == 0:
+                self.get_logger().error("engine failure with failure_id 0 (reserved for readiness plans): ignored")
+                return
+            if fid in self.decided or self._latched("failure", msg, (fid, repr(msg.t_failure_s))):
                 return
             e = self._entry(fid)
             e["t_failure"] = float(msg.t_failure_s)
@@ -226,7 +229,9 @@ class DecisionNode(LifecycleNode):
     def _on_candidate(self, msg) -> None:
         with self._lock:
             fid = int(msg.failure_id)
-            if self._latched("candidate", msg, (fid, msg.site_id, msg.status)):
+            t0 = msg.phase_boundary_times_s[0] if len(msg.phase_boundary_times_s) else math.nan
+            if self._latched("candidate", msg, (fid, msg.site_id, msg.status, repr(msg.score_total),
+                                                repr(msg.solve_time_s), msg.iterations, repr(t0), msg.reason)):
                 return
             why = check_candidate(msg, self.p["sites"])
             if fid == 0:  # readiness plan

@@ -328,6 +328,9 @@ class PlannerNode(LifecycleNode):
     def _on_failure(self, msg) -> None:
         fid, t_fail = int(msg.failure_id), float(msg.t_failure_s)
         with self._lock:
+            if fid == 0:  # its candidates would read as readiness plans
+                self.get_logger().error("engine failure with failure_id 0 (reserved for readiness plans): ignored")
+                return
             if fid in self.failures:
                 self.get_logger().info(f"failure {fid} already handled; ignored (duplicate delivery)")
                 return
