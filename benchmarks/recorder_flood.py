@@ -73,6 +73,7 @@ def flood(rate_hz: float, seconds: float, drain_s: float, executor: str, domain:
     got = sum(1 for _ in read_bag(out, deserialize=False))
     size = out.stat().st_size
     out.unlink()
+    out.parent.rmdir()
     ex.shutdown()
     for nd in (rec_node, pub_node):
         nd.destroy_node()

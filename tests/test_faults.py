@@ -495,6 +495,61 @@ def test_planner_bad_failure_input_is_answered_failed(planner, fid):
     assert all(r["status"] == "failed" for r in got) and why in got[0]["reason"], got[0]["reason"]
 
 
+def test_planner_ignores_failure_id_zero(planner):
+    """failure_id 0 marks readiness plans: a failure event with id 0 is refused (its candidates
+    would be taken for readiness plans and the failure decided, if ever, by the fallback)."""
+    new_flight(planner)
+    planner._on_state(state_msg(t=T50))
+    n = len(planner.results)
+    planner._on_failure(failure_msg(0))
+    time.sleep(0.3)
+    assert len(planner.results) == n and planner.active_failure is None
+
+
+def test_decision_ignores_failure_id_zero(decision):
+    node = decision()
+    node._on_failure(failure_msg(0))
+    assert not node.pending
+
+
+def test_readiness_plans_at_one_stamp_are_not_redeliveries(decision):
+    """Readiness rounds while the sim clock is not running share a stamp: the later round's
+    plans are new plans, not latched re-deliveries."""
+    node = decision()
+    a, b = plan_msg("senegal", 0, t0=T50 - 30.0), plan_msg("senegal", 0, t0=T50 - 10.0)
+    b.header.stamp = a.header.stamp
+    node._on_candidate(a)
+    node._on_candidate(b)
+    assert node.readiness_plans["senegal"] is b
+
+
+def test_recorder_records_a_latched_message_at_once(ctx, tmp_path):
+    """A latched message can arrive while BagRecorder is still being built (it used to hit a
+    queue not yet made): published before the recorder, recorded by it."""
+    from rclpy.executors import SingleThreadedExecutor
+    from tal_planner.ros.recorder import BagRecorder
+    pub_node = rclpy.create_node(f"latch_pub_{next(_names)}", context=ctx)
+    rec_node = rclpy.create_node(f"latch_rec_{next(_names)}", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(rec_node)
+    stop = []
+    import threading
+    th = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.01) for _ in iter(lambda: bool(stop), True)])
+    th.start()
+    try:
+        pub = pub_node.create_publisher(AbortPlan, T.ABORT_PLAN, T.qos_for_topic(T.ABORT_PLAN))
+        pub.publish(plan_msg("senegal", 1))
+        rec = BagRecorder(tmp_path / "latched.mcap", rec_node, topics=[T.ABORT_PLAN])
+        assert rec.wait_for({T.ABORT_PLAN: 1}, 10), rec.counts
+        assert rec.close()[T.ABORT_PLAN] == 1
+    finally:
+        stop.append(1)
+        th.join(5)
+        ex.shutdown()
+        pub_node.destroy_node()
+        rec_node.destroy_node()
+
+
 def test_planner_second_failure_and_duplicate(planner):
     new_flight(planner)
     planner._on_state(state_msg(t=T50))

@@ -296,3 +296,41 @@ def test_replay_of_nominal_bag_drives_planner(system, tmp_path):
     plan = system.probe.get(T.ABORT_PLAN, lambda m: m.failure_id == 20)[0]
     assert abs(plan.phase_boundary_times_s[0] - last_t) < 1e-6
     system.remove_node(node)
+
+
+def test_killed_worker_failed_at_once_decision_by_deadline_and_site_back(system):
+    """Issue 10: SIGKILL a site worker mid-solve: that site is answered FAILED "died" at once, the
+    decision comes by the (lowered, 5 s) deadline, the worker is restarted and plans again."""
+    import signal
+    probe, planner = system.probe, system.planner
+    assert system.decision.set_parameters([Parameter("deadline_s", value=5.0)])[0].successful
+    try:
+        reactivate(system, readiness_enabled=False)   # cold solves: long enough to be killed in
+        probe.publish_state(thesis_state(50))
+        time.sleep(0.3)
+        probe.publish_failure(30, T50)
+        assert wait_for(lambda: planner.pool.health()["senegal"]["running_s"] > 0, 30)
+        t_kill = time.perf_counter()
+        os.kill(planner.pool.pid("senegal"), signal.SIGKILL)
+        dead = wait_for(lambda: probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 30
+                                          and m.site_id == "senegal"), 10)
+        t_failed = time.perf_counter() - t_kill
+        assert dead and dead[0].status == AbortPlan.FAILED and "died" in dead[0].reason, dead
+        d = probe.decision(30, 10)
+        assert d is not None, "no decision by the deadline"
+        assert d.decision_latency_s < 5.0 + 2.0, d.decision_latency_s
+        log.info("killed worker: FAILED %.3f s after the kill; decision %.2f s after the failure (%s)",
+                 t_failed, d.decision_latency_s, d.summary)
+        assert t_failed < 3.0  # issue 10: <= 1 s; generous for a loaded host
+        assert wait_for(lambda: planner.pool.alive("senegal"), 180), "senegal's worker not restarted"
+        system.decision.set_parameters([Parameter("deadline_s", value=150.0)])
+        reactivate(system)
+        probe.publish_state(thesis_state(50))
+        time.sleep(0.3)
+        probe.publish_failure(31, T50)
+        d = probe.decision(31, 120)
+        assert d is not None and d.feasible, d
+        sen = probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 31 and m.site_id == "senegal")
+        assert sen and sen[0].status == AbortPlan.SOLVED, sen
+    finally:
+        system.decision.set_parameters([Parameter("deadline_s", value=150.0)])
