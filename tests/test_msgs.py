@@ -1,5 +1,4 @@
 """tal_msgs interface package and tal_msgs_py helpers: types, CDR round trip, in-process pub/sub."""
-import os
 import subprocess
 import sys
 import threading
@@ -7,7 +6,7 @@ import threading
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402  (a missing ROS install is an error, not a skip)
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
@@ -22,10 +21,10 @@ from tal_planner.ros.runner import wait_for  # noqa: E402
 # --------------------------------------------------------------------------- fixtures
 
 @pytest.fixture(scope="module")
-def ros():
+def ros(domain_id):
     """An isolated rclpy context (own DDS domain) with an executor spinning in a thread."""
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=100 + os.getpid() % 100)
+    rclpy.init(context=ctx, domain_id=domain_id)
     ex = SingleThreadedExecutor(context=ctx)
     stop = threading.Event()
 

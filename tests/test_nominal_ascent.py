@@ -13,7 +13,7 @@ from tal_planner.integrate import integrate_phase
 from tal_planner.nominal_ascent import STATES, load_nominal_ascent, mass_flow_check
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_IC = ROOT.parent / "shared" / "thesis" / "initial_conditions_7_5_to_7_9.csv"
+SHARED_IC = ROOT / "tests" / "data" / "thesis" / "initial_conditions_7_5_to_7_9.csv"  # from ../shared/thesis
 BAG = ROOT / "bags" / "nominal_ascent.mcap"
 RATE_HZ = 10.0
 
@@ -28,8 +28,6 @@ def nom():
 
 
 def _thesis_rows():
-    if not SHARED_IC.exists():
-        pytest.skip(f"thesis table {SHARED_IC} not available (needs ../shared/thesis next to the repo)")
     with SHARED_IC.open() as f:
         return list(csv.DictReader(f))
 
@@ -139,7 +137,6 @@ def test_mass_flow_finding():
 
 
 def _read_bag(path):
-    rosbags = pytest.importorskip("rosbags")  # noqa: F841
     from rosbags.highlevel import AnyReader
     out = {}
     with AnyReader([Path(path)]) as reader:
@@ -180,7 +177,6 @@ def test_shipped_bag(nom):
 
 
 def test_write_bag_roundtrip(nom, tmp_path):
-    pytest.importorskip("rclpy")
     path = tmp_path / "nominal.mcap"
     counts = na.write_bag(nom, path, rate_hz=RATE_HZ)
     assert len(set(counts.values())) == 1

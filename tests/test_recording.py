@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-rclpy = pytest.importorskip("rclpy")
-pytest.importorskip("rosbags")
+import rclpy  # noqa: E402  (a missing ROS install is an error, not a skip)
 from mcap.reader import make_reader  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
@@ -27,9 +26,9 @@ from test_msgs import sample_decision, sample_plan, sample_state  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def ros():
+def ros(domain_id):
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=100 + (os.getpid() + 37) % 100)
+    rclpy.init(context=ctx, domain_id=domain_id)
     ex = SingleThreadedExecutor(context=ctx)
     stop = threading.Event()
 

@@ -9,14 +9,11 @@ from tal_planner.sites import DEFAULT_SITE_IDS, get_site, load_sites
 from tal_planner.thesis_cases import THESIS_PCTS, nominal_final_energy, thesis_row, thesis_state
 from tal_planner.vehicle import load_vehicle
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "thesis"
+THESIS_DATA = Path(__file__).resolve().parent / "data" / "thesis"  # copied from ../shared/thesis (data/README.md)
 
 
 def _shared(name):
-    p = SHARED / name
-    if not p.exists():
-        pytest.skip("shared thesis tables not available")
-    with p.open() as f:
+    with (THESIS_DATA / name).open() as f:
         return list(csv.DictReader(f))
 
 

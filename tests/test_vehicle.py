@@ -10,7 +10,7 @@ import pytest
 from tal_planner.vehicle import (MassBudget, aero_ascent, aero_entry, environment as env,
                                  load_vehicle, loads, propulsion)
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "thesis"
+SHARED = Path(__file__).resolve().parent / "data" / "thesis"  # copied from ../shared/thesis (data/README.md)
 
 
 @pytest.fixture(scope="module")
@@ -176,8 +176,6 @@ def test_casadi_returns_float(veh):
 
 def _shared_masses():
     p = SHARED / "initial_conditions_7_5_to_7_9.csv"
-    if not p.exists():
-        pytest.skip("shared thesis tables not available")
     with p.open() as f:
         return {int(r["abort_pct"]): float(r["m0_kg"]) for r in csv.DictReader(f)}
 

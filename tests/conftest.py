@@ -1,0 +1,108 @@
+"""Suite-wide rules (issue 11):
+
+* **No silent skips.** A skipped test fails the session (exit status 1, with the reasons listed
+  by ``-rs``): the reference data lives in ``tests/data/`` and every dependency the tests need
+  is a test dependency, so a skip can only mean a broken install or a broken test.
+* **Private DDS domains.** ``private_domain_id()`` hands out a domain id that no other test
+  run on this host holds: it takes an exclusive ``flock`` on a per-id lock file (kept until the
+  process ends or ``release_domain_id``) and checks that the domain's first participant port is
+  free, so concurrent ``make test`` runs (other clones, the lead's, CI) never share a domain.
+  Ids come from 1..99 (the old scheme used 100..199 in the tests and 50..99 in the demo; the
+  lock and the port probe make overlap with any other user harmless).
+* ROS discovery is confined to this host: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` is set
+  before anything imports rclpy (subprocesses inherit it).
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import socket
+import tempfile
+from pathlib import Path
+
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_STATIC_PEERS", None)
+
+DATA = Path(__file__).resolve().parent / "data"
+THESIS_DATA = DATA / "thesis"
+
+_LOCK_DIR = Path(tempfile.gettempdir()) / "tal-planner-dds-domains"
+_held: dict[int, int] = {}  # domain id -> open lock fd
+
+
+def _port_free(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError as exc:
+        return exc.errno != errno.EADDRINUSE
+    finally:
+        s.close()
+
+
+def private_domain_id(lo: int = 1, hi: int = 99) -> int:
+    """A DDS domain id held exclusively by this process (see the module docstring)."""
+    _LOCK_DIR.mkdir(exist_ok=True)
+    start = lo + os.getpid() % (hi - lo + 1)  # spread the search; the lock decides
+    for k in range(hi - lo + 1):
+        d = lo + (start - lo + k) % (hi - lo + 1)
+        if d in _held:
+            continue
+        fd = os.open(_LOCK_DIR / f"{d}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        # RTPS well-known ports: 7400 + 250 d (multicast), + 10 + 2 p (unicast metatraffic, participant p)
+        if not _port_free(7400 + 250 * d + 10):
+            os.close(fd)
+            continue
+        _held[d] = fd
+        return d
+    raise RuntimeError(f"no free DDS domain id in [{lo}, {hi}]")
+
+
+def release_domain_id(d: int) -> None:
+    fd = _held.pop(d, None)
+    if fd is not None:
+        os.close(fd)
+
+
+@pytest.fixture(scope="module")
+def domain_id():
+    """A private DDS domain id for one test module."""
+    d = private_domain_id()
+    yield d
+    release_domain_id(d)
+
+
+# -- fail the session on any skip ----------------------------------------------------------
+
+_skipped: list[str] = []
+
+
+def pytest_runtest_logreport(report):
+    if report.skipped and not hasattr(report, "wasxfail"):
+        _skipped.append(report.nodeid)
+
+
+def pytest_collectreport(report):
+    if report.skipped:  # a module-level skip (importorskip, allow_module_level)
+        _skipped.append(report.nodeid)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _skipped and exitstatus == 0:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _skipped:
+        terminalreporter.write_line(
+            f"FAILED: {len(_skipped)} test(s) skipped; skips are not allowed in this suite "
+            f"(issue 11): " + ", ".join(_skipped[:10]), red=True)
