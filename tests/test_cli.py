@@ -2,10 +2,13 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 CLI = [sys.executable, "-m", "tal_planner.cli"]
+REPO = Path(__file__).resolve().parents[1]
+NOMINAL_BAG = REPO / "bags" / "nominal_ascent.mcap"  # absolute: the tests must not depend on the cwd
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -22,8 +25,8 @@ CLI = [sys.executable, "-m", "tal_planner.cli"]
     (["--site", "all"], "give --failure-pct"),
     (["--failure-pct", "50"], "--site"),
 ])
-def test_bad_arguments_exit_2_with_one_line(args, needle):
-    p = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60)
+def test_bad_arguments_exit_2_with_one_line(args, needle, tmp_path):
+    p = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], p.stderr
@@ -32,7 +35,7 @@ def test_bad_arguments_exit_2_with_one_line(args, needle):
 def test_one_case_prints_table_and_writes_json(tmp_path):
     out = tmp_path / "plan.json"
     p = subprocess.run(CLI + ["--failure-pct", "75", "--site", "senegal", "--json", str(out), "--quiet"],
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert "senegal" in p.stdout and "solved" in p.stdout and "Eq. 7.1 terms" in p.stdout
     doc = json.loads(out.read_text())
@@ -46,7 +49,11 @@ def test_one_case_prints_table_and_writes_json(tmp_path):
     assert site["final_state"]["h_m"] == pytest.approx(24384.0, abs=1.0)
 
 
-def test_replay_cli_rejects_a_missing_bag_and_bad_rate(tmp_path):
+def test_replay_cli_rejects_a_missing_bag_and_bad_rate(tmp_path, capsys):
     from tal_planner.ros.replay import main as replay_main
     assert replay_main([str(tmp_path / "missing.mcap")]) == 2
-    assert replay_main(["bags/nominal_ascent.mcap", "--rate", "-1"]) == 2
+    assert "missing.mcap" in capsys.readouterr().err
+    assert NOMINAL_BAG.is_file()  # an existing bag: the exit status below is the rate's
+    for bad in ("-1", "0", "nan"):
+        assert replay_main([str(NOMINAL_BAG), "--rate", bad]) == 2
+        assert "--rate must be a positive number" in capsys.readouterr().err

@@ -12,18 +12,20 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
+from tal_planner.ros.runner import wait_for
 from tal_planner.study import report as rep
 from tal_planner.study.cli import main as cli_main, run_study
 from tal_planner.study.executor import parse_spec
-from tal_planner.study.robustness import compare, thesis_comparisons
+from tal_planner.study.robustness import compare, perturbation_record, thesis_comparisons
 from tal_planner.study.sweep import (QUICK_PCTS, QUICK_WEIGHTS, WEIGHTS_ALL, case_key, nearest_solved,
                                      order_weights)
 
 SITES = ("senegal", "spain")
-THESIS = Path(__file__).resolve().parents[2] / "shared" / "thesis"
+THESIS = Path(__file__).resolve().parent / "data" / "thesis"  # copied from ../shared/thesis (data/README.md)
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +58,6 @@ def test_thirteen_weight_combinations_and_warm_start_order():
 
 def test_reference_data_matches_the_shared_thesis_tables():
     ref = rep.thesis_reference()
-    if not THESIS.exists():
-        pytest.skip("shared thesis tables not available")
     with open(THESIS / "cost_tables_7_1_to_7_8.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(ref["cost_tables"]) == len(rows) == 104
@@ -90,12 +90,41 @@ def test_executor_spec_and_cli_arguments():
         assert e.value.code == 2
 
 
+def test_perturbation_record_scales_entry_cl_and_cd_by_5_and_10_pct(monkeypatch):
+    """Tables 7.10-7.25: the (1,1,1) plan is re-flown with entry CL and CD BOTH scaled by
+    0.90, 0.95, 1.05, 1.10, keeping the plan's terms 1-4; a failed base case gets no scores."""
+    import tal_planner.scoring as scoring
+    calls = []
+
+    def fake_score(veh, sol, control="plan", cl_scale=1.0, cd_scale=1.0, load_terms=None, **kw):
+        calls.append((control, cl_scale, cd_scale, load_terms, sol))
+        terms = tuple(load_terms) + (cl_scale, cd_scale, 0.0)
+        return SimpleNamespace(terms=terms, total=sum(terms))
+
+    monkeypatch.setattr(scoring, "score_plan", fake_score)
+    base = {"pct": 50, "site": "senegal", "status": "solved", "reason": "", "terms": [1, 2, 3, 4, 5, 6, 7]}
+    plan = object()
+    rec = perturbation_record(None, base, plan)
+    assert [r["perturbation_pct"] for r in rec["rows"]] == [-10, -5, 5, 10]
+    assert [c[1] for c in calls] == pytest.approx([0.9, 0.95, 1.05, 1.1], abs=1e-15)
+    assert [c[2] for c in calls] == pytest.approx([0.9, 0.95, 1.05, 1.1], abs=1e-15)
+    assert all(c[0] == "plan" and c[3] == (1, 2, 3, 4) and c[4] is plan for c in calls)
+    assert [r["terms"][4] for r in rec["rows"]] == pytest.approx([0.9, 0.95, 1.05, 1.1])
+    assert rec["k"] == [1.0, 1.0, 1.0] and all(r["status"] == "solved" for r in rec["rows"])
+    calls.clear()
+    failed = perturbation_record(None, dict(base, status="failed", reason="x"), None)
+    assert not calls and all(r["terms"] is None and r["status"] == "failed" for r in failed["rows"])
+
+
 # -- the quick sweep -----------------------------------------------------------------------
 
 def test_quick_sweep_writes_expected_csv(quick):
     out, summary = quick
     assert not summary["errors"]
     assert summary["solves"] >= summary["cases"] - summary["counts"]["infeasible"]
+    # a sweep in which cases failed is not a pass: every quick case solves or is infeasible with
+    # a reason, and Senegal (the thesis's best site from every failure point) solves throughout
+    assert summary["counts"].get("failed", 0) == 0, summary["counts"]
     rows = _rows(out)
     assert list(rows[0].keys()) == rep.CSV_COLUMNS
     for col in ["pct", "site", "k1", "k2", "k3", "perturbation"] + [f"term{i}" for i in range(1, 8)] + \
@@ -108,8 +137,13 @@ def test_quick_sweep_writes_expected_csv(quick):
     assert len(pert) == len(QUICK_PCTS) * len(SITES) * 4
     assert {(int(r["pct"]), r["site"]) for r in rows} == {(p, s) for p in QUICK_PCTS for s in SITES}
     assert sorted({int(r["perturbation"]) for r in pert}) == [-10, -5, 5, 10]
+    assert all(r["status"] == "solved" for r in nominal if r["site"] == "senegal"), \
+        [(r["pct"], r["k1"], r["k2"], r["k3"], r["status"], r["reason"]) for r in nominal]
+    assert all(r["status"] == "solved" for r in pert if r["site"] == "senegal")
     for r in nominal:
-        assert r["status"] in ("solved", "infeasible", "failed")
+        assert r["status"] in ("solved", "infeasible")
+        if r["status"] == "infeasible":
+            assert "downrange" in r["reason"], r
         if r["status"] == "solved":
             terms = [float(r[f"term{i}"]) for i in range(1, 8)]
             assert abs(sum(terms) - float(r["total"])) < 1e-9
@@ -161,13 +195,20 @@ def test_resume_after_kill_recomputes_nothing_done(quick, tmp_path):
            "--weights", "1,1,1;1,1,2;1,1,3", "--workers", "1", "--no-figures", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     first = out / "cases" / f"{case_key(75, 'senegal', todo[0])}.json"
-    t0 = time.time()
-    while not first.exists() and proc.poll() is None and time.time() - t0 < 120:
-        time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)  # interrupt mid-run (the pool worker dies with the group)
+    second = [out / "cases" / f"{case_key(75, 'senegal', todo[1])}.{ext}" for ext in ("json", "pkl")]
+    wait_for(lambda: first.exists() or proc.poll() is not None, 180, period_s=0.005)
+    try:  # freeze the whole group at once, then kill it (the pool worker dies with the group)
+        os.killpg(proc.pid, signal.SIGSTOP)
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
     proc.wait()
     assert first.exists(), proc.stderr.read().decode()[-2000:]
-    assert not (out / "cases" / f"{case_key(75, 'senegal', todo[1])}.json").exists(), "run was not interrupted"
+    # The kill races the second case (a warm solve of ~1 s): if that case got written before the
+    # group stopped, remove it, as if the kill had landed a moment earlier. The resume below must
+    # then recompute exactly that case and nothing else, whichever way the race went.
+    for p in second:
+        p.unlink(missing_ok=True)
     first_mtime = first.stat().st_mtime_ns
     s = run_study(out, [75], ["senegal"], [(1, 1, 1)] + todo, workers=1, figures=False, quiet=True)
     assert s["solves"] == 1 and s["skipped"] == 2
@@ -179,7 +220,7 @@ def test_resume_after_kill_recomputes_nothing_done(quick, tmp_path):
 
 
 def test_dask_executor_runs_the_same_tasks(quick, tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
+    from dask import distributed
     src, _ = quick
     out = tmp_path / "dask"
     _copy_without(src, out, 50, "senegal", [(1.0, 1.0, 3.0)])
