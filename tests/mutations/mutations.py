@@ -1,0 +1,49 @@
+"""The five planted bugs of issue 11, each as an exact text substitution in one file.
+
+A substitution (not a diff) survives unrelated edits of the file; when its old text is no longer
+found exactly once the runner reports the mutation "stale" (fix the entry), never "caught".
+`tests`: the pytest arguments (relative to the repository root) that must fail with the bug in.
+"""
+
+MUTATIONS = [
+    {
+        "name": "eq71-term3-divides-by-qdot_max",
+        "what": "Eq. 7.1 term 3 divided by qdot_max instead of q_max",
+        "file": "tal_planner/scoring.py",
+        "old": 'max(float(L["q"]) for L in loads) / veh.q_max',
+        "new": 'max(float(L["q"]) for L in loads) / veh.qdot_max',
+        "tests": ["tests/test_oracles.py", "-k", "eq71 or synthetic"],
+    },
+    {
+        "name": "thesis-50pct-speed-typo",
+        "what": "50 % failure speed 3759.9 -> 3795.9 m/s in the thesis cases",
+        "file": "tal_planner/data/thesis_cases.csv",
+        "old": ",3759.9,",
+        "new": ",3795.9,",
+        "tests": ["tests/test_sites_cases.py"],
+    },
+    {
+        "name": "replan-on-wrong-topic",
+        "what": "solved re-plans published on /abort/candidates instead of /abort/plan",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "            self._pub_plan.publish(msg)\n            self._count(T.ABORT_PLAN)",
+        "new": "            self._pub_cand.publish(msg)\n            self._count(T.ABORT_CANDIDATES)",
+        "tests": ["tests/test_ros_nodes.py", "-k", "solved_replan_is_published"],
+    },
+    {
+        "name": "oms-pitch-yaw-swapped",
+        "what": "pitch and yaw swapped in oms_rates (u6 drives gamma-dot, u7 chi-dot)",
+        "file": "tal_planner/dynamics.py",
+        "old": "out = _kin(x, a * u5, a * u7, a * u6, veh)",
+        "new": "out = _kin(x, a * u5, a * u6, a * u7, veh)",
+        "tests": ["tests/test_oracles.py", "-k", "oms"],
+    },
+    {
+        "name": "robustness-perturbation-1pct",
+        "what": "robustness perturbation +-10 % -> +-1 % (entry CL/CD scale)",
+        "file": "tal_planner/study/robustness.py",
+        "old": "s = 1.0 + d / 100.0",
+        "new": "s = 1.0 + d / 1000.0",
+        "tests": ["tests/test_study.py", "-k", "perturbation_record"],
+    },
+]

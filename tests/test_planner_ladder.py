@@ -1,0 +1,82 @@
+"""The planner's paths the thesis cases never take on the default mesh (issue 11 coverage list):
+mesh refinement inside the planner, the later ladder steps (elastic, hard-from-elastic,
+hard-adaptive), the `failed` outcome, and pre-emption of a solve by should_stop.
+
+The problem is built to need them: a mesh far too coarse for the entry glide (ascent 2 x N=6,
+oms 1 x N=5, entry 3 x N=6; the default entry mesh is 12 x N=8). Its plans converge but do
+not fly (Eq. 7.1 terms 5-7 ~ 0.2-0.9 > 0.1): with one refinement allowed the planner refines
+and is accepted; with none, every ladder step converges to an unflyable plan and the outcome
+is `failed`. Small NLPs: each solve takes a second or two."""
+import math
+
+import pytest
+
+from tal_planner.mesh import Mesh
+from tal_planner.planner import ACCEPT_TERM, AbortPlanner, PlanInterrupted
+from tal_planner.sites import get_site
+from tal_planner.thesis_cases import thesis_state
+
+COARSE = {"ascent": Mesh.uniform(2, 6), "oms": Mesh.uniform(1, 5), "entry": Mesh.uniform(3, 6)}
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return AbortPlanner(meshes=COARSE, prebuild=False, mesh_sequencing=False, max_refinements=1)
+
+
+@pytest.fixture(scope="module")
+def refined(planner):
+    return planner.plan(thesis_state(50, planner.veh), get_site("senegal"), spline_score=False)
+
+
+def test_unflyable_plan_is_refined_and_then_accepted(refined):
+    out = refined
+    steps = [a["step"] for a in out.attempts]
+    assert steps == ["guess", "hard", "hard+refine1"], out.attempts
+    hard, ref = out.attempts[1], out.attempts[2]
+    assert "independent integration misses" in hard["verdict"], hard
+    assert ref["verdict"] == "accepted" and ref["nodes"] > hard["nodes"]
+    assert out.status == "solved" and max(out.score.terms[4:]) <= ACCEPT_TERM
+    # the accepted plan is the refined one: its own (finer) mesh, not the coarse one
+    sol = out.solution
+    assert sum(len(p.t) for p in sol.phases.values()) == ref["nodes"]
+    assert sum(sol.phases["entry"].mesh.nodes) > sum(COARSE["entry"].nodes)
+
+
+def test_without_refinement_the_ladder_runs_to_failed(planner):
+    planner.max_refinements = 0
+    try:
+        out = planner.plan(thesis_state(50, planner.veh), get_site("senegal"), spline_score=False)
+    finally:
+        planner.max_refinements = 1
+    steps = [a["step"] for a in out.attempts]
+    # hard (misses) -> elastic (converges, closes the box: not infeasible) -> hard from the elastic
+    # solution (misses) -> hard with the adaptive barrier (misses) -> failed
+    assert steps == ["guess", "hard", "elastic", "hard-from-elastic", "hard-adaptive"], out.attempts
+    assert out.attempts[2]["box_miss_half_widths"] <= 1e-3
+    assert all("independent integration misses" in a["verdict"] for a in out.attempts if "verdict" in a)
+    assert out.status == "failed" and not out.feasible and math.isinf(out.cost)
+    assert out.reason.startswith("no accepted plan after 5 attempts; last: independent integration misses")
+    assert "largest violations" in out.reason
+    assert out.solution is not None and out.elastic is not None
+    j = out.to_json()
+    assert j["status"] == "failed" and j["score"] is None
+
+
+def test_should_stop_pre_empts_a_solve_and_leaves_the_planner_usable(planner, refined):
+    st, site = thesis_state(50, planner.veh), get_site("senegal")
+    with pytest.raises(PlanInterrupted, match="stopped on request"):
+        planner.plan(st, site, spline_score=False, should_stop=lambda: True)
+    calls = []
+
+    def stop_after_five():
+        calls.append(1)
+        return len(calls) > 5
+
+    with pytest.raises(PlanInterrupted, match="senegal: hard stopped on request after"):
+        planner.plan(st, site, spline_score=False, should_stop=stop_after_five)  # cold: ~50 iterations
+    assert len(calls) == 6  # checked every iteration, stopped at the first True
+    # the same (interruptible) solver plans normally afterwards
+    again = planner.plan(st, site, warm=refined.solution, spline_score=False, should_stop=lambda: False)
+    assert again.status == "solved" and again.attempts[0]["step"] == "hard-warm"
+    assert again.cost == pytest.approx(refined.cost, rel=1e-3)
