@@ -1,27 +1,80 @@
-"""tal-demo end to end (in-process): plans, decides, flies with a re-plan, records a bag."""
+"""tal-demo end to end, as a user runs it (its own process, its own private DDS domain):
+plans, decides, flies with every re-plan adopted, records a bag — within a wall-time bound.
+
+The bound is enforced by killing the demo's process group: a demo whose re-plans all time out
+(e.g. solved re-plans published on the wrong topic: 12 min 43 s, issue 11) fails here instead
+of passing late."""
 import os
+import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
+from rosbags.highlevel import AnyReader
 
-pytest.importorskip("rclpy")
-pytest.importorskip("rosbags")
-from rosbags.highlevel import AnyReader  # noqa: E402
+from tal_planner.ros.demo import record_topics
 
-from tal_planner.ros.demo import record_topics, run  # noqa: E402
+# Measured 2026-12 on the 2-core host: ~100-150 s (configure ~30 s, a 70 s lead at 3.5x,
+# the abort flight as fast as possible). Each timed-out re-plan costs replan_timeout_s = 120 s.
+WALL_BOUND_S = 330.0
+REPLAN = re.compile(r"^in-flight re-plan   : t = +([\d.]+) s \((\w+)\), (adopted|NOT adopted), ([\d.]+) s wall$",
+                    re.M)
 
 
-def test_demo_runs_and_records(tmp_path, capsys):
-    out = run(["--out", str(tmp_path), "--lead", "70", "--rate", "3.5",
-               "--domain-id", str(100 + (os.getpid() + 71) % 100)])
-    text = capsys.readouterr().out
-    assert "TAL demo summary" in text and "chosen site" in text and "failure -> decision" in text
-    assert out["chosen"] in ("senegal", "spain") and out["report"]["inside_box"], out
-    assert "in-flight re-plan   : " in text and "adopted" in text
-    with AnyReader([Path(out["bag"])]) as reader:
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory, domain_id):
+    out = tmp_path_factory.mktemp("demo")
+    cmd = [sys.executable, "-m", "tal_planner.ros.demo", "--out", str(out), "--lead", "70", "--rate", "3.5",
+           "--domain-id", str(domain_id)]
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=WALL_BOUND_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate()
+        pytest.fail(f"tal-demo still running after {WALL_BOUND_S:.0f} s (killed); output so far:\n"
+                    f"{stdout[-3000:]}\n{stderr[-2000:]}")
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # any worker left behind
+        except ProcessLookupError:
+            pass
+    return {"rc": proc.returncode, "out": stdout, "err": stderr, "wall_s": time.monotonic() - t0, "dir": out}
+
+
+def test_demo_summary_events_and_wall_time(demo):
+    text = demo["out"]
+    assert demo["rc"] == 0, (demo["rc"], text[-3000:], demo["err"][-3000:])  # 0 = TAEM box reached
+    assert demo["wall_s"] < WALL_BOUND_S
+    assert "TAL demo summary" in text and "INSIDE the TAEM box" in text, text[-3000:]
+    chosen = re.search(r"^chosen site         : (\S+) \(feasible=True\)$", text, re.M)
+    assert chosen and chosen.group(1) in ("senegal", "spain"), text[-3000:]
+    assert re.search(r"^failure -> decision : [\d.]+ s wall$", text, re.M)
+    replans = REPLAN.findall(text)
+    # one ascent re-plan (replan_at_s = [60]) and entry re-plans every 150 s of the glide
+    phases = [p for _, p, _, _ in replans]
+    assert "ascent" in phases and "entry" in phases, replans
+    not_adopted = [r for r in replans if r[2] != "adopted"]
+    assert not not_adopted, f"re-plans not adopted: {not_adopted}"
+    assert all(float(w) < 60.0 for *_, w in replans), replans  # none waited out its time-out
+
+
+def test_demo_bag_has_every_topic_with_the_recorded_counts(demo):
+    text = demo["out"]
+    bag = re.search(r"^bag                 : (.+\.mcap)$", text, re.M)
+    assert bag, text[-3000:]
+    path = Path(bag.group(1))
+    assert path.parent == demo["dir"] and path.exists()
+    rec = re.search(r"^recorded            : (.+)$", text, re.M)
+    counts = {k: int(v) for k, v in (item.rsplit(" ", 1) for item in rec.group(1).split(", "))}
+    with AnyReader([path]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
     for t, _ in record_topics():
-        assert t in topics
+        assert t in topics, t
     for t in ("/clock", "/vehicle/state", "/abort/decision", "/abort/plan", "/abort/candidates", "/abort/readiness"):
         assert topics[t] > 0, t
-    assert {k: v for k, v in topics.items() if v} == {k: v for k, v in out["counts"].items() if v}
+    assert {k: v for k, v in topics.items() if v} == {k: v for k, v in counts.items() if v}

@@ -3,14 +3,11 @@ decision, simulated vehicle, recorder, replay. One configured system for the who
 (the NLPs are built once); one DDS domain id for this file."""
 import logging
 import math
-import os
-import time
 from pathlib import Path
 
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
-pytest.importorskip("rosbags")
+import rclpy  # noqa: E402  (a missing ROS install is an error, not a skip)
 from rclpy.parameter import Parameter  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
 
@@ -65,9 +62,9 @@ class Probe(TopicProbe):
 
 
 @pytest.fixture(scope="module")
-def system():
+def system(domain_id):
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=100 + (os.getpid() + 53) % 100)
+    rclpy.init(context=ctx, domain_id=domain_id)
     sites = [Parameter("sites", value=SITES)]
     s = System(ctx, planner_overrides=sites + [Parameter("readiness_period_s", value=20.0)],
                decision_overrides=sites + [Parameter("deadline_s", value=150.0)])
@@ -77,6 +74,12 @@ def system():
     yield s
     s.shutdown()
     rclpy.shutdown(context=ctx)
+
+
+def state_delivered(system, t, phase=0):
+    """The planner has taken delivery of the state message stamped t in `phase` (valid or not)."""
+    return wait_for(lambda: (m := system.planner.latest_msg) is not None and m.t_s == t and m.flight_phase == phase,
+                    10)
 
 
 def reactivate(system, **planner_params):
@@ -109,8 +112,11 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     sim = system.make_sim([Parameter("failure_id", value=1), Parameter("failure_pct", value=50.0),
                            Parameter("start_time_s", value=T50 - 72.0), Parameter("rate", value=3.6),
                            Parameter("replan_at_s", value=[60.0])], name="sim_1")
+    sim_pubs = (sim.pub_clock, sim.pub_state, sim.pub_fix, sim.pub_fail, sim.pub_replan)
+    before = [p.get_subscription_count() for p in sim_pubs]
     rec = BagRecorder(str(bag), rec_node, topics=record_topics())
-    time.sleep(0.3)
+    # the recorder's subscriptions matched the sim's publishers (instead of sleeping)
+    assert wait_for(lambda: all(p.get_subscription_count() > n for p, n in zip(sim_pubs, before)), 10)
     sim.start()
     assert sim.done.wait(300)
     d = probe.decision(1, 30)
@@ -138,14 +144,12 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     assert abs(r["h_err_m"]) < 500 and abs(r["v_err_mps"]) < 20 and abs(r["gamma_err_deg"]) < 1
     # bag: every topic, counts = published (wait until the recorder has taken delivery of the
     # sim's last messages: on a loaded machine they may still be in flight)
-    assert rec.wait_for({k: v for k, v in sim.published.items() if k in (T.CLOCK, T.VEHICLE_STATE)}, 30.0), \
-        (rec.counts, dict(sim.published))
-    time.sleep(0.5)
-    counts = rec.close()
     published = dict(sim.published)
     for node in (system.planner, system.decision):
         for k, v in node.published.items():
             published[k] = published.get(k, 0) + v
+    assert rec.wait_for(published, 30.0), (rec.counts, published)
+    counts = rec.close()
     with AnyReader([bag]) as reader:
         got = {}
         for conn, _t, raw in reader.messages():
@@ -167,6 +171,7 @@ def test_failure_75pct_reaches_taem(system):
     d = system.probe.decision(2, 30)
     assert d is not None and d.feasible, d
     log.info("75 %% decision: %s; report %s", d.summary, sim.report)
+    assert any(e["what"] == "replan" and e["adopted"] for e in sim.events), sim.events
     assert sim.report["inside_box"], sim.report
 
 
@@ -215,16 +220,16 @@ def test_bad_inputs(system):
     for fid, bad, why in ((11, {"r": math.nan}, "not finite"), (14, {"v": -5.0}, "v_mps")):
         reactivate(system)
         probe.publish_state(dict(thesis_state(50), **bad))
-        time.sleep(0.3)
+        assert state_delivered(system, T50)
         probe.publish_failure(fid, T50)
         d = probe.decision(fid, 30)
         assert d is not None and not d.feasible and why in d.candidates[0].reason
     # a good failure, then a second failure and a duplicate of the first
     reactivate(system)
     probe.publish_state(thesis_state(50))
-    time.sleep(0.3)
+    assert state_delivered(system, T50)
     probe.publish_failure(12, T50)
-    time.sleep(0.3)
+    assert wait_for(lambda: system.planner.active_failure == 12, 10)
     probe.publish_failure(13, T50 + 1.0)
     d13 = probe.decision(13, 30)
     assert d13 is not None and not d13.feasible and "second engine failure" in d13.candidates[0].reason
@@ -235,14 +240,18 @@ def test_bad_inputs(system):
                                               (3, math.nan, "invalid entry state"))):
         t = T50 + 300.0 + k
         probe.publish_state_in(thesis_state(50), t, phase, sigma=sigma)
-        time.sleep(0.3)
+        assert state_delivered(system, t, phase)
         probe.publish_replan_request(12, t)
         bad = wait_for(lambda: probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 12 and why in m.reason), 10)
         assert bad and bad[0].status == AbortPlan.FAILED and not bad[0].phases, (why, bad)
     assert not probe.get(T.ABORT_PLAN, lambda m: m.failure_id == 12 and len(m.phases) == 1)
     n = len(probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 12))
     probe.publish_failure(12, T50)
-    time.sleep(1.0)
+    # a marker on the same topic, after the duplicate: once it is answered the duplicate has
+    # been handled too (one subscription, in order), so the counts below are final
+    probe.publish_failure(15, T50 + 2.0)
+    d15 = probe.decision(15, 30)
+    assert d15 is not None and "second engine failure" in d15.candidates[0].reason
     assert len(probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 12)) == n
     assert len(probe.get(T.ABORT_DECISION, lambda m: m.failure_id == 12)) == 1
 
@@ -296,3 +305,35 @@ def test_replay_of_nominal_bag_drives_planner(system, tmp_path):
     plan = system.probe.get(T.ABORT_PLAN, lambda m: m.failure_id == 20)[0]
     assert abs(plan.phase_boundary_times_s[0] - last_t) < 1e-6
     system.remove_node(node)
+
+
+def test_solved_replan_is_published_on_abort_plan(system):
+    """A re-plan request in the abort ascent is answered by a solved plan on /abort/plan (where the
+    vehicle listens), from the request's state, to the chosen site, and not on /abort/candidates."""
+    probe = system.probe
+    reactivate(system, readiness_enabled=False)
+    st = thesis_state(50)
+    probe.publish_state(st)
+    assert state_delivered(system, T50)
+    probe.publish_failure(30, T50)
+    d = probe.decision(30, 120)
+    assert d is not None and d.feasible, d
+    assert wait_for(lambda: system.planner.chosen_site == d.chosen_site_id, 10)
+    t = T50 + 10.0
+    m = C.fill_state_msg(VehicleState(), t, st, phase=VehicleState.ABORT_ASCENT, engines=2, tank=True,
+                         mass_total=st["m0"])
+    probe.pub_state.publish(m)
+    assert state_delivered(system, t, VehicleState.ABORT_ASCENT)
+    probe.publish_replan_request(30, t)
+
+    def from_request(msg):
+        return msg.failure_id == 30 and len(msg.phase_boundary_times_s) > 0 and \
+            abs(msg.phase_boundary_times_s[0] - t) < 1e-6
+
+    got = wait_for(lambda: probe.get(T.ABORT_PLAN, from_request) + probe.get(T.ABORT_CANDIDATES, from_request), 120)
+    assert got, "no answer to the re-plan request"
+    plans = probe.get(T.ABORT_PLAN, from_request)
+    assert plans and not probe.get(T.ABORT_CANDIDATES, from_request), \
+        [(c.site_id, c.status, c.reason[:80]) for c in got]
+    assert plans[0].status == AbortPlan.SOLVED and plans[0].site_id == d.chosen_site_id
+    assert [p.name for p in plans[0].phases] == ["ascent", "oms", "entry"]
