@@ -80,3 +80,20 @@ def test_should_stop_pre_empts_a_solve_and_leaves_the_planner_usable(planner, re
     again = planner.plan(st, site, warm=refined.solution, spline_score=False, should_stop=lambda: False)
     assert again.status == "solved" and again.attempts[0]["step"] == "hard-warm"
     assert again.cost == pytest.approx(refined.cost, rel=1e-3)
+
+
+def test_unconverged_solves_are_rejected_by_their_constraint_violation(planner, monkeypatch):
+    """IPOPT stopped after 3 iterations everywhere: no step may be accepted on its status; each is
+    rejected by its constraint violation (never refined: refinement needs a converged plan) and
+    the elastic step, not converged, decides nothing."""
+    import tal_planner.planner as P
+    monkeypatch.setattr(P, "IPOPT_FAST", dict(P.IPOPT_FAST, max_iter=3))
+    monkeypatch.setattr(P, "IPOPT_ADAPTIVE", dict(P.IPOPT_ADAPTIVE, max_iter=3))
+    out = planner.plan(thesis_state(50, planner.veh), get_site("senegal"), spline_score=False)
+    steps = [a["step"] for a in out.attempts]
+    assert steps == ["guess", "hard", "elastic", "hard-adaptive"], out.attempts
+    assert all(a["iterations"] == 3 for a in out.attempts[1:])
+    hard = [a for a in out.attempts if "verdict" in a]
+    assert hard and all(a["verdict"].startswith("constraint violation") for a in hard), hard
+    assert out.attempts[2]["max_violation"] > 1e-5
+    assert out.status == "failed" and "last: constraint violation" in out.reason

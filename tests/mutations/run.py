@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -59,7 +60,7 @@ def _check_imports_from(root: Path) -> None:
 
 def run_tests(root: Path, args: list[str]) -> tuple[int, str, float]:
     t = time.monotonic()
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *args]
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", *args]
     try:
         p = subprocess.run(cmd, cwd=root, env=_env(root), capture_output=True, text=True, timeout=TIMEOUT_S)
         rc, out = p.returncode, p.stdout + p.stderr
@@ -102,8 +103,8 @@ def main(argv=None) -> int:
                 continue
             rc, out, dt = run_tests(root, m["tests"])
             verdict = {0: "MISSED", 1: "caught"}.get(rc, "error")
-            lines = [ln for ln in out.splitlines() if ln.startswith(("FAILED", "ERROR")) or " passed" in ln
-                     or " failed" in ln]
+            lines = [ln for ln in out.splitlines() if ln.startswith(("FAILED", "ERROR"))
+                     or re.match(r"^=* ?\d+ (passed|failed)", ln)]
             results.append((m, verdict, "\n".join(lines[-6:]) or out[-800:]))
             print(f"[{verdict:6s}] {m['name']} ({m['what']}): {' '.join(m['tests'])}: rc {rc}, {dt:.0f} s", flush=True)
             for ln in lines[-4:]:
