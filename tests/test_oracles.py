@@ -146,7 +146,7 @@ class _SolutionShim:
 
 @pytest.fixture(scope="module")
 def plan50():
-    pl = AbortPlanner()
+    pl = AbortPlanner(prebuild=False)  # solvers built on first use: this module plans once
     out = pl.plan(thesis_state(50, pl.veh), get_site("senegal"), spline_score=False)
     assert out.status == "solved", out.reason
     return out
