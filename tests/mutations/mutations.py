@@ -2,6 +2,8 @@
 
 A substitution (not a diff) survives unrelated edits of the file; when its old text is no longer
 found exactly once the runner reports the mutation "stale" (fix the entry), never "caught".
+`variants`: further (old, new) pairs for the same bug in other revisions of the file; the first
+pair whose old text is found exactly once is applied.
 `tests`: the pytest arguments (relative to the repository root) that must fail with the bug in.
 """
 
@@ -12,6 +14,8 @@ MUTATIONS = [
         "file": "tal_planner/scoring.py",
         "old": 'max(float(L["q"]) for L in loads) / veh.q_max',
         "new": 'max(float(L["q"]) for L in loads) / veh.qdot_max',
+        # the same bug in the lead's rewrite of plan_load_terms (peaks by zoom on the interpolant)
+        "variants": [("qdot / veh.qdot_max, q / veh.q_max,", "qdot / veh.qdot_max, q / veh.qdot_max,")],
         "tests": ["tests/test_oracles.py", "-k", "eq71 or synthetic"],
     },
     {

@@ -70,12 +70,14 @@ def run_tests(root: Path, args: list[str]) -> tuple[int, str, float]:
 
 
 def apply(root: Path, m: dict) -> bool:
+    """Apply the first (old, new) pair of the mutation whose old text occurs exactly once."""
     path = root / m["file"]
     text = path.read_text()
-    if text.count(m["old"]) != 1:
-        return False
-    path.write_text(text.replace(m["old"], m["new"]))
-    return True
+    for old, new in [(m["old"], m["new"]), *m.get("variants", [])]:
+        if text.count(old) == 1:
+            path.write_text(text.replace(old, new))
+            return True
+    return False
 
 
 def main(argv=None) -> int:
