@@ -50,7 +50,8 @@ def test_demo_summary_events_and_wall_time(demo):
     text = demo["out"]
     assert demo["rc"] == 0, (demo["rc"], text[-3000:], demo["err"][-3000:])  # 0 = TAEM box reached
     assert demo["wall_s"] < WALL_BOUND_S
-    assert "TAL demo summary" in text and "INSIDE the TAEM box" in text, text[-3000:]
+    assert "TAL demo summary" in text, text[-3000:]
+    assert re.search(r"^final state \(TAEM\)  : t = [\d.]+ s, INSIDE the TAEM ", text, re.M), text[-3000:]
     chosen = re.search(r"^chosen site         : (\S+) \(feasible=True\)$", text, re.M)
     assert chosen and chosen.group(1) in ("senegal", "spain"), text[-3000:]
     assert re.search(r"^failure -> decision : [\d.]+ s wall$", text, re.M)
