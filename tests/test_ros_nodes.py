@@ -3,6 +3,8 @@ decision, simulated vehicle, recorder, replay. One configured system for the who
 (the NLPs are built once); one DDS domain id for this file."""
 import logging
 import math
+import os
+import time
 from pathlib import Path
 
 import pytest
