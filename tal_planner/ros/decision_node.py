@@ -26,7 +26,6 @@ rejected candidates.
 from __future__ import annotations
 
 import copy
-import functools
 import math
 import threading
 import time
@@ -36,9 +35,9 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
 from tal_planner.ros import convert as C
+from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import DECISION_PARAMS, declare_all, install_validation, values
 
-DIAGNOSTICS = "/diagnostics"
 EARTH_RADIUS_M = 6378137.0
 
 
@@ -84,21 +83,6 @@ def state_distance_m(a: dict, b: dict) -> float:
         return (s["r"] * math.cos(s["phi"]) * math.cos(s["theta"]),
                 s["r"] * math.cos(s["phi"]) * math.sin(s["theta"]), s["r"] * math.sin(s["phi"]))
     return math.dist(xyz(a), xyz(b))
-
-
-def guarded(fn):
-    @functools.wraps(fn)
-    def wrapper(self, *a, **kw):
-        try:
-            return fn(self, *a, **kw)
-        except Exception as exc:  # noqa: BLE001 - a callback must never kill the node
-            self.errors_caught += 1
-            try:
-                self.get_logger().error(f"{fn.__name__} failed: {exc!r}\n{traceback.format_exc(limit=6)}")
-            except Exception:  # noqa: BLE001
-                pass
-            return None
-    return wrapper
 
 
 class DecisionNode(LifecycleNode):

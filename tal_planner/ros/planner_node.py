@@ -20,43 +20,17 @@ exception is logged (and, for a failure, answered with FAILED candidates), never
 """
 from __future__ import annotations
 
-import functools
 import math
 import threading
 import time
-import traceback
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
 from tal_planner.ros import convert as C
+from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import PLANNER_PARAMS, declare_all, install_validation, values
 from tal_planner.ros.site_workers import SiteWorkerPool
-
-DIAGNOSTICS = "/diagnostics"
-
-
-def guarded(fn):
-    """A callback that logs its exception (with the traceback) instead of raising it."""
-    @functools.wraps(fn)
-    def wrapper(self, *a, **kw):
-        try:
-            return fn(self, *a, **kw)
-        except Exception as exc:  # noqa: BLE001 - a callback must never kill the node
-            self.errors_caught += 1
-            try:
-                self.get_logger().error(f"{fn.__name__} failed: {exc!r}\n{traceback.format_exc(limit=6)}")
-            except Exception:  # noqa: BLE001
-                pass
-            on_error = getattr(self, f"{fn.__name__}_failed", None)
-            if on_error is not None:
-                try:
-                    on_error(exc, *a, **kw)
-                except Exception:  # noqa: BLE001
-                    pass
-            return None
-    return wrapper
-
 
 class PlannerNode(LifecycleNode):
     #: worker process entry point (None: site_workers._worker_main; tests put a stand-in here)
