@@ -159,7 +159,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
                             "warm": bool(r.get("warm")), "t0_s": r.get("t0"),
                             "terms567": [float(x) for x in m.score_terms[4:7]] if m is not None else []})
         row["replans"] = replans
-        row["taem_inside"] = bool(sim.report.get("inside_box", False))
+        row["taem_inside"] = bool(sim.report.get("inside", False))
     else:
         # the plan is on /abort/plan; the flight itself is not measured here
         wait_for(lambda: probe.get(T.ABORT_PLAN, lambda m: m.failure_id == fid), 10)

@@ -14,9 +14,10 @@
   in the last ENTRY_REPLAN_MIN_LEFT_S) it requests a re-plan on /abort/replan_request, holds,
   and continues from its current state with the new plan (a full abort plan in the ascent,
   an entry-only plan in the glide), or along the old one if the re-plan fails or times out.
-* At the end of the entry arc it reports the final state against the TAEM interface
-  (h, v, gamma errors; lon/lat offsets in TAEM box half-widths) on /vehicle/taem_report
-  (std_msgs/String, JSON) and in ``self.report``.
+* Where the glide crosses h_TAEM (an integration event, not the plan's end time) it reports
+  that state against the TAEM interface (`tal_planner.taem.judge`: lon/lat offsets in box
+  half-widths, v and gamma errors, inside = in the box and |dv| <= 15 m/s, |dgamma| <= 1 deg)
+  on /vehicle/taem_report (std_msgs/String, JSON) and in ``self.report``.
 
 Runs in its own thread (``start()``), paced by ``rate`` (sim s per wall s, 0 = as fast as
 possible) before the failure and ``abort_rate`` after it.
@@ -34,8 +35,6 @@ from rclpy.node import Node
 import tal_msgs_py as T
 from tal_planner.ros import convert as C
 from tal_planner.ros.params import Param, SIM_PARAMS, declare_all, values
-
-BOX_TOL = 1e-3  # TAEM box tolerance [half-widths], as tal_planner.planner.BOX_TOL
 
 PHASE_CODES = {"ascent": 1, "oms": 2, "entry": 3, "taem": 4}  # VehicleState.flight_phase
 # no entry re-plan in the last this much of the planned glide (little control authority left,
@@ -108,22 +107,11 @@ def load_ascent(bag: str = "", log=print):
     return a
 
 
-def taem_report(veh, site, x_final, t_final: float) -> dict:
-    """Final entry state (ENTRY_STATES order) against the TAEM interface and box."""
-    e = veh.taem_box_half_width
-    h = float(x_final[0] - veh.Re)
-    lon_hw = float((x_final[1] - site.lon) / e)
-    lat_hw = float((x_final[2] - site.lat) / e)
-    # tolerance: the planner's own box tolerance (BOX_TOL = 1e-3 half-widths); optimal plans end
-    # on the box edge, so a strict <= 1 would turn round-off into a "miss"
-    inside = max(abs(lon_hw), abs(lat_hw)) <= 1.0 + BOX_TOL
-    return {"site_id": site.id, "t_s": float(t_final), "inside_box": bool(inside),
-            "h_m": h, "v_mps": float(x_final[3]), "gamma_deg": math.degrees(x_final[4]),
-            "h_err_m": h - veh.taem_h, "v_err_mps": float(x_final[3] - veh.taem_v),
-            "gamma_err_deg": math.degrees(x_final[4] - veh.taem_gamma),
-            "lon_err_half_widths": lon_hw, "lat_err_half_widths": lat_hw,
-            "box_miss_half_widths": max(0.0, max(abs(lon_hw), abs(lat_hw)) - 1.0),
-            "lon_deg": math.degrees(x_final[1]), "lat_deg": math.degrees(x_final[2])}
+def taem_report(veh, site, x_final, t_final: float, reached: bool = True) -> dict:
+    """The flight's state where it crossed h_TAEM (ENTRY_STATES order) judged against the TAEM
+    interface (`tal_planner.taem.judge`: box, |dv| <= 15 m/s, |dgamma| <= 1 deg)."""
+    from tal_planner import taem
+    return taem.judge(veh, site, x_final, t_final, reached=reached)
 
 
 def _shift_phases(phases: dict, dt: float) -> dict:
@@ -293,7 +281,7 @@ class SimVehicleNode(Node):
         plan = self._wait_plan(0, p["decision_timeout_s"], p, t_fail, x_fail)
         if plan is None:
             d = self._decision
-            self.report = {"inside_box": False, "no_plan": True,
+            self.report = {"inside": False, "inside_box": False, "no_plan": True,
                            "reason": d.summary if d is not None else "no decision within decision_timeout_s"}
             log.error(f"no abort plan: {self.report['reason']}")
             self._publish_report()
@@ -362,14 +350,13 @@ class SimVehicleNode(Node):
         xf, tf = arcs[-1].final, float(arcs[-1].t[-1])
         site = get_site(plan.site_id)
         adopted = [e for e in self.events if e["what"] == "replan" and e.get("adopted")]
-        self.report = taem_report(self.veh, site, xf, tf)
+        self.report = taem_report(self.veh, site, xf, tf, reached=arcs[-1].event == "taem")
         self.report.update(cl_scale=p["cl_scale"], cd_scale=p["cd_scale"], replans=len(adopted),
                            entry_replans=sum(1 for e in adopted if e.get("phase") == "entry"))
         self._publish_abort(tf, xf, PHASE_CODES["taem"], arcs[-1], dyn)
         self._event("taem", **self.report)
-        (log.info if self.report["inside_box"] else log.warning)(
-            "TAEM: " + ("INSIDE the box" if self.report["inside_box"] else
-                        f"MISSES the box by {self.report['box_miss_half_widths']:.2f} half-widths")
+        (log.info if self.report["inside"] else log.warning)(
+            "TAEM: " + ("INSIDE" if self.report["inside"] else f"NOT inside ({self.report['miss']})")
             + f"; h err {self.report['h_err_m']:.0f} m, v err {self.report['v_err_mps']:.1f} m/s, "
               f"gamma err {self.report['gamma_err_deg']:.2f} deg, lon/lat {self.report['lon_err_half_widths']:+.3f}/"
               f"{self.report['lat_err_half_widths']:+.3f} half-widths")

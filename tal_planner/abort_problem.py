@@ -56,6 +56,18 @@ SMOOTHING = {
 }
 
 
+# Bounds also held between nodes (at segment midpoints, Phase.interpolant_bounds): the ones
+# plans ride — full thrust, alpha on its limits, bank and its rates in the glide. The vehicle
+# clips whatever still passes them (`actuators`); without these rows the clipped flight drifted
+# from the plan (50 % -> Senegal: entry alpha interpolant 45.2 deg at a 45 deg stop, Eq. 7.1
+# term 5 0.0005 -> 0.021; other cases up to 3.4).
+INTERPOLANT_BOUNDS = {
+    "ascent": ("T1", "T2", "alpha"),
+    "oms": ("T2",),
+    "entry": ("alpha", "sigma", "w2", "w3"),
+}
+
+
 def scales(veh: VehicleConfig) -> dict[str, float]:
     """Per-variable scales (physical = scale * NLP variable). Length, speed and time are
     canonical (SPEC §1); masses and thrusts use round figures that make them O(1)."""
@@ -91,9 +103,11 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
                         "w1": tuple(b["w1"]), "sigma": tuple(b["sigma_ascent"]),
                         "beta": tuple(b["beta"])},
         scales=sc,
+        path=_mated_limits(veh),
         lagrange={"accel": lambda n: dyn.ascent_sensed_acceleration_sq(n.x, n.u, veh) / a_max2},
         duration_bounds=tuple(b["duration_ascent"]),
         control_smoothing=SMOOTHING["ascent"],
+        interpolant_bounds=INTERPOLANT_BOUNDS["ascent"],
     )
     oms = Phase(
         "oms", list(dyn.OMS_STATES), list(dyn.OMS_CONTROLS),
@@ -105,6 +119,7 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
                              only_if_active=True, scale=1e4)],
         duration_bounds=tuple(b["duration_oms"]),
         control_smoothing=SMOOTHING["oms"],
+        interpolant_bounds=INTERPOLANT_BOUNDS["oms"],
     )
     entry = _entry_phase(veh)
 
@@ -116,6 +131,9 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
         # Eq. 4.5 / 5.15: the tank and the ME propellant left in it drop at separation.
         Event("separation.mass", lambda bd: bd.initial("oms")["m"] - dyn.separation_mass(bd.final("ascent"), veh),
               scale=sc["m"]),
+        # Mated-stack limit at tank separation (vehicle.toml sep_q_max): out of the sensible atmosphere.
+        Event("separation.q_max", lambda bd: dyn.ascent_loads(bd.final("ascent"), veh)["q"], -math.inf,
+              veh.sep_q_max, scale=veh.sep_q_max),
         # Eq. 4.6: climbing when the tank separates.
         Event("separation.gamma_min", lambda bd: bd.final("ascent")["gamma"], lo=veh.sep_gamma_min, hi=math.inf),
         # Eq. 4.7: at least 80 % of the OMS propellant burned by the end of phase 2.
@@ -139,6 +157,21 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
     return Problem([ascent, oms, entry], events, mayer=mayer, parameters=defaults,
                    variables={s: StaticVariable(0.0, 50.0) for s in SLACKS},
                    t0="t0", time_unit=veh.scale_time)
+
+
+def _mated_limits(veh: VehicleConfig) -> list[PathConstraint]:
+    """Phase-1 envelope of the mated stack (vehicle.toml [mated]): dynamic pressure and heating
+    indicator at most their limits, or at most their value at the failure state when that is
+    already beyond (a dispersed start must be feasible and must not get worse)."""
+    def at_start(n, key):
+        return dyn.ascent_loads({"r": n.p["r0"], "v": n.p["v0"], "m1": n.p["m10"], "m2": n.p["m20"],
+                                 "alpha": 0.0}, veh)[key]
+    return [
+        PathConstraint("mated_q", lambda n: dyn.ascent_loads(n.x, veh)["q"] - ca.fmax(veh.mated_q_max, at_start(n, "q")),
+                       hi=0.0, scale=veh.mated_q_max),
+        PathConstraint("mated_qdot", lambda n: dyn.ascent_loads(n.x, veh)["qdot"]
+                       - ca.fmax(veh.mated_qdot_max, at_start(n, "qdot")), hi=0.0, scale=veh.mated_qdot_max),
+    ]
 
 
 def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: bool = False) -> Phase:
@@ -169,6 +202,7 @@ def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: 
         },
         duration_bounds=dur,
         control_smoothing=SMOOTHING["entry"],
+        interpolant_bounds=INTERPOLANT_BOUNDS["entry"],
     )
 
 

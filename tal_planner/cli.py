@@ -98,8 +98,19 @@ def _table(outcomes, best) -> str:
             s, sp = o.score.terms, o.score_spline.terms
             rows.append("    Eq. 7.1 terms (plan)  : " + " ".join(f"{t:7.4f}" for t in s))
             rows.append("    Eq. 7.1 terms (spline): " + " ".join(f"{t:7.4f}" for t in sp))
-            mlo, mhi = j["ascent_mach_range"]
-            rows.append(f"    ascent Mach {mlo:.1f}-{mhi:.1f}, lowest altitude {j['ascent_min_altitude_km']:.1f} km")
+            env = j["ascent_envelope"]
+            if env:
+                rows.append(f"    phase 1: Mach {env['mach'][0]:.1f}-{env['mach'][1]:.1f} (fits held above "
+                            f"{env['fit_mach_domain'][1]:.1f}), h {env['h_km'][0]:.1f}-{env['h_km'][1]:.1f} km, "
+                            f"q {env['q_kPa'][0]:.2f}-{env['q_kPa'][1]:.2f} kPa, aero accel "
+                            f"{env['aero_accel_g'][0]:.3f}-{env['aero_accel_g'][1]:.3f} g, drag dv "
+                            f"{env['drag_dv_mps']:.0f} m/s")
+            c = j.get("taem_crossing")
+            if c:
+                rows.append(f"    flown to the h_TAEM crossing: {'INSIDE' if c['inside'] else 'NOT inside'}, "
+                            f"lon/lat {c['lon_err_half_widths']:+.3f}/{c['lat_err_half_widths']:+.3f} half-widths "
+                            f"(margin {c['box_margin_half_widths']:.3f}), dv {c['v_err_mps']:+.2f} m/s, "
+                            f"dgamma {c['gamma_err_deg']:+.3f} deg")
             pt = j["phase_times"]
             rows.append("    phases [s]: " + ", ".join(f"{n} {a:.1f}-{b:.1f}" for n, (a, b) in pt.items()))
             f = j["final_state"]

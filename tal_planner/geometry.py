@@ -54,3 +54,21 @@ def point_along(lon, lat, heading, angle):
     lon2 = lon + np.arctan2(np.sin(az) * np.sin(angle) * np.cos(lat),
                             np.cos(angle) - np.sin(lat) * np.sin(lat2))
     return lon2, lat2
+
+
+def _unit(lon, lat):
+    return np.array([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)])
+
+
+def along_cross_track(lon0, lat0, lon1, lat1, lon, lat):
+    """Position of (lon, lat) relative to the great circle from (lon0, lat0) through
+    (lon1, lat1): (along-track central angle from the start, cross-track angle; + = left of the
+    direction of travel, i.e. north of an east-going track) [rad]."""
+    a, b, p = _unit(lon0, lat0), _unit(lon1, lat1), _unit(lon, lat)
+    n = np.cross(a, b)
+    n /= np.linalg.norm(n)
+    cross = float(np.arcsin(np.clip(p @ n, -1.0, 1.0)))
+    foot = p - (p @ n) * n  # projection onto the great-circle plane
+    foot /= np.linalg.norm(foot)
+    along = float(np.arctan2(np.cross(a, foot) @ n, a @ foot))
+    return along, cross

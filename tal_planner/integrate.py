@@ -13,6 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from . import actuators
 from . import dynamics as dyn
 
 ControlLaw = Callable[[float, np.ndarray], np.ndarray]  # (t [s], x) -> u
@@ -45,11 +46,18 @@ def integrate_phase(veh, phase: str, x0: Sequence[float], t0: float, t1: float, 
                     events: dict[str, Callable[[float, np.ndarray], float]] | None = None,
                     rtol: float = 1e-10, atol: float = 1e-10, max_step: float = np.inf,
                     cl_scale: float = 1.0, cd_scale: float = 1.0, method: str = "DOP853",
-                    t_eval: np.ndarray | None = None) -> Arc:
+                    t_eval: np.ndarray | None = None, actuated: bool = True) -> Arc:
     """Integrate one phase from x0 at t0 to t1 (or a terminal event: function of (t, x) that
     crosses zero downwards). The state is scaled internally so atol is relative to the
-    canonical magnitudes (r/Re, v/v_circ, masses/1e4 kg)."""
+    canonical magnitudes (r/Re, v/v_circ, masses/1e4 kg). actuated: the controls are flown as
+    the vehicle can (`actuators`: clipped at their bounds);
+    Arc.u holds the flown controls."""
     f = _rhs(phase, veh, float(cl_scale), float(cd_scale))
+    if actuated:
+        law = control
+
+        def control(t, x):
+            return actuators.saturate(veh, phase, np.asarray(law(t, x), float))
     names = dyn.PHASES[phase][0]
     sc = np.array([{"r": veh.Re, "v": veh.v_circ, "m1": 1e4, "m2": 1e4, "m": 1e4}.get(n, 1.0) for n in names])
     x0 = np.asarray(x0, dtype=float)

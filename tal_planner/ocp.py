@@ -59,6 +59,9 @@ class Phase:
     lagrange: dict[str, Callable[[NodeVars], Expr]] = field(default_factory=dict)
     duration_bounds: tuple[float, float] = (0.0, INF)  # seconds
     control_smoothing: dict[str, float] = field(default_factory=dict)
+    # states/controls whose bounds also hold on the interpolant, at the midpoints between
+    # consecutive nodes of each segment (the polynomial overshoots its bounds there)
+    interpolant_bounds: tuple[str, ...] = ()
 
     def scale(self, name: str) -> float:
         """Scale of a state or control (physical = scale * NLP variable)."""

@@ -1,9 +1,16 @@
 """Plan one abort to one site: solve, retry ladder, acceptance, typed outcome.
 
 A plan is *accepted* by its constraint violation (scaled, <= ACCEPT_VIOLATION) and its
-independent integration (Eq. 7.1 terms 5-7 <= ACCEPT_TERM with the plan's own
-interpolant) — never by IPOPT's status string alone (SPEC §7.5). A converged plan that
-integrates badly gets a refined mesh and is re-solved from itself.
+independent flight (the plan's own interpolant, clipped at the control bounds, flown to the
+h_TAEM crossing): Eq. 7.1 terms 5-7 <= ACCEPT_TERM, the crossing inside the real TAEM box with
+|dv|, |dgamma| within the TAEM tolerances (`taem`), and every path constraint held along the
+flown trajectory within PATH_TOL — never by IPOPT's status string alone (SPEC §7.5). A
+converged plan that flies badly gets a refined mesh and is re-solved from itself.
+
+Every plan aims at the TAEM box shrunk by `box_margin` (default BOX_MARGIN = 5 % of a
+half-width, at every entry point: CLI, study, nodes), so the flown crossing keeps a margin
+inside the real box. A site the shrunk box rejects as infeasible is retried against the full
+box before it is declared INFEASIBLE; such a plan is reported with its (smaller) margin.
 
 Retry ladder, in order, until one attempt is accepted:
   1. hard problem from the warm start (if given) or the automatic guess (<= 600 iterations:
@@ -28,10 +35,10 @@ import numpy as np
 from .abort_problem import (DEFAULT_MESHES, ENTRY_MESHES, SLACKS, abort_parameters, build_abort_problem,
                             build_entry_problem, entry_parameters)
 from . import playback
-from .geometry import central_angle
+from .geometry import along_cross_track, central_angle
 from .guess import abort_guess, entry_guess
 from .mesh import Mesh, estimate_errors, refine_mesh
-from .scoring import Score, score_plan
+from .scoring import Score, ascent_envelope, score_plan
 from .sites import Site
 from .solution import Solution
 from .transcription import Guess, PhaseGuess, Transcription
@@ -45,6 +52,12 @@ ACCEPT_TERM = 0.1  # Eq. 7.1 terms 5-7, plan's own interpolant
 ACCEPT_INTEGRATOR = "cvodes"
 ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
+BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs/model.md
+# Tolerances of the flown trajectory's path constraints (scoring.path_excess, same keys): the
+# NLP holds them at the nodes; between nodes the flight may pass them by round-off-sized amounts.
+PATH_TOL = {"ascent.mated_q_Pa": 30.0, "ascent.mated_qdot_W_m2": 1.5e3, "separation.q_Pa": 2.0,
+            "separation.gamma_rad": 1e-3, "oms.h_min_m": 100.0, "entry.gamma_max_rad": 2e-3,
+            "h_min_m": 100.0, "ascent.alpha_rad": 1e-3, "entry.alpha_rad": 1e-3, "entry.sigma_rad": 1e-3}
 BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box
 STATUSES = ("solved", "infeasible", "failed")
 
@@ -87,6 +100,7 @@ class PlanOutcome:
     iterations: int = 0
     attempts: list[dict] = field(default_factory=list)
     elastic: Solution | None = None
+    envelope: dict | None = None  # scoring.ascent_envelope of the plan (phase-1 ranges)
 
     @property
     def feasible(self) -> bool:
@@ -124,18 +138,16 @@ class PlanOutcome:
                                   "lat_deg": math.degrees(xf[2]), "v_mps": xf[3],
                                   "gamma_deg": math.degrees(xf[4]), "chi_deg": math.degrees(xf[5])}
             out["max_violation"] = sol.max_violation
-            asc = sol.phases.get("ascent")
-            if asc is not None:
-                mach = asc.state("v") / self.site_a_sound
-                # SPEC §2: the ascent fits are far outside their data at high Mach; say where plans fly
-                out["ascent_mach_range"] = [float(mach.min()), float(mach.max())]
-                out["ascent_min_altitude_km"] = float((asc.state("r").min() - self.site_re) / 1e3)
+            out["ascent_envelope"] = self.envelope  # SPEC §2 note: where phase 1 flies
+            if self.score is not None:
+                out["taem_crossing"] = self.score.taem
+                out["flown_path_excess"] = self.score.path
+                out["control_excursion"] = self.score.control_excursion
         else:
             out.update(phase_times=None, nodes=None, final_state=None)
         return out
 
     site_re: float = 6378e3  # Earth radius used for the altitude in to_json
-    site_a_sound: float = 372.5  # speed of sound of the ascent Mach number (vehicle.toml)
 
 
 @dataclass
@@ -157,10 +169,10 @@ class AbortPlanner:
     state["phase"] == "entry" it solves the entry-only re-plan from a gliding state."""
 
     def __init__(self, veh: VehicleConfig | None = None, meshes: dict[str, Mesh] | None = None,
-                 max_refinements: int = 2, prebuild: bool = True, box_margin: float = 0.0,
+                 max_refinements: int = 2, prebuild: bool = True, box_margin: float = BOX_MARGIN,
                  mesh_sequencing: bool = True):
         """box_margin: plan to the TAEM box shrunk by this fraction of its half-width (0 = the
-        thesis's box; the onboard nodes use a few % so closed-loop residuals stay inside).
+        thesis's box, whose optimal plans end on its corner and fly out of it by round-off).
         mesh_sequencing: a cold plan solves the coarsened mesh (Mesh.coarsened) from the guess
         first, then the planning mesh from that (False: the planning mesh from the guess)."""
         if not 0.0 <= box_margin < 0.5:
@@ -224,6 +236,11 @@ class AbortPlanner:
         if worst > ACCEPT_TERM:
             return False, score, f"independent integration misses (Eq. 7.1 terms 5-7 = " \
                                  f"{', '.join(f'{t:.3f}' for t in score.terms[4:])} > {ACCEPT_TERM})"
+        if not score.taem["inside"]:
+            return False, score, f"flown TAEM crossing not inside: {score.taem['miss']}"
+        over = [f"{k} {v:.3g}" for k, v in score.path.items() if v > PATH_TOL[k]]
+        if over:
+            return False, score, f"flown trajectory breaks path constraints: {', '.join(over)}"
         return True, score, "accepted"
 
     # -- planning ----------------------------------------------------------------------------
@@ -234,14 +251,31 @@ class AbortPlanner:
         """Plan from `state` {t0, r, theta, phi, v, gamma, chi, m1, m2} (SI) to `site`, or, when
         state["phase"] == "entry", the glide from {t0, r, theta, phi, v, gamma, chi, m, alpha, sigma}.
         spline_score=False skips the thesis-style cubic-spline score (not needed on board).
-        should_stop: checked every IPOPT iteration; True raises PlanInterrupted."""
+        should_stop: checked every IPOPT iteration; True raises PlanInterrupted.
+        INFEASIBLE against the shrunk box is re-checked against the full box (warm, from the
+        elastic solution) before it is the verdict."""
+        out = self._plan(state, site, weights, warm, e_nom, progress, spline_score, should_stop,
+                         1.0 - self.box_margin)
+        if out.status != "infeasible" or self.box_margin == 0.0:
+            return out
+        full = self._plan(state, site, weights, out.elastic, e_nom, progress, spline_score, should_stop, 1.0)
+        full.attempts = out.attempts + full.attempts
+        full.iterations += out.iterations
+        full.solve_time_s += out.solve_time_s
+        if full.status == "solved":
+            full.reason = (f"solved against the full TAEM box only (the {self.box_margin:.0%} margin is not "
+                           f"reachable); flown margin {full.score.taem['box_margin_half_widths']:.3f} half-widths")
+        return full
+
+    def _plan(self, state, site, weights, warm, e_nom, progress, spline_score, should_stop,
+              box_fraction: float) -> PlanOutcome:
         kname = "entry" if state.get("phase") == "entry" else "abort"
         kind = self.kinds[kname]
         kind.check(state)
         say = progress or (lambda msg: None)
         weights = tuple(float(k) for k in weights)
         t_start = time.perf_counter()
-        params = kind.params(state, site, weights, e_nom)
+        params = dict(kind.params(state, site, weights, e_nom), box_fraction=box_fraction)
         hard = {s: (0.0, 0.0) for s in SLACKS}
         attempts: list[dict] = []
         tr = self.transcription(kind.meshes, kname)
@@ -285,7 +319,8 @@ class AbortPlanner:
             return PlanOutcome(site, status, reason, weights, sol, score, score_spline,
                                time.perf_counter() - t_start,
                                sum(a.get("iterations", 0) for a in attempts), attempts, elastic,
-                               site_re=self.veh.Re, site_a_sound=self.veh.a_sound)
+                               envelope=ascent_envelope(self.veh, sol) if sol is not None else None,
+                               site_re=self.veh.Re)
 
         last: dict = {}  # the latest hard attempt, for the "failed" report
 
@@ -353,19 +388,22 @@ class AbortPlanner:
                                 f"largest violations: {worst}", sol, elastic=elastic)
 
     def _infeasible_reason(self, state: dict, site: Site, elastic: Solution) -> str:
-        """Downrange reached by the closest reachable plan versus downrange needed."""
+        """What the closest reachable plan (the elastic solution) misses: downrange (short or
+        long of the site, km along the great circle from the start) and crossrange (km off it),
+        and the box miss in half-widths of the real box."""
         xf = elastic.phases["entry"].x[-1]
         re_km = self.veh.Re / 1e3
         need = central_angle(state["theta"], state["phi"], site.lon, site.lat) * re_km
-        got = central_angle(state["theta"], state["phi"], xf[1], xf[2]) * re_km
-        s = elastic.variables
-        word = "max" if got < need else "min"
-        rel = "<" if got < need else ">"
-        lon_miss = s["slack_lon_east"] + s["slack_lon_west"]
-        lat_miss = s["slack_lat_north"] + s["slack_lat_south"]
-        return (f"{word} downrange {got:.0f} km {rel} {need:.0f} km needed; closest TAEM point "
-                f"lon {math.degrees(xf[1]):.4f} lat {math.degrees(xf[2]):.4f} misses the box by "
-                f"{max(lon_miss, 0.0):.2f} (lon) / {max(lat_miss, 0.0):.2f} (lat) half-widths")
+        along, cross = along_cross_track(state["theta"], state["phi"], site.lon, site.lat, xf[1], xf[2])
+        down = along * re_km - need
+        e = self.veh.taem_box_half_width
+        lon_hw, lat_hw = (xf[1] - site.lon) / e, (xf[2] - site.lat) / e
+        word = "short" if down < 0 else "long"
+        return (f"closest reachable TAEM point is {abs(down):.0f} km {word} of the site downrange "
+                f"and {abs(cross) * re_km:.0f} km {'left' if cross > 0 else 'right'} of its great circle "
+                f"(site {need:.0f} km away); it misses the TAEM box by {max(abs(lon_hw) - 1.0, 0.0):.2f} (lon) "
+                f"/ {max(abs(lat_hw) - 1.0, 0.0):.2f} (lat) half-widths at lon {math.degrees(xf[1]):.4f} "
+                f"lat {math.degrees(xf[2]):.4f}")
 
 
 def _box_miss(sol: Solution) -> float:

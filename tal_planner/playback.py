@@ -8,7 +8,8 @@ segment in its normalised time s in [0, 1]:
     u(tau) = sum_j l_j(tau) U_j   (the plan's own Lagrange polynomial through the segment's
                                    N + 1 nodal controls: what the collocation assumed)
 
-with f the same `tal_planner.dynamics` right-hand side as the NLP and the scipy path, and the
+flown as the vehicle can (`actuators`: clipped at the bounds), with f the same
+`tal_planner.dynamics` right-hand side as the NLP and the scipy path, and the
 state scaled by canonical magnitudes (r / Re, v / v_circ, masses / 1e4 kg) like
 `integrate.integrate_phase`, so rtol = atol act on comparable numbers. CVODES (Adams, error
 controlled) is a different method from the collocation: an independent check, evaluated in C.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from . import actuators
 from . import dynamics as dyn
 from .integrate import Arc
 from .lgl import lgl_nodes
@@ -65,6 +67,7 @@ def segment_integrator(veh, phase: str, N: int, n_out: int, rtol: float = 1e-10,
     u = [sum(basis[j] * U[j * nu + i] for j in range(N + 1)) for i in range(nu)]
     kw = {"cl_scale": cl_scale, "cd_scale": cd_scale} if phase == "entry" else {}
     x = [z[i] * sc[i] for i in range(nx)]
+    u = actuators.saturate(veh, phase, u)  # as the vehicle flies it
     rates = dyn.rates_vector(phase, x, u, veh, **kw)
     ode = ca.vertcat(*[(tb - ta) * rates[i] / sc[i] for i in range(nx)])
     dae = {"x": z, "t": s, "p": ca.vertcat(U, ta, tb), "ode": ode}
@@ -101,6 +104,6 @@ def fly_phase(veh, ps, x0, rtol: float = 1e-10, cl_scale: float = 1.0, cd_scale:
         out = F(x0=x / sc, p=np.concatenate([U.ravel(), [ta, tb]]))
         Z = np.asarray(out["xf"]).T * sc  # (k, nx)
         tq = np.linspace(ta, tb, k + 1)[1:]
-        ts.append(tq), xs.append(Z), us.append(ps.interpolate_segment(seg, tq)[1])
+        ts.append(tq), xs.append(Z), us.append(actuators.saturate(veh, ps.name, ps.interpolate_segment(seg, tq)[1]))
         x = Z[-1]
     return Arc(ps.name, np.concatenate(ts), np.vstack(xs), np.vstack(us))

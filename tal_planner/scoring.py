@@ -7,14 +7,22 @@ interpolant (barycentric Lagrange per LGL segment: what the collocation assumed)
 cubic spline through the nodal controls (what the thesis did). Phase switches are flown like
 the vehicle would: the tank and its ME propellant drop at separation (mass from the
 *integrated* state), and entry starts from the integrated state with the plan's entry α and bank.
+Controls are flown as the vehicle can (`actuators`: clipped at their bounds). The
+entry is flown to the TAEM interface — the h_TAEM crossing (`taem`) — not to the plan's end time:
+with the plan's controls up to its end, then (if still above h_TAEM) holding the last attitude.
 
 Eq. 7.1, seven terms, summed:
   1 max a² in phase 1 / a_max²     2 max Qdot in phase 3 / Qdot_max   3 max q in phase 3 / q_max
   4 max a² in phase 3 / a_max²     5 1000 |e_f,opt − e_f,int| / |e_f,opt|
   6 |θ_f,opt − θ_f,int| / e_TAEM   7 |φ_f,opt − φ_f,int| / e_TAEM
-Terms 1–4 are properties of the plan (evaluated densely on its interpolant, nominal
-aerodynamics — as in the thesis, whose perturbed tables repeat them unchanged); 5–7 compare
-the plan with its integration (with optionally scaled entry CL/CD for the robustness study).
+Terms 1–4 are properties of the plan: peaks of its interpolant (controls clipped at their
+bounds), found by maximisation (sampled, then refined by a bounded scalar search around the
+best samples), nominal aerodynamics — as in the thesis, whose perturbed tables repeat them
+unchanged; a phase of (near) zero duration contributes 0. Terms 5–7 compare the plan's end with
+the flight's TAEM crossing (optionally with scaled entry CL/CD for the robustness study).
+Beside the terms, a Score carries the TAEM report at the crossing (`taem.judge`), the flown
+trajectory's path-constraint excesses (`path`) and the plan interpolant's control excursions
+past their bounds (`control_excursion`).
 """
 from __future__ import annotations
 
@@ -23,9 +31,12 @@ from functools import partial
 
 import numpy as np
 from scipy.interpolate import CubicSpline
+from scipy.optimize import minimize_scalar
 
+from . import actuators
 from . import dynamics as dyn
 from . import playback
+from . import taem
 from .integrate import Arc, integrate_phase
 from .lgl import barycentric_weights, lgl_nodes
 from .solution import PhaseSolution, Solution
@@ -34,6 +45,8 @@ from .vehicle import environment as env
 CONTROL_MODES = ("plan", "spline")
 RTOL = 1e-10  # integration tolerance (rtol = atol on canonical magnitudes)
 INTEGRATORS = ("scipy", "cvodes")
+VANISHED_S = 1e-3  # a phase shorter than this [s] has no load terms (it flies nothing)
+EXTEND_MAX_S = 900.0  # s: a glide still above h_TAEM at the plan's end is flown on this long at most
 
 
 @dataclass
@@ -48,6 +61,9 @@ class Score:
     final_plan: dict
     final_integrated: dict
     arcs: list[Arc] = field(repr=False, default_factory=list)
+    taem: dict = field(default_factory=dict)  # taem.judge at the flight's h_TAEM crossing
+    path: dict = field(default_factory=dict)  # flown path-constraint excesses (path_excess)
+    control_excursion: dict = field(default_factory=dict)  # plan interpolant past its bounds
 
     def as_dict(self) -> dict:
         d = {f"term{i + 1}": float(v) for i, v in enumerate(self.terms)}
@@ -122,7 +138,7 @@ def fly_plan(veh, sol, control: str = "plan", cl_scale: float = 1.0, cd_scale: f
     if "ascent" not in phases:  # an entry-only re-plan: glide from its own initial state
         ent_p = phases["entry"]
         x = ent_p.x[0] if x0 is None else np.asarray(x0, float)
-        return [fly(veh, ent_p, x)]
+        return [to_taem_crossing(veh, ent_p, fly(veh, ent_p, x), control, cl_scale, cd_scale, rtol)]
     asc_p, oms_p, ent_p = (phases[n] for n in ("ascent", "oms", "entry"))
     x = asc_p.x[0] if x0 is None else np.asarray(x0, float)
     asc = fly(veh, asc_p, x)
@@ -131,7 +147,42 @@ def fly_plan(veh, sol, control: str = "plan", cl_scale: float = 1.0, cd_scale: f
     oms = fly(veh, oms_p, x2)
     x3 = np.concatenate([oms.final, ent_p.x[0, 7:9]])  # plan's entry alpha and bank
     ent = fly(veh, ent_p, x3)
-    return [asc, oms, ent]
+    return [asc, oms, to_taem_crossing(veh, ent_p, ent, control, cl_scale, cd_scale, rtol)]
+
+
+def _phase_control(ps: PhaseSolution, mode: str):
+    """u(t, x) over the whole phase (the plan's interpolant or the cubic spline)."""
+    if mode == "spline" and len(ps.t) > 3:
+        spline = CubicSpline(ps.t, ps.u, axis=0)
+        return lambda t, x: spline(t)
+    return lambda t, x: ps.interpolate(t)[1][0]
+
+
+def to_taem_crossing(veh, ps: PhaseSolution, arc: Arc, mode: str = "plan", cl_scale: float = 1.0,
+                     cd_scale: float = 1.0, rtol: float = RTOL) -> Arc:
+    """The entry arc cut at, or extended to, its first h_TAEM crossing (Arc.event = "taem").
+
+    A crossing between two samples is located by integrating that stretch again with a terminal
+    event; a glide still above h_TAEM at the plan's end flies on with its last attitude held
+    (alpha and bank rates zero) for at most EXTEND_MAX_S. Arc.event is None if it never crosses."""
+    h_taem = veh.Re + veh.taem_h
+    ev = {"taem": lambda t, x: x[0] - h_taem}
+    kw = dict(rtol=rtol, atol=rtol, cl_scale=cl_scale, cd_scale=cd_scale)
+    k = taem.crossing_index(veh, arc.x[:, 0] - veh.Re)
+    if k == 0:
+        return Arc(arc.phase, arc.t[:1], arc.x[:1], arc.u[:1], "taem")
+    if k is not None:
+        sub = integrate_phase(veh, "entry", arc.x[k - 1], arc.t[k - 1], arc.t[k] + 1.0,
+                              _phase_control(ps, mode), events=ev, **kw)
+        if sub.event == "taem":
+            return Arc(arc.phase, np.concatenate([arc.t[:k - 1], sub.t]), np.vstack([arc.x[:k - 1], sub.x]),
+                       np.vstack([arc.u[:k - 1], sub.u]), "taem")
+        k = None  # round-off at a grazing sample: fly on from the end
+    hold = np.zeros(len(dyn.ENTRY_CONTROLS))
+    t1 = float(arc.t[-1])
+    ext = integrate_phase(veh, "entry", arc.final, t1, t1 + EXTEND_MAX_S, lambda t, x: hold, events=ev, **kw)
+    return Arc(arc.phase, np.concatenate([arc.t, ext.t[1:]]), np.vstack([arc.x, ext.x[1:]]),
+               np.vstack([arc.u, ext.u[1:]]), ext.event)
 
 
 def _dense(ps: PhaseSolution, per_segment: int = 12):
@@ -144,21 +195,67 @@ def _dense(ps: PhaseSolution, per_segment: int = 12):
     return np.vstack(xs), np.vstack(us)
 
 
+def _peak(veh, ps: PhaseSolution, f, per_segment: int = 16, refine: int = 3) -> float:
+    """max over the phase of f(x, u) on the plan's interpolant (controls clipped at their
+    bounds): sampled per segment, then a bounded scalar search around the `refine` best samples."""
+    def g(t):
+        x, u = ps.interpolate(t)
+        return float(f(x[0], actuators.saturate(veh, ps.name, u)[0]))
+
+    ts = np.concatenate([np.linspace(a, b, per_segment) for a, b in ps.segment_bounds()])
+    vals = np.array([g(t) for t in ts])
+    best = float(vals.max())
+    for i in np.argsort(-vals)[:refine]:
+        lo, hi = ts[max(i - 1, 0)], ts[min(i + 1, len(ts) - 1)]
+        if hi > lo:
+            r = minimize_scalar(lambda t: -g(t), bounds=(lo, hi), method="bounded",
+                                options={"xatol": 1e-6 * max(hi - lo, 1e-9)})
+            best = max(best, -float(r.fun))
+    return best
+
+
 def plan_load_terms(veh, sol: Solution) -> tuple[float, float, float, float]:
-    """Eq. 7.1 terms 1–4 from the plan (dense on its interpolant, nominal aerodynamics);
-    term 1 is 0 for an entry-only re-plan (no phase 1 left)."""
+    """Eq. 7.1 terms 1–4: peaks of the plan's interpolant (nominal aerodynamics); term 1 is 0
+    for an entry-only re-plan and for a phase 1 of (near) zero duration (it flies nothing)."""
     a1 = 0.0
-    if "ascent" in sol.phases:
-        X1, U1 = _dense(sol.phases["ascent"])
-        a1 = max(float(dyn.ascent_sensed_acceleration_sq(dict(zip(dyn.ASCENT_STATES, x)),
-                                                         dict(zip(dyn.ASCENT_CONTROLS, u)), veh))
-                 for x, u in zip(X1, U1))
-    X3, _ = _dense(sol.phases["entry"])
-    loads = [dyn.entry_loads(dict(zip(dyn.ENTRY_STATES, x)), veh) for x in X3]
-    return (a1 / veh.a_max ** 2,
-            max(float(L["qdot"]) for L in loads) / veh.qdot_max,
-            max(float(L["q"]) for L in loads) / veh.q_max,
-            max(float(L["accel_sq"]) for L in loads) / veh.a_max ** 2)
+    asc = sol.phases.get("ascent")
+    if asc is not None and asc.duration > VANISHED_S:
+        a1 = _peak(veh, asc, lambda x, u: dyn.ascent_sensed_acceleration_sq(dict(zip(dyn.ASCENT_STATES, x)),
+                                                                     dict(zip(dyn.ASCENT_CONTROLS, u)), veh))
+    ent = sol.phases["entry"]
+
+    def load(key):
+        return _peak(veh, ent, lambda x, u: dyn.entry_loads(dict(zip(dyn.ENTRY_STATES, x)), veh)[key])
+
+    return (a1 / veh.a_max ** 2, load("qdot") / veh.qdot_max, load("q") / veh.q_max,
+            load("accel_sq") / veh.a_max ** 2)
+
+
+def ascent_envelope(veh, sol: Solution) -> dict | None:
+    """Where phase 1 flies (dense on the plan's interpolant): flight Mach, altitude [km],
+    dynamic pressure [kPa], heating indicator [kW/m^2] and aerodynamic acceleration
+    sqrt(L^2 + D^2) [g0] as [min, max], and the speed drag removes, ∫ D dt [m/s]. None
+    without a phase 1 (an entry re-plan) or for a vanished one."""
+    ps = sol.phases.get("ascent")
+    if ps is None or ps.duration <= VANISHED_S:
+        return None
+    X, _ = _dense(ps, 24)
+    rows = [(dict(zip(dyn.ASCENT_STATES, x))) for x in X]
+    aero = [dyn.ascent_aero(x, veh) for x in rows]
+    loads = [dyn.ascent_loads(x, veh) for x in rows]
+    mach = np.array([float(a["mach"]) for a in aero])
+    acc = np.array([float(np.hypot(a["L"], a["D"])) for a in aero]) / veh.g0
+    drag = np.array([float(a["D"]) for a in aero])
+    t = np.concatenate([np.linspace(a, b, 24) for a, b in ps.segment_bounds()])
+
+    def rng(v):
+        return [float(np.min(v)), float(np.max(v))]
+
+    return {"mach": rng(mach), "h_km": rng((X[:, 0] - veh.Re) / 1e3),
+            "q_kPa": rng([float(L["q"]) / 1e3 for L in loads]),
+            "qdot_kW_m2": rng([float(L["qdot"]) / 1e3 for L in loads]),
+            "aero_accel_g": rng(acc), "drag_dv_mps": float(np.sum(0.5 * (drag[1:] + drag[:-1]) * np.diff(t))),
+            "fit_mach_domain": [veh.bounds["ascent_mach"].lo, veh.bounds["ascent_mach"].hi]}
 
 
 def _final(veh, x) -> dict:
@@ -167,15 +264,73 @@ def _final(veh, x) -> dict:
             "energy": float(env.energy(x[0], x[3], veh.mu))}
 
 
+def path_excess(veh, arcs: list[Arc], phases: dict) -> dict[str, float]:
+    """Largest excess of the FLOWN trajectory over each path / event constraint of the problem,
+    in the constraint's units (<= 0: satisfied everywhere): phase-1 mated-stack q [Pa] and
+    heating [W/m^2] (over max(limit, value at the start), as the NLP), q at separation [Pa],
+    gamma at separation [rad, > 0 means descending], the phase-2 floor [m below 60 km, only if
+    the phase lasts], entry gamma above its bound [rad], the altitude floor [m] and the
+    attitude states (alpha, bank) past their bounds [rad]."""
+    out: dict[str, float] = {}
+    b = veh.bounds
+    by = {a.phase: a for a in arcs}
+    if "ascent" in by:
+        A = by["ascent"]
+        loads = [dyn.ascent_loads(dict(zip(dyn.ASCENT_STATES, x)), veh) for x in A.x]
+        q = np.array([float(L["q"]) for L in loads])
+        qd = np.array([float(L["qdot"]) for L in loads])
+        out["ascent.mated_q_Pa"] = float((q - max(veh.mated_q_max, q[0])).max())
+        out["ascent.mated_qdot_W_m2"] = float((qd - max(veh.mated_qdot_max, qd[0])).max())
+        out["separation.q_Pa"] = float(q[-1] - veh.sep_q_max)
+        out["separation.gamma_rad"] = float(veh.sep_gamma_min - A.x[-1, 4])
+    if "oms" in by and phases["oms"].duration > VANISHED_S:
+        out["oms.h_min_m"] = float((veh.Re + veh.oms_phase_h_min - by["oms"].x[:, 0]).max())
+    E = by["entry"]
+    g_max = max(b["gamma_entry_max"].hi, float(E.x[0, 4]))  # a re-plan may start slightly climbing
+    out["entry.gamma_max_rad"] = float((E.x[:, 4] - g_max).max())
+    out["h_min_m"] = float(max((veh.Re + b["h"].lo - a.x[:, 0]).max() for a in arcs))
+    for a in arcs:  # rate-limited attitude past its bounds [rad]
+        names = dyn.PHASES[a.phase][0]
+        for st, (lo, hi) in actuators.attitude_bounds(veh, a.phase).items():
+            col = a.x[:, names.index(st)]
+            out[f"{a.phase}.{st}_rad"] = float(max((col - hi).max(), (lo - col).max()))
+    return out
+
+
+def control_excursion(veh, phases: dict, per_segment: int = 40) -> dict[str, float]:
+    """Largest excursion of the plan's own control interpolant past the control bounds, per
+    phase.control, in the control's units (0: within bounds; what the vehicle clips)."""
+    out = {}
+    for name, ps in phases.items():
+        if ps.duration <= VANISHED_S:
+            continue
+        _, U = _dense(ps, per_segment)
+        out.update({f"{name}.{k}": v for k, v in actuators.excursion(veh, name, U).items()})
+    return out
+
+
 def score_plan(veh, sol: Solution, control: str = "plan", cl_scale: float = 1.0,
                cd_scale: float = 1.0, load_terms: tuple | None = None, rtol: float = RTOL,
                integrator: str = "scipy") -> Score:
     """Eq. 7.1 for one plan (see module docstring); rtol and integrator of the playback (fly_plan)."""
     arcs = fly_plan(veh, sol, control, cl_scale, cd_scale, rtol=rtol, integrator=integrator)
-    fo, fi = _final(veh, sol.phases["entry"].x[-1]), _final(veh, arcs[-1].final)
+    phases = sol.phases if isinstance(sol, Solution) else sol
+    fo, fi = _final(veh, phases["entry"].x[-1]), _final(veh, arcs[-1].final)
     e_box = veh.taem_box_half_width
     t14 = plan_load_terms(veh, sol) if load_terms is None else tuple(load_terms)
     terms = t14 + (1000.0 * abs(fo["energy"] - fi["energy"]) / abs(fo["energy"]),
                    abs(fo["theta"] - fi["theta"]) / e_box,
                    abs(fo["phi"] - fi["phi"]) / e_box)
-    return Score(tuple(float(t) for t in terms), float(sum(terms)), control, cl_scale, cd_scale, fo, fi, arcs)
+    return Score(tuple(float(t) for t in terms), float(sum(terms)), control, cl_scale, cd_scale, fo, fi, arcs,
+                 taem=taem.judge(veh, site_of(sol), arcs[-1].final, float(arcs[-1].t[-1]),
+                                 reached=arcs[-1].event == "taem"),
+                 path=path_excess(veh, arcs, phases), control_excursion=control_excursion(veh, phases))
+
+
+def site_of(sol: Solution):
+    """The TAEM site a solution was planned to (from its NLP parameters site_lon/site_lat)."""
+    import math
+    from .sites import Site
+    p = sol.params
+    return Site("planned", "planned site", math.degrees(p["site_lon"]), math.degrees(p["site_lat"]),
+                "the plan's NLP parameters")

@@ -365,6 +365,9 @@ class Transcription:
                     self._add_rows(expr * T, 0.0, math.inf,
                                    [f"{pre}.path.{c.name}.{side}[{nl}]" for nl in lay.node_label])
 
+        if ph.interpolant_bounds:
+            self._add_interpolant_bounds(ph, lay, X, U, sx, su)
+
         for k, name in enumerate(ph.lagrange):
             self._terms[f"{pre}.lagrange.{name}"] = T * ca.mtimes(L[k, :], ca.DM(lay.W))
         for name, weight in ph.control_smoothing.items():
@@ -377,6 +380,28 @@ class Transcription:
             return d
 
         return {"initial": at(0), "final": at(n - 1), "t0": t0, "tf": t0 + tu * T}
+
+    def _add_interpolant_bounds(self, ph: Phase, lay: "_PhaseLayout", X, U, sx, su) -> None:
+        """Bounds of ph.interpolant_bounds held at the midpoints between consecutive nodes of
+        each segment: linear rows B v with B the segment's Lagrange basis at the midpoints."""
+        ri, ci, vi, labels = [], [], [], []
+        for s, (a, N) in enumerate(zip(lay.seg_start, lay.mesh.nodes)):
+            tau = lgl_nodes(N)
+            mids = 0.5 * (tau[:-1] + tau[1:])
+            for k, tq in enumerate(mids):
+                row = len(labels)
+                for j in range(N + 1):
+                    lj = np.prod([(tq - tau[m]) / (tau[j] - tau[m]) for m in range(N + 1) if m != j])
+                    ri.append(row), ci.append(a + j), vi.append(float(lj))
+                labels.append(f"seg{s},mid{k}")
+        B = ca.DM.triplet(ri, ci, ca.DM(vi), len(labels), lay.n)
+        for name in ph.interpolant_bounds:
+            if name in ph.states:
+                i, V, bounds, sc = ph.states.index(name), X, ph.state_bounds, sx
+            else:
+                i, V, bounds, sc = ph.controls.index(name), U, ph.control_bounds, su
+            lo, hi = (b / sc[i] for b in bounds[name])
+            self._add_rows(ca.mtimes(B, V[i, :].T), lo, hi, [f"{ph.name}.interp_bound.{name}[{lab}]" for lab in labels])
 
     # -- solving -----------------------------------------------------------------------------
 

@@ -16,7 +16,7 @@ def test_demo_runs_and_records(tmp_path, capsys):
                "--domain-id", str(100 + (os.getpid() + 71) % 100)])
     text = capsys.readouterr().out
     assert "TAL demo summary" in text and "chosen site" in text and "failure -> decision" in text
-    assert out["chosen"] in ("senegal", "spain") and out["report"]["inside_box"], out
+    assert out["chosen"] in ("senegal", "spain") and out["report"]["inside"], out
     assert "in-flight re-plan   : " in text and "adopted" in text
     with AnyReader([Path(out["bag"])]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}

@@ -134,7 +134,7 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     assert any(e["what"] == "replan" and e["adopted"] for e in sim.events)
     r = sim.report
     log.info("50 %% closed loop: %s", r)
-    assert r["inside_box"], r
+    assert r["inside"], r
     assert abs(r["h_err_m"]) < 500 and abs(r["v_err_mps"]) < 20 and abs(r["gamma_err_deg"]) < 1
     # bag: every topic, counts = published (wait until the recorder has taken delivery of the
     # sim's last messages: on a loaded machine they may still be in flight)
@@ -167,7 +167,7 @@ def test_failure_75pct_reaches_taem(system):
     d = system.probe.decision(2, 30)
     assert d is not None and d.feasible, d
     log.info("75 %% decision: %s; report %s", d.summary, sim.report)
-    assert sim.report["inside_box"], sim.report
+    assert sim.report["inside"], sim.report
 
 
 def test_entry_replans_correct_perturbed_entry_aerodynamics(system):

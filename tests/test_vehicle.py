@@ -108,15 +108,15 @@ def test_energy_and_circular_speed(veh):
 # ---- aerodynamics -----------------------------------------------------------------------
 
 def test_ascent_coefficient_by_hand(veh):
-    a, M = math.radians(10.0), 8.0
+    a, M = math.radians(10.0), 4.0  # inside the fits' Mach domain (0.6-5)
     s, c = math.sin(a), math.cos(a)
     # CL, App. A.1 polynomial evaluated term by term
-    cl = (10.27573018 - 2.510577161 * 8 + 0.2693040532 * 64
-          + (3.40756328 + 0.2358657940 * 8 + 0.04273683824 * 64) * s
-          + (-10.66992871 + 2.562677918 * 8 - 0.2777210471 * 64) * c)
-    cd = (5.843066454 + 2.712861119 * 8 - 0.06602454483 * 64
-          + (-0.2431101587 + 0.1959055632 * 8 - 0.012459511135 * 64) * s
-          + (-5.740226972 - 2.593918270 * 8 + 0.07108121429 * 64) * c)
+    cl = (10.27573018 - 2.510577161 * 4 + 0.2693040532 * 16
+          + (3.40756328 + 0.2358657940 * 4 + 0.04273683824 * 16) * s
+          + (-10.66992871 + 2.562677918 * 4 - 0.2777210471 * 16) * c)
+    cd = (5.843066454 + 2.712861119 * 4 - 0.06602454483 * 16
+          + (-0.2431101587 + 0.1959055632 * 4 - 0.012459511135 * 16) * s
+          + (-5.740226972 - 2.593918270 * 4 + 0.07108121429 * 16) * c)
     CL, CD = aero_ascent.coefficients(a, M, veh)
     assert CL == pytest.approx(cl, rel=1e-12) and CD == pytest.approx(cd, rel=1e-12)
     assert aero_ascent.mach(745.0, veh.a_sound) == pytest.approx(2.0)
@@ -125,10 +125,10 @@ def test_ascent_coefficient_by_hand(veh):
 def test_ascent_fits_sane_over_alpha_range(veh):
     b = veh.bounds["alpha_ascent"]
     A = np.linspace(b.lo, b.hi, 31)
-    for M in np.linspace(5, 25, 41):
+    for M in np.linspace(1, 25, 49):
         cl = np.array([aero_ascent.coefficients(a, M, veh)[0] for a in A])
         cd = np.array([aero_ascent.coefficients(a, M, veh)[1] for a in A])
-        assert (cd > 0.5).all(), M
+        assert (cd > (0.5 if M >= 4 else 0.2)).all(), M
         assert (np.diff(cl) > 0).all(), M
 
 

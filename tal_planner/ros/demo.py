@@ -149,7 +149,7 @@ def format_summary(sys_: System, sim, rec_counts=None, bag=None, fid=1) -> str:
     if r.get("no_plan"):
         lines.append(f"final state         : no abort flown ({r.get('reason')})")
     elif "h_err_m" in r:
-        lines.append(f"final state (TAEM)  : t = {r['t_s']:.1f} s, {'INSIDE the TAEM box' if r['inside_box'] else 'OUTSIDE the box by %.3f half-widths' % r['box_miss_half_widths']}")
+        lines.append(f"final state (TAEM)  : t = {r['t_s']:.1f} s, {'INSIDE the TAEM interface (box, dv, dgamma) at the h_TAEM crossing' if r['inside'] else 'NOT inside: ' + r['miss']}")
         lines.append(f"   h {r['h_m']:.0f} m (err {r['h_err_m']:+.1f} m), v {r['v_mps']:.1f} m/s (err {r['v_err_mps']:+.2f}), "
                      f"gamma {r['gamma_deg']:.3f} deg (err {r['gamma_err_deg']:+.3f})")
         lines.append(f"   lon/lat offset from {r['site_id']}: {r['lon_err_half_widths']:+.4f} / {r['lat_err_half_widths']:+.4f} "
@@ -237,7 +237,7 @@ def run(argv=None) -> dict:
 
 def main(argv=None) -> int:
     out = run(argv)
-    return 0 if out["report"].get("inside_box") else 1
+    return 0 if out["report"].get("inside") else 1
 
 
 if __name__ == "__main__":

@@ -80,6 +80,10 @@ class VehicleConfig:
     q_max: float
     k_therm: float
     heating_velocity_exponent: float
+    # mated stack (phase 1)
+    mated_q_max: float
+    mated_qdot_max: float
+    sep_q_max: float
     # targets / events
     taem_h: float
     taem_v: float
@@ -170,7 +174,7 @@ _SCALAR_UNITS = {
     "1": 1.0, "m": 1.0, "km": 1000.0, "m/s": 1.0, "m/s^2": 1.0, "kg": 1.0, "lb": LB_TO_KG,
     "N": 1.0, "s": 1.0, "min": 60.0, "rad": 1.0, "deg": math.pi / 180.0,
     "deg/s": math.pi / 180.0, "rad/s": 1.0, "kg/m^3": 1.0, "m^2": 1.0, "m^3/s^2": 1.0,
-    "W/m^2": 1.0, "Pa": 1.0,
+    "W/m^2": 1.0, "kW/m^2": 1e3, "Pa": 1.0, "kPa": 1e3,
 }
 
 DEFAULT_VEHICLE_FILE = "vehicle.toml"

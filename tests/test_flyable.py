@@ -1,0 +1,282 @@
+"""Credible, flyable plans (issue: ascent physics inside its data, TAEM judged at the interface,
+plans that fly inside the box). Each test names the finding it guards; the oracles here are
+written from SPEC, not from the model code they check."""
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from tal_planner import actuators, taem
+from tal_planner import dynamics as dyn
+from tal_planner.geometry import point_along
+from tal_planner.planner import BOX_MARGIN, AbortPlanner, PlanOutcome
+from tal_planner.scoring import VANISHED_S, fly_plan, path_excess, plan_load_terms, score_plan
+from tal_planner.sites import get_site
+from tal_planner.solution import PhaseSolution
+from tal_planner.thesis_cases import thesis_state
+from tal_planner.vehicle import aero_ascent, load_vehicle
+
+RE, MU, RHO0, H = 6378e3, 3.986004418e14, 1.225, 7000.0
+
+
+@pytest.fixture(scope="module")
+def veh():
+    return load_vehicle()
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return AbortPlanner()
+
+
+@pytest.fixture(scope="module")
+def plans(planner):
+    """Solved thesis-case plans: 50 % to both sites and 75 % to Senegal (the dive case)."""
+    return {(p, s): planner.plan(thesis_state(p, planner.veh), get_site(s), spline_score=False)
+            for p, s in ((50, "senegal"), (50, "spain"), (75, "senegal"))}
+
+
+# ---- finding 3: ascent physics inside its data, mated-stack limits -----------------------------
+
+def _fit_sd(c, a, M):  # Eq. 3.1 written out again
+    return ((c[0] + c[1] * M + c[2] * M ** 2) + (c[3] + c[4] * M + c[5] * M ** 2) * math.sin(a)
+            + (c[6] + c[7] * M + c[8] * M ** 2) * math.cos(a))
+
+
+@pytest.mark.parametrize("mach", [5.5, 8.0, 14.9, 20.0])
+def test_ascent_fits_are_held_at_the_edge_of_their_mach_domain(veh, mach):
+    lo, hi = veh.bounds["ascent_mach"]
+    assert (lo, hi) == (0.6, 5.0)
+    a = math.radians(5.0)
+    CL, CD = aero_ascent.coefficients(a, mach, veh)
+    assert float(CD) == pytest.approx(_fit_sd(veh.ascent_cd, a, hi), rel=1e-12)
+    assert float(CL) == pytest.approx(_fit_sd(veh.ascent_cl, a, hi), rel=1e-12)
+    # unclipped, the fit is far off (CD 4.5 at Mach 20): the hold must matter there
+    if mach >= 8:
+        assert _fit_sd(veh.ascent_cd, a, mach) > 1.5 * float(CD)
+    # inside the domain the fit itself is used
+    CL2, CD2 = aero_ascent.coefficients(a, 3.0, veh)
+    assert float(CD2) == pytest.approx(_fit_sd(veh.ascent_cd, a, 3.0), rel=1e-12)
+
+
+def test_mated_limits_are_the_nominal_second_stage_envelope(veh):
+    """vehicle.toml's mated-stack limits re-derived from the nominal ascent with SPEC's own
+    formulas (q = rho v^2 / 2, Qdot = k (rho/rho0)^0.5 (v/v_circ)^3.15)."""
+    from tal_planner.nominal_ascent import load_nominal_ascent
+    na = load_nominal_ascent()
+    q, qd = [], []
+    for t in np.linspace(0.0, 386.988, 800):
+        x = na.state_at(t)
+        rho = RHO0 * math.exp(-(x["r"] - RE) / H)
+        q.append(0.5 * rho * x["v"] ** 2)
+        qd.append(2e8 * math.sqrt(rho / RHO0) * (x["v"] / math.sqrt(MU / RE)) ** 3.15)
+    assert max(q) <= veh.mated_q_max <= 1.05 * max(q)
+    assert max(qd) <= veh.mated_qdot_max <= 1.15 * max(qd)
+
+
+def _q_qdot(x):
+    rho = RHO0 * np.exp(-(x[:, 0] - RE) / H)
+    return 0.5 * rho * x[:, 3] ** 2, 2e8 * np.sqrt(rho / RHO0) * (x[:, 3] / math.sqrt(MU / RE)) ** 3.15
+
+
+def test_plans_keep_the_mated_stack_inside_its_envelope(veh, plans):
+    """Finding 3: no dive of the mated stack into dense air (the fe344f1 plans met 4 kPa at
+    62-68 km). Checked on the plan's dense interpolant with the oracle above."""
+    for key, out in plans.items():
+        assert out.status == "solved", (key, out.reason)
+        asc = out.solution.phases["ascent"]
+        t = np.linspace(asc.t0, asc.tf, 600)
+        x, _ = asc.interpolate(t)
+        q, qd = _q_qdot(x)
+        q0, qd0 = _q_qdot(asc.x[:1])
+        assert q.max() <= max(veh.mated_q_max, q0[0]) * 1.01, key
+        assert qd.max() <= max(veh.mated_qdot_max, qd0[0]) * 1.01, key
+        assert q[-1] <= veh.sep_q_max * 1.01, key  # tank separation out of the sensible atmosphere
+        env = out.envelope
+        assert env["q_kPa"][1] == pytest.approx(q.max() / 1e3, rel=0.02)
+        assert env["mach"][1] == pytest.approx(x[:, 3].max() / veh.a_sound, rel=0.01)
+        assert env["aero_accel_g"][1] < 0.5, key  # fe344f1: 2.4 g of drag, 2.5 g of lift
+
+
+# ---- findings 1, 4: TAEM at the crossing, plans land inside with margin ----------------------
+
+def _entry_rhs_sd(cl_scale, cd_scale, m, alpha_sigma):
+    """Independent entry right-hand side (Eq. 3.21, written from SPEC) with alpha, bank held."""
+    def f(t, z):
+        r, th, ph, v, g, chi = z
+        a, s = alpha_sigma(t)
+        rho = RHO0 * math.exp(-(r - RE) / H)
+        CL = cl_scale * (-0.2070 + 1.6756 * a)
+        CD = cd_scale * (0.0785 - 0.3529 * a + 2.0400 * a * a)
+        k = 0.5 * rho * v * v * 250.0 / m
+        L, D, gr = k * CL, k * CD, MU / r ** 2
+        return [v * math.sin(g), v * math.cos(g) * math.cos(chi) / (r * math.cos(ph)),
+                v * math.cos(g) * math.sin(chi) / r, -D - gr * math.sin(g),
+                L * math.cos(s) / v - (gr / v - v / r) * math.cos(g),
+                L * math.sin(s) / (v * math.cos(g)) - v / r * math.cos(g) * math.cos(chi) * math.tan(ph)]
+    return f
+
+
+@pytest.mark.parametrize("cl_scale", [0.9, 1.1])
+def test_flight_ends_at_the_h_taem_crossing_not_at_the_plans_end(veh, plans, cl_scale):
+    """Finding 1: with entry lift off by 10 % the flight is judged where it crosses h_TAEM."""
+    out = plans[(50, "senegal")]
+    arcs = fly_plan(veh, out.solution, cl_scale=cl_scale)
+    ent = arcs[-1]
+    assert ent.event == "taem"
+    assert ent.final[0] - veh.Re == pytest.approx(veh.taem_h, abs=1.0)
+    assert np.all(ent.x[:-1, 0] - veh.Re > veh.taem_h - 1.0)
+    tf_plan = out.solution.phases["entry"].tf
+    # low lift comes down early, high lift glides on past the plan's end (attitude held)
+    assert (ent.t[-1] < tf_plan - 1.0) if cl_scale < 1 else (ent.t[-1] > tf_plan + 1.0)
+    if cl_scale > 1:  # the held-attitude extension, checked by an independent integration
+        k = int(np.searchsorted(ent.t, tf_plan))
+        x0, t0 = ent.x[k - 1], ent.t[k - 1]
+        a_s = (float(x0[7]), float(x0[8]))
+        ev = lambda t, z: z[0] - RE - veh.taem_h  # noqa: E731
+        ev.terminal, ev.direction = True, -1
+        sol = solve_ivp(_entry_rhs_sd(cl_scale, 1.0, float(x0[6]), lambda t: a_s), (t0, t0 + 2000.0),
+                        x0[:6], method="DOP853", rtol=1e-11, atol=1e-6, events=ev)
+        assert sol.t_events[0].size == 1
+        assert sol.t_events[0][0] == pytest.approx(ent.t[-1], abs=0.05)
+        assert sol.y_events[0][0][3] == pytest.approx(ent.final[3], abs=0.05)
+
+
+def test_every_plan_flies_inside_the_box_with_margin(veh, plans):
+    """Finding 4: flown open loop by the scoring at rtol 1e-10 (scipy DOP853, an integrator the
+    acceptance does not use), each solved plan lands >= 2 % of a half-width inside the box, at
+    the speed and flight-path angle of the interface."""
+    for key, out in plans.items():
+        sc = score_plan(veh, out.solution, "plan", rtol=1e-10, integrator="scipy")
+        site = get_site(key[1])
+        x = sc.arcs[-1].final
+        e = veh.taem_box_half_width
+        margin = 1.0 - max(abs(x[1] - site.lon), abs(x[2] - site.lat)) / e
+        assert margin >= 0.02, (key, margin)
+        assert abs(x[3] - veh.taem_v) <= taem.V_TOL and abs(x[4] - veh.taem_gamma) <= taem.GAMMA_TOL
+        assert sc.taem["inside"] and sc.taem["box_margin_half_widths"] == pytest.approx(margin, abs=1e-9)
+
+
+def test_the_default_planned_box_is_shrunk_everywhere(planner):
+    assert BOX_MARGIN >= 0.02 and planner.box_margin == BOX_MARGIN
+    from tal_planner.ros.params import PLANNER_PARAMS
+    assert next(p.default for p in PLANNER_PARAMS if p.name == "taem_box_margin") == BOX_MARGIN
+
+
+def test_taem_judge_uses_the_interface_tolerances(veh):
+    site = get_site("senegal")
+    e = veh.taem_box_half_width
+    x = np.array([RE + veh.taem_h, site.lon + 0.5 * e, site.lat - 0.9 * e, veh.taem_v, veh.taem_gamma, 0, 1e5, 0, 0])
+    assert taem.judge(veh, site, x, 0.0)["inside"]
+    for j, d in ((3, 15.5), (3, -15.5), (4, math.radians(1.05)), (1, 0.51 * e), (2, -0.11 * e)):
+        y = x.copy()
+        y[j] += d
+        assert not taem.judge(veh, site, y, 0.0)["inside"], (j, d)
+    assert not taem.judge(veh, site, x, 0.0, reached=False)["inside"]
+
+
+# ---- finding 5: controls flown within bounds -------------------------------------------------
+
+def test_flown_controls_stay_within_bounds_and_excursions_are_reported(veh, plans):
+    out = plans[(75, "senegal")]
+    arcs = fly_plan(veh, out.solution, integrator="cvodes")
+    for arc in arcs:
+        cb = actuators.control_bounds(veh, arc.phase)
+        for j, name in enumerate(dyn.PHASES[arc.phase][1]):
+            lo, hi = cb[name]
+            assert arc.u[:, j].min() >= lo - 1e-12 and arc.u[:, j].max() <= hi + 1e-12, (arc.phase, name)
+    exc = out.score.control_excursion
+    assert set(exc) >= {"ascent.T1", "entry.w2", "entry.w3"}
+    # the flown attitude stays within its bounds (checked along the whole flight)
+    for k in ("entry.alpha_rad", "entry.sigma_rad", "ascent.alpha_rad"):
+        assert out.score.path[k] <= 1e-3, k
+
+
+def test_saturation_clips_an_interpolant_past_its_bounds(veh):
+    u = np.array([[1.01 * veh.T1_bounds.hi, -1.0, 0.0, 2.0, 0.0]])
+    s = actuators.saturate(veh, "ascent", u)
+    assert s[0, 0] == veh.T1_bounds.hi and s[0, 1] == 0.0 and s[0, 3] == veh.bounds["sigma_ascent"].hi
+    assert actuators.excursion(veh, "ascent", u)["T1"] == pytest.approx(0.01 * veh.T1_bounds.hi)
+
+
+# ---- findings 6, 8: scoring of vanished phases and peaks -------------------------------------
+
+def test_a_vanished_phase_scores_nothing(veh, plans):
+    sol = plans[(50, "senegal")].solution
+    asc = sol.phases["ascent"]
+    t = np.full_like(asc.t, asc.t0)  # zero duration, arbitrary throttles at its nodes
+    sol2 = type(sol)(**{**sol.__dict__, "phases": dict(sol.phases, ascent=PhaseSolution.from_arrays(
+        "ascent", t, asc.x, asc.u, asc.states, asc.controls, asc.seg_start))})
+    assert sol2.phases["ascent"].duration <= VANISHED_S
+    assert plan_load_terms(veh, sol2)[0] == 0.0
+    assert plan_load_terms(veh, sol)[0] > 0.05
+
+
+def test_peaks_are_within_0p1_percent_of_the_interpolants_true_peak(veh, plans):
+    """Finding 8: terms 1-4 against a brute-force 20 000-point scan of the interpolant with an
+    independent q formula (term 3) and SPEC's heating law (term 2)."""
+    sol = plans[(75, "senegal")].solution
+    t1, t2, t3, t4 = plan_load_terms(veh, sol)
+    ent = sol.phases["entry"]
+    x, _ = ent.interpolate(np.linspace(ent.t0, ent.tf, 20000))
+    q, qd = _q_qdot(x)
+    assert t3 == pytest.approx(q.max() / 16.37e3, rel=1e-3)
+    assert t2 == pytest.approx(qd.max() / 2.83e6, rel=1e-3)
+    assert t3 >= q.max() / 16.37e3 * (1 - 1e-6)
+
+
+# ---- findings 7, 11: infeasibility for the real box, and reasons with numbers -----------------
+
+class _Stub:
+    def __init__(self, xf):
+        self.phases = {"entry": PhaseSolution.from_arrays(
+            "entry", np.array([0.0, 1.0]), np.vstack([xf, xf]), np.zeros((2, 2)),
+            list(dyn.ENTRY_STATES), list(dyn.ENTRY_CONTROLS), [0])}
+
+
+def test_infeasibility_reason_gives_downrange_and_crossrange_in_km(planner, veh):
+    st = thesis_state(100, veh)
+    site = get_site("spain")
+    d_site = math.acos(math.sin(st["phi"]) * math.sin(site.lat) + math.cos(st["phi"]) * math.cos(site.lat)
+                       * math.cos(site.lon - st["theta"]))
+    from tal_planner.geometry import heading_to
+    hd = heading_to(st["theta"], st["phi"], site.lon, site.lat)
+    # a TAEM point 400 km past the site along the track, then 150 km to the right of it
+    lon, lat = point_along(st["theta"], st["phi"], hd, d_site + 400e3 / RE)
+    hd2 = heading_to(lon, lat, st["theta"], st["phi"]) + math.pi  # direction of travel there
+    lon, lat = point_along(lon, lat, hd2 - math.pi / 2, 150e3 / RE)  # right of east-going travel
+    xf = np.array([RE + veh.taem_h, lon, lat, veh.taem_v, veh.taem_gamma, 0, 1e5, 0.5, 0])
+    why = planner._infeasible_reason(st, site, _Stub(xf))
+    assert "400 km long" in why and "150 km right" in why, why
+
+
+def test_infeasible_against_the_shrunk_box_is_retried_against_the_full_box(planner, monkeypatch):
+    calls = []
+
+    def fake(state, site, weights, warm, e_nom, progress, spline_score, should_stop, box_fraction):
+        calls.append(box_fraction)
+        if box_fraction < 1.0:
+            return PlanOutcome(site, "infeasible", "shrunk box out of reach", weights, elastic="E")
+        sc = type("S", (), {"taem": {"box_margin_half_widths": 0.01}})()
+        return PlanOutcome(site, "solved", "accepted", weights, score=sc)
+
+    monkeypatch.setattr(planner, "_plan", fake)
+    out = planner.plan(thesis_state(50, planner.veh), get_site("senegal"))
+    assert calls == [1.0 - planner.box_margin, 1.0]
+    assert out.status == "solved" and "full TAEM box" in out.reason
+
+
+# ---- finding 10: the acceptance checks the whole flown trajectory ----------------------------
+
+def test_path_excess_sees_a_flown_trajectory_that_breaks_the_phase_2_floor(veh, plans):
+    out = plans[(50, "senegal")]
+    arcs = [a for a in out.score.arcs]
+    base = path_excess(veh, arcs, out.solution.phases)
+    assert all(v <= 1e-3 or k.endswith(("_Pa", "_W_m2", "_m")) and v <= 100 for k, v in base.items()), base
+    if out.solution.phases["oms"].duration > VANISHED_S:
+        oms = arcs[1]
+        low = type(oms)(oms.phase, oms.t, oms.x.copy(), oms.u, oms.event)
+        low.x[len(low.t) // 2, 0] = RE + 59e3
+        bad = path_excess(veh, [arcs[0], low, arcs[2]], out.solution.phases)
+        assert bad["oms.h_min_m"] == pytest.approx(1000.0, abs=1.0)
