@@ -56,15 +56,20 @@ SMOOTHING = {
 }
 
 
+# The NLP holds the mated-stack limits this fraction inside them at its nodes, so that the flown
+# trajectory holds the limits themselves between nodes (0 % -> Senegal at the full limit: the
+# flight passed the heating limit by 2 kW/m^2 between nodes of its 800 s phase 1, measured).
+MATED_MARGIN = 0.03
+
 # Bounds also held between nodes (at segment midpoints, Phase.interpolant_bounds): the ones
-# plans ride — full thrust, alpha on its limits, bank and its rates in the glide. The vehicle
-# clips whatever still passes them (`actuators`); without these rows the clipped flight drifted
-# from the plan (50 % -> Senegal: entry alpha interpolant 45.2 deg at a 45 deg stop, Eq. 7.1
-# term 5 0.0005 -> 0.021; other cases up to 3.4).
+# plans ride — full thrust, ascent alpha on its lower limit, entry alpha on 45 deg and the bank.
+# Without them the entry alpha interpolant reached 45.2-45.7 deg (bound 45). The vehicle clips
+# the controls that still pass their bounds (`actuators`); the rates w2, w3 need no rows (same
+# Eq. 7.1 terms with and without them on 50 % -> Senegal, 192 rows fewer).
 INTERPOLANT_BOUNDS = {
     "ascent": ("T1", "T2", "alpha"),
     "oms": ("T2",),
-    "entry": ("alpha", "sigma", "w2", "w3"),
+    "entry": ("alpha", "sigma"),
 }
 
 
@@ -133,7 +138,7 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
               scale=sc["m"]),
         # Mated-stack limit at tank separation (vehicle.toml sep_q_max): out of the sensible atmosphere.
         Event("separation.q_max", lambda bd: dyn.ascent_loads(bd.final("ascent"), veh)["q"], -math.inf,
-              veh.sep_q_max, scale=veh.sep_q_max),
+              (1.0 - MATED_MARGIN) * veh.sep_q_max, scale=veh.sep_q_max),
         # Eq. 4.6: climbing when the tank separates.
         Event("separation.gamma_min", lambda bd: bd.final("ascent")["gamma"], lo=veh.sep_gamma_min, hi=math.inf),
         # Eq. 4.7: at least 80 % of the OMS propellant burned by the end of phase 2.
@@ -161,16 +166,19 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
 
 def _mated_limits(veh: VehicleConfig) -> list[PathConstraint]:
     """Phase-1 envelope of the mated stack (vehicle.toml [mated]): dynamic pressure and heating
-    indicator at most their limits, or at most their value at the failure state when that is
-    already beyond (a dispersed start must be feasible and must not get worse)."""
+    indicator at most (1 - MATED_MARGIN) x their limits at the nodes — so the flown trajectory
+    between nodes stays under the limits themselves — or at most their value at the failure
+    state when that is already beyond (a dispersed start must be feasible and must not get worse)."""
+    k = 1.0 - MATED_MARGIN
+
     def at_start(n, key):
         return dyn.ascent_loads({"r": n.p["r0"], "v": n.p["v0"], "m1": n.p["m10"], "m2": n.p["m20"],
                                  "alpha": 0.0}, veh)[key]
     return [
-        PathConstraint("mated_q", lambda n: dyn.ascent_loads(n.x, veh)["q"] - ca.fmax(veh.mated_q_max, at_start(n, "q")),
-                       hi=0.0, scale=veh.mated_q_max),
+        PathConstraint("mated_q", lambda n: dyn.ascent_loads(n.x, veh)["q"]
+                       - ca.fmax(k * veh.mated_q_max, at_start(n, "q")), hi=0.0, scale=veh.mated_q_max),
         PathConstraint("mated_qdot", lambda n: dyn.ascent_loads(n.x, veh)["qdot"]
-                       - ca.fmax(veh.mated_qdot_max, at_start(n, "qdot")), hi=0.0, scale=veh.mated_qdot_max),
+                       - ca.fmax(k * veh.mated_qdot_max, at_start(n, "qdot")), hi=0.0, scale=veh.mated_qdot_max),
     ]
 
 

@@ -55,7 +55,7 @@ ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
 BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs/model.md
 # Tolerances of the flown trajectory's path constraints (scoring.path_excess, same keys): the
 # NLP holds them at the nodes; between nodes the flight may pass them by round-off-sized amounts.
-PATH_TOL = {"ascent.mated_q_Pa": 30.0, "ascent.mated_qdot_W_m2": 1.5e3, "separation.q_Pa": 2.0,
+PATH_TOL = {"ascent.mated_q_Pa": 1.0, "ascent.mated_qdot_W_m2": 100.0, "separation.q_Pa": 1.0,
             "separation.gamma_rad": 1e-3, "oms.h_min_m": 100.0, "entry.gamma_max_rad": 2e-3,
             "h_min_m": 100.0, "ascent.alpha_rad": 1e-3, "entry.alpha_rad": 1e-3, "entry.sigma_rad": 1e-3}
 BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box

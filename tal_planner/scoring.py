@@ -16,8 +16,8 @@ Eq. 7.1, seven terms, summed:
   4 max a² in phase 3 / a_max²     5 1000 |e_f,opt − e_f,int| / |e_f,opt|
   6 |θ_f,opt − θ_f,int| / e_TAEM   7 |φ_f,opt − φ_f,int| / e_TAEM
 Terms 1–4 are properties of the plan: peaks of its interpolant (controls clipped at their
-bounds), found by maximisation (sampled, then refined by a bounded scalar search around the
-best samples), nominal aerodynamics — as in the thesis, whose perturbed tables repeat them
+bounds), found by maximisation (sampled, then zoomed in around the best samples), nominal
+aerodynamics — as in the thesis, whose perturbed tables repeat them
 unchanged; a phase of (near) zero duration contributes 0. Terms 5–7 compare the plan's end with
 the flight's TAEM crossing (optionally with scaled entry CL/CD for the robustness study).
 Beside the terms, a Score carries the TAEM report at the crossing (`taem.judge`), the flown
@@ -29,9 +29,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import partial
 
+import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicSpline
-from scipy.optimize import minimize_scalar
 
 from . import actuators
 from . import dynamics as dyn
@@ -195,22 +195,56 @@ def _dense(ps: PhaseSolution, per_segment: int = 12):
     return np.vstack(xs), np.vstack(us)
 
 
-def _peak(veh, ps: PhaseSolution, f, per_segment: int = 16, refine: int = 3) -> float:
-    """max over the phase of f(x, u) on the plan's interpolant (controls clipped at their
-    bounds): sampled per segment, then a bounded scalar search around the `refine` best samples."""
-    def g(t):
+_LOAD_FNS: dict = {}
+
+
+def _load_fn(veh, phase: str):
+    """casadi Function (x, u) -> the phase's Eq. 7.1 peak quantities, evaluated column-wise on
+    (nx, m), (nu, m) matrices: ascent [a^2]; entry [Qdot, q, a^2] (SI). Built once per vehicle."""
+    key = (id(veh), phase)
+    if key in _LOAD_FNS and _LOAD_FNS[key][0] is veh:
+        return _LOAD_FNS[key][1]
+    sn, cn = dyn.PHASES[phase]
+    xs, us = ca.SX.sym("x", len(sn)), ca.SX.sym("u", len(cn))
+    x, u = dict(zip(sn, ca.vertsplit(xs))), dict(zip(cn, ca.vertsplit(us)))
+    if phase == "ascent":
+        out = [dyn.ascent_sensed_acceleration_sq(x, u, veh)]
+    else:
+        L = dyn.entry_loads(x, veh)
+        out = [L["qdot"], L["q"], L["accel_sq"]]
+    f = ca.Function(f"loads_{phase}", [xs, us], [ca.vertcat(*out)])
+    _LOAD_FNS[key] = (veh, f)
+    return f
+
+
+def _peaks(veh, ps: PhaseSolution, per_segment: int = 16, refine: int = 3, zooms: int = 3) -> np.ndarray:
+    """Peaks over the phase of each `_load_fn` quantity on the plan's interpolant (controls
+    clipped at their bounds): sampled per segment, then around each of the `refine` best samples
+    zoomed `zooms` times on 101-point grids (each zoom narrows the bracket 50x)."""
+    F = _load_fn(veh, ps.name)
+
+    def vals(t):
         x, u = ps.interpolate(t)
-        return float(f(x[0], actuators.saturate(veh, ps.name, u)[0]))
+        return np.asarray(F(x.T, actuators.saturate(veh, ps.name, u).T))
 
     ts = np.concatenate([np.linspace(a, b, per_segment) for a, b in ps.segment_bounds()])
-    vals = np.array([g(t) for t in ts])
-    best = float(vals.max())
-    for i in np.argsort(-vals)[:refine]:
-        lo, hi = ts[max(i - 1, 0)], ts[min(i + 1, len(ts) - 1)]
-        if hi > lo:
-            r = minimize_scalar(lambda t: -g(t), bounds=(lo, hi), method="bounded",
-                                options={"xatol": 1e-6 * max(hi - lo, 1e-9)})
-            best = max(best, -float(r.fun))
+    V = vals(ts)
+    best = V.max(axis=1)
+    brackets = [(r, ts[max(i - 1, 0)], ts[min(i + 1, len(ts) - 1)])
+                for r in range(V.shape[0]) for i in np.argsort(-V[r])[:refine]]
+    for _ in range(zooms):  # all brackets in one batched evaluation per zoom
+        brackets = [b for b in brackets if b[2] > b[1]]
+        if not brackets:
+            break
+        grids = [np.linspace(lo, hi, 101) for _, lo, hi in brackets]
+        W = vals(np.concatenate(grids))
+        nxt = []
+        for j, ((r, _, _), tt) in enumerate(zip(brackets, grids)):
+            vv = W[r, 101 * j:101 * (j + 1)]
+            k = int(np.argmax(vv))
+            best[r] = max(best[r], float(vv[k]))
+            nxt.append((r, tt[max(k - 1, 0)], tt[min(k + 1, 100)]))
+        brackets = nxt
     return best
 
 
@@ -220,15 +254,9 @@ def plan_load_terms(veh, sol: Solution) -> tuple[float, float, float, float]:
     a1 = 0.0
     asc = sol.phases.get("ascent")
     if asc is not None and asc.duration > VANISHED_S:
-        a1 = _peak(veh, asc, lambda x, u: dyn.ascent_sensed_acceleration_sq(dict(zip(dyn.ASCENT_STATES, x)),
-                                                                     dict(zip(dyn.ASCENT_CONTROLS, u)), veh))
-    ent = sol.phases["entry"]
-
-    def load(key):
-        return _peak(veh, ent, lambda x, u: dyn.entry_loads(dict(zip(dyn.ENTRY_STATES, x)), veh)[key])
-
-    return (a1 / veh.a_max ** 2, load("qdot") / veh.qdot_max, load("q") / veh.q_max,
-            load("accel_sq") / veh.a_max ** 2)
+        a1 = float(_peaks(veh, asc)[0])
+    qdot, q, acc = _peaks(veh, sol.phases["entry"])
+    return a1 / veh.a_max ** 2, qdot / veh.qdot_max, q / veh.q_max, acc / veh.a_max ** 2
 
 
 def ascent_envelope(veh, sol: Solution) -> dict | None:

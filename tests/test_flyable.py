@@ -131,8 +131,8 @@ def test_flight_ends_at_the_h_taem_crossing_not_at_the_plans_end(veh, plans, cl_
     # low lift comes down early, high lift glides on past the plan's end (attitude held)
     assert (ent.t[-1] < tf_plan - 1.0) if cl_scale < 1 else (ent.t[-1] > tf_plan + 1.0)
     if cl_scale > 1:  # the held-attitude extension, checked by an independent integration
-        k = int(np.searchsorted(ent.t, tf_plan))
-        x0, t0 = ent.x[k - 1], ent.t[k - 1]
+        k = int(np.argmin(np.abs(ent.t - tf_plan)))  # the plan's end: the held attitude starts here
+        x0, t0 = ent.x[k], ent.t[k]
         a_s = (float(x0[7]), float(x0[8]))
         ev = lambda t, z: z[0] - RE - veh.taem_h  # noqa: E731
         ev.terminal, ev.direction = True, -1

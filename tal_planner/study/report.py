@@ -344,6 +344,18 @@ and `tal_planner/data/vehicle.toml`.
 * **ME throttle floor.** T1 ≥ 67 % of maximum (SSME minimum power level). Without it the energy
   term makes the stack glide with the tank attached for ~1400 s (SPEC §7.1). The thesis has no
   floor; its phase-1 histories cannot be reproduced exactly.
+* **Ascent aerodynamics inside their data; mated-stack limits.** The App. A fits are held at the
+  edge of their Mach domain (0.6–5) and phase 1 keeps the nominal second stage's envelope
+  (q ≤ 2.8 kPa, heating indicator ≤ 110 kW/m², q ≤ 100 Pa at tank separation). The thesis
+  evaluates its quadratic Mach fits up to Mach 21; unclipped, an optimiser dives the tank back
+  into the atmosphere and sheds energy through extrapolated drag (CD up to 5.4). Our phase 1 flies
+  at 93–147 km past the 0 % start and drag removes 2–19 m/s.
+* **Flights judged at the h_TAEM crossing, plans aimed 5 % inside the box.** Terms 5–7 compare the
+  plan's end with the flight's h_TAEM crossing (not the state at the plan's end time); every plan
+  aims at the TAEM box shrunk by 5 % of a half-width, so its flight lands inside the real box
+  (optimal plans end on the corner of the box they aim at). The thesis plans to the full box.
+* **Peaks by maximisation; vanished phases.** Terms 1–4 are the interpolant's peaks found by
+  maximisation; a phase of zero duration scores 0 (at 100 % phase 1 vanishes).
 * **Rate-limited entry bank and smoothing.** Our entry bank angle is a state with a bounded rate
   (±5 °/s) pseudo-control, like the thesis's α. A free nodal bank angle chatters ±70° node to
   node and does not integrate (SPEC §7.2). This is the main reason our terms 5–7 are small: the
@@ -352,16 +364,17 @@ and `tal_planner/data/vehicle.toml`.
 * **Integration method.** Our terms 5–7 integrate the plan with DOP853 (rtol = atol = 1e-10) and the
   plan's own LGL interpolant per segment, i.e. the control the collocation assumed. The thesis used
   variable-step RK4 with a cubic spline through the nodal controls; we report that too ("spline"
-  columns). Terms 1–4 are evaluated densely on the plan's interpolant in both.
-* **Multi-segment mesh.** Each phase is a multi-segment LGL mesh (entry 16 segments) with error-driven
+  columns). Controls are clipped at their bounds in every flight, as a vehicle would fly them.
+* **Multi-segment mesh.** Each phase is a multi-segment LGL mesh (entry 12 segments of degree 8) with error-driven
   refinement when the integration misses, instead of one global polynomial per phase. Entry needs
   the resolution (SPEC §7.4).
 * **IPOPT vs SNOPT.** We solve with IPOPT (interior point, exact Hessians from CasADi); the thesis
   used SNOPT (SQP). Local minima exist (SPEC §7.6); both solvers can land in different ones, and
   warm starts from neighbouring weights make our sweep follow one branch.
 * **Elastic infeasibility verdict.** A case is *infeasible* only when an elastic version of the
-  problem (TAEM box as penalised slacks) converges to a flyable point that still misses the box; the
-  reason gives the miss and the downrange reached vs needed. IPOPT's status string alone is never
+  problem (TAEM box as penalised slacks) converges to a flyable point that still misses the real box
+  (a miss of the 5 %-shrunk box is re-checked against the full box); the reason gives what the
+  closest reachable point misses downrange (short/long, km) and crossrange (km). IPOPT's status string alone is never
   the verdict (SPEC §7.5). Infeasible cases are not re-solved for the other 12 weights (the
   constraints do not depend on k).
 """
