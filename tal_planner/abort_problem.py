@@ -22,6 +22,7 @@ import math
 
 import casadi as ca
 
+from . import actuators
 from . import dynamics as dyn
 from .mesh import Mesh
 from .ocp import Event, PathConstraint, Phase, Problem, StaticVariable
@@ -104,9 +105,7 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
         dynamics=lambda n: dyn.ascent_rates(n.x, n.u, veh),
         state_bounds={**kin, "m1": (0.0, 1e6), "m2": (0.0, veh.oms_load),
                       "alpha": tuple(b["alpha_ascent"])},
-        control_bounds={"T1": tuple(veh.T1_bounds), "T2": tuple(veh.T2_bounds),
-                        "w1": tuple(b["w1"]), "sigma": tuple(b["sigma_ascent"]),
-                        "beta": tuple(b["beta"])},
+        control_bounds=actuators.control_bounds(veh, "ascent", plan=True),
         scales=sc,
         path=_mated_limits(veh),
         lagrange={"accel": lambda n: dyn.ascent_sensed_acceleration_sq(n.x, n.u, veh) / a_max2},
@@ -118,7 +117,7 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
         "oms", list(dyn.OMS_STATES), list(dyn.OMS_CONTROLS),
         dynamics=lambda n: dyn.oms_rates(n.x, n.u, veh),
         state_bounds={**kin, "m": budget.entry_mass_bounds()},
-        control_bounds={"T2": tuple(veh.T2_bounds), "zeta": tuple(b["zeta"]), "psi": tuple(b["psi"])},
+        control_bounds=actuators.control_bounds(veh, "oms", plan=True),
         scales=sc,
         path=[PathConstraint("h_min", lambda n: n.x["r"] - veh.Re, lo=veh.oms_phase_h_min,
                              only_if_active=True, scale=1e4)],
@@ -200,7 +199,7 @@ def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: 
         dynamics=lambda n: dyn.entry_rates(n.x, n.u, veh),
         state_bounds={**entry_kin, "m": veh.mass_budget().entry_mass_bounds(),
                       "alpha": tuple(b["alpha_entry"]), "sigma": tuple(b["sigma_entry"])},
-        control_bounds={"w2": tuple(b["w2"]), "w3": tuple(b["w3"])},
+        control_bounds=actuators.control_bounds(veh, "entry", plan=True),
         scales=sc,
         path=path,
         lagrange={

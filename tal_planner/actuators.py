@@ -22,20 +22,31 @@ import numpy as np
 
 from . import dynamics as dyn
 
-__all__ = ["control_bounds", "attitude_bounds", "saturate", "excursion"]
+__all__ = ["PLAN_MARGIN", "control_bounds", "attitude_bounds", "saturate", "excursion"]
+
+# Plans keep their controls this fraction of each control's range inside the vehicle's limits,
+# so that the interpolant's small overshoots between nodes are still flyable unclipped. Measured
+# (0 % -> Spain, k = 2.5,1,1): T1 passed full thrust by 1.2 kN (0.03 %) between nodes; clipped,
+# that 0.03 % reached TAEM 14 m/s slow (the open-loop glide amplifies it); unclipped 0.7 m/s.
+PLAN_MARGIN = 1e-3
 
 
-def control_bounds(veh, phase: str) -> dict[str, tuple[float, float]]:
-    """{control name: (lo, hi)} of `phase` (physical units)."""
+def control_bounds(veh, phase: str, plan: bool = False) -> dict[str, tuple[float, float]]:
+    """{control name: (lo, hi)} of `phase` (physical units): the vehicle's limits, or with
+    plan=True the NLP's, PLAN_MARGIN of the range inside them."""
     b = veh.bounds
     if phase == "ascent":
-        return {"T1": tuple(veh.T1_bounds), "T2": tuple(veh.T2_bounds), "w1": tuple(b["w1"]),
-                "sigma": tuple(b["sigma_ascent"]), "beta": tuple(b["beta"])}
-    if phase == "oms":
-        return {"T2": tuple(veh.T2_bounds), "zeta": tuple(b["zeta"]), "psi": tuple(b["psi"])}
-    if phase == "entry":
-        return {"w2": tuple(b["w2"]), "w3": tuple(b["w3"])}
-    raise ValueError(f"unknown phase {phase!r}")
+        out = {"T1": tuple(veh.T1_bounds), "T2": tuple(veh.T2_bounds), "w1": tuple(b["w1"]),
+               "sigma": tuple(b["sigma_ascent"]), "beta": tuple(b["beta"])}
+    elif phase == "oms":
+        out = {"T2": tuple(veh.T2_bounds), "zeta": tuple(b["zeta"]), "psi": tuple(b["psi"])}
+    elif phase == "entry":
+        out = {"w2": tuple(b["w2"]), "w3": tuple(b["w3"])}
+    else:
+        raise ValueError(f"unknown phase {phase!r}")
+    if plan:
+        out = {k: (lo + PLAN_MARGIN * (hi - lo), hi - PLAN_MARGIN * (hi - lo)) for k, (lo, hi) in out.items()}
+    return out
 
 
 def attitude_bounds(veh, phase: str) -> dict[str, tuple[float, float]]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 from .sites import DEFAULT_SITE_IDS, get_site, site_ids
@@ -139,9 +140,15 @@ def main(argv=None) -> int:
         _bad(f"--weights must be non-negative, got {args.weights}")
     sites = _sites(args.site)
 
-    from .planner import AbortPlanner  # heavy imports after the argument checks
-    planner = AbortPlanner()
-    state = _state_from_args(args, planner.veh)
+    if args.json:
+        d = os.path.dirname(os.path.abspath(args.json))
+        if not os.path.isdir(d) or not os.access(d, os.W_OK):
+            _bad(f"--json: cannot write {args.json!r} (folder {d!r} missing or not writable)")
+    from .vehicle import load_vehicle
+    veh = load_vehicle()
+    state = _state_from_args(args, veh)  # every check before the NLP build
+    from .planner import AbortPlanner  # heavy imports and the NLP build after the argument checks
+    planner = AbortPlanner(veh)
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  .. {m}", file=sys.stderr, flush=True))
     outcomes = []
     for i, site in enumerate(sites, 1):

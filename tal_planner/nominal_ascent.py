@@ -148,8 +148,9 @@ def _fly(veh, x0, law: ControlLaw, t_out: np.ndarray, rtol=INT_TOL, atol=INT_TOL
     for s, (ta, tb) in enumerate(law.segment_times()):
         inside = (t_out >= ta) & (t_out <= tb)
         te = np.unique(np.concatenate([[ta], t_out[inside], [tb]]))
+        # three engines: the law clips to its own bounds, not to the two-engine abort's (actuated=False)
         arc = integrate_phase(veh, "ascent", x, ta, tb, lambda t, _x, s=s: law.eval_segment(s, t)[0],
-                              rtol=rtol, atol=atol, t_eval=te)
+                              rtol=rtol, atol=atol, t_eval=te, actuated=False)
         for i in np.nonzero(inside)[0]:
             X[i] = arc.x[np.searchsorted(arc.t, t_out[i])]
         x = arc.x[-1]
@@ -191,7 +192,7 @@ class NominalAscent:
             s = self.law.segment_index(0.5 * (self.t[i] + t))
             arc = integrate_phase(self.veh, "ascent", self.x[i], self.t[i], t,
                                   lambda tt, _x: self.law.eval_segment(s, tt)[0],
-                                  rtol=INT_TOL, atol=INT_TOL)
+                                  rtol=INT_TOL, atol=INT_TOL, actuated=False)  # three engines
             xt = arc.x[-1]
         out = {"t0": t}
         out.update({k: float(v) for k, v in zip(STATES, xt)})
