@@ -39,8 +39,9 @@ def propagate_three_engine(state: dict, t1: float, asc=None, rtol: float = 1e-10
     x0 = np.array([float(state[k]) for k in dyn.ASCENT_STATES])
     if t1 - t0 < 1e-9:
         return dict(state, t0=t1)
+    # three engines: the nominal law's own bounds, not the two-engine abort's (actuated=False)
     arc = integrate_phase(asc.veh, "ascent", x0, t0, t1, lambda t, _x: asc.law(min(max(t, lo), hi)),
-                          rtol=rtol, atol=rtol)
+                          rtol=rtol, atol=rtol, actuated=False)
     out = dict(state)
     out.update({k: float(v) for k, v in zip(dyn.ASCENT_STATES, arc.x[-1])})
     out["t0"] = t1
