@@ -54,30 +54,15 @@ ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
 BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs/model.md
 # Tolerances of the flown trajectory's path constraints (scoring.path_excess, same keys): the
-# NLP holds them at the nodes; between nodes the flight may pass them by round-off-sized amounts.
-PATH_TOL = {"ascent.mated_q_Pa": 1.0, "ascent.mated_qdot_W_m2": 100.0, "separation.q_Pa": 1.0,
-            "separation.gamma_rad": 1e-3, "oms.h_min_m": 100.0, "entry.gamma_max_rad": 2e-3,
-            "h_min_m": 100.0, "ascent.alpha_rad": 1e-3, "entry.alpha_rad": 1e-3, "entry.sigma_rad": 1e-3}
-BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box
-STATUSES = ("solved", "infeasible", "failed")
-
-IPOPT_FAST = {"max_iter": 600, "tol": 1e-7, "constr_viol_tol": 1e-8, "acceptable_tol": 1e-5,
-              "acceptable_constr_viol_tol": 1e-7, "acceptable_iter": 5}
-IPOPT_ADAPTIVE = dict(IPOPT_FAST, mu_strategy="adaptive", max_iter=1500)
-# Primal-dual warm start from a neighbouring plan (readiness plan, previous plan): start the
-# barrier small and keep the iterate where it is. Measured on the nominal ascent, plan 10 s old:
-# 10-14 iterations instead of 42-95 (primal only).
-IPOPT_WARM = dict(IPOPT_FAST, warm_start_init_point="yes", mu_init=1e-6, warm_start_bound_push=1e-9,
-                  warm_start_mult_bound_push=1e-9, warm_start_slack_bound_push=1e-9,
-                  warm_start_bound_frac=1e-9, warm_start_slack_bound_frac=1e-9)
-
-
-# Fine stage of a mesh-sequenced cold solve: primal start from the coarse solution, barrier
-# small from the start (the same option set as IPOPT_WARM, so the same CasADi solver, but no
-# multipliers). Measured over the ten thesis cases: 20-44 iterations on the planning mesh after
-# 43-363 on the coarse one, against 57-633 directly from the guess; median plan 1.26-1.51x faster
-# (benchmarks/solve_cases.py runs both).
-IPOPT_SEQUENCE = dict(IPOPT_WARM)
+# NLP holds them at the nodes (the mated-stack limits 3 % inside, abort_problem.MATED_MARGIN);
+# between nodes the flight may pass them by small amounts: 1 % of a load limit (0 % -> Senegal,
+# k = 2.5,1,1: heating 0.3 % over between the nodes of an 800 s phase 1), 1e-3 rad of angle,
+# 100 m of altitude.
+def _path_tol(veh) -> dict[str, float]:
+    return {"ascent.mated_q_Pa": 0.01 * veh.mated_q_max, "ascent.mated_qdot_W_m2": 0.01 * veh.mated_qdot_max,
+            "separation.q_Pa": 0.01 * veh.sep_q_max, "separation.gamma_rad": 1e-3, "oms.h_min_m": 100.0,
+            "entry.gamma_max_rad": 2e-3, "h_min_m": 100.0, "ascent.alpha_rad": 1e-3, "entry.alpha_rad": 1e-3,
+            "entry.sigma_rad": 1e-3}
 
 
 class PlanInterrupted(Exception):
@@ -238,7 +223,8 @@ class AbortPlanner:
                                  f"{', '.join(f'{t:.3f}' for t in score.terms[4:])} > {ACCEPT_TERM})"
         if not score.taem["inside"]:
             return False, score, f"flown TAEM crossing not inside: {score.taem['miss']}"
-        over = [f"{k} {v:.3g}" for k, v in score.path.items() if v > PATH_TOL[k]]
+        tol = _path_tol(self.veh)
+        over = [f"{k} {v:.3g}" for k, v in score.path.items() if v > tol[k]]
         if over:
             return False, score, f"flown trajectory breaks path constraints: {', '.join(over)}"
         return True, score, "accepted"
