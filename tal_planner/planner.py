@@ -4,7 +4,7 @@ A plan is *accepted* by its constraint violation (scaled, <= ACCEPT_VIOLATION) a
 independent flight (the plan's own interpolant, clipped at the control bounds, flown to the
 h_TAEM crossing): Eq. 7.1 terms 5-7 <= ACCEPT_TERM, the crossing inside the real TAEM box with
 |dv|, |dgamma| within the TAEM tolerances (`taem`), and every path constraint held along the
-flown trajectory within PATH_TOL — never by IPOPT's status string alone (SPEC §7.5). A
+flown trajectory within its tolerances (`_path_tol`) — never by IPOPT's status string alone (SPEC §7.5). A
 converged plan that flies badly gets a refined mesh and is re-solved from itself.
 
 Every plan aims at the TAEM box shrunk by `box_margin` (default BOX_MARGIN = 5 % of a
@@ -53,6 +53,8 @@ ACCEPT_INTEGRATOR = "cvodes"
 ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
 BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs/model.md
+
+
 # Tolerances of the flown trajectory's path constraints (scoring.path_excess, same keys): the
 # NLP holds them at the nodes (the mated-stack limits 3 % inside, abort_problem.MATED_MARGIN);
 # between nodes the flight may pass them by small amounts: 1 % of a load limit (0 % -> Senegal,
@@ -63,6 +65,27 @@ def _path_tol(veh) -> dict[str, float]:
             "separation.q_Pa": 0.01 * veh.sep_q_max, "separation.gamma_rad": 1e-3, "oms.h_min_m": 100.0,
             "entry.gamma_max_rad": 2e-3, "h_min_m": 100.0, "ascent.alpha_rad": 1e-3, "entry.alpha_rad": 1e-3,
             "entry.sigma_rad": 1e-3}
+
+
+STATUSES = ("solved", "infeasible", "failed")
+
+IPOPT_FAST = {"max_iter": 600, "tol": 1e-7, "constr_viol_tol": 1e-8, "acceptable_tol": 1e-5,
+              "acceptable_constr_viol_tol": 1e-7, "acceptable_iter": 5}
+IPOPT_ADAPTIVE = dict(IPOPT_FAST, mu_strategy="adaptive", max_iter=1500)
+# Primal-dual warm start from a neighbouring plan (readiness plan, previous plan): start the
+# barrier small and keep the iterate where it is. Measured on the nominal ascent, plan 10 s old:
+# 10-14 iterations instead of 42-95 (primal only).
+IPOPT_WARM = dict(IPOPT_FAST, warm_start_init_point="yes", mu_init=1e-6, warm_start_bound_push=1e-9,
+                  warm_start_mult_bound_push=1e-9, warm_start_slack_bound_push=1e-9,
+                  warm_start_bound_frac=1e-9, warm_start_slack_bound_frac=1e-9)
+
+
+# Fine stage of a mesh-sequenced cold solve: primal start from the coarse solution, barrier
+# small from the start (the same option set as IPOPT_WARM, so the same CasADi solver, but no
+# multipliers). Measured over the ten thesis cases: 20-44 iterations on the planning mesh after
+# 43-363 on the coarse one, against 57-633 directly from the guess; median plan 1.26-1.51x faster
+# (benchmarks/solve_cases.py runs both).
+IPOPT_SEQUENCE = dict(IPOPT_WARM)
 
 
 class PlanInterrupted(Exception):
