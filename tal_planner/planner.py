@@ -52,6 +52,7 @@ ACCEPT_TERM = 0.1  # Eq. 7.1 terms 5-7, plan's own interpolant
 ACCEPT_INTEGRATOR = "cvodes"
 ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
+BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box
 BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs/model.md
 
 
