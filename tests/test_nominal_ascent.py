@@ -41,7 +41,7 @@ def _fly(nom, law, t_points, rtol=1e-9):
     for s, (ta, tb) in enumerate(law.segment_times()):
         te = np.unique(np.concatenate([[ta], want[(want >= ta) & (want <= tb)], [tb]]))
         arc = integrate_phase(nom.veh, "ascent", x, ta, tb, lambda t, _x, s=s: law.eval_segment(s, t)[0],
-                              rtol=rtol, atol=rtol, t_eval=te)
+                              rtol=rtol, atol=rtol, t_eval=te, actuated=False)  # three engines
         for t, xi in zip(arc.t, arc.x):
             if np.any(abs(want - t) < 1e-9):
                 out[float(want[np.argmin(abs(want - t))])] = xi
@@ -84,9 +84,12 @@ def test_is_a_solution_of_the_dynamics(nom):
     for t in ts:
         x_ref, x = _sample(nom, t), got[t]
         assert abs(x[0] - x_ref[0]) < 1.0, (t, "r", x[0] - x_ref[0])
-        assert np.all(abs(x[[1, 2, 4, 5, 8]] - x_ref[[1, 2, 4, 5, 8]]) < 1e-7), (t, x - x_ref)
-        assert abs(x[3] - x_ref[3]) < 1e-3, (t, "v", x[3] - x_ref[3])
-        assert np.all(abs(x[6:8] - x_ref[6:8]) < 0.1), (t, "mass", x[6:8] - x_ref[6:8])
+        assert np.all(abs(x[[1, 2, 4, 5, 8]] - x_ref[[1, 2, 4, 5, 8]]) < 1e-6), (t, x - x_ref)
+        # the fits' Mach-domain hold kinks the right-hand side at Mach 5 (crossed at t ~ 1 s): the
+        # data's rtol 1e-11 integration and this 1e-9 one differ by 7e-3 m/s, 3e-7 rad, 0.25 kg
+        # at 100 % (measured); a 1 % thrust error gives > 10 m/s (next test)
+        assert abs(x[3] - x_ref[3]) < 2e-2, (t, "v", x[3] - x_ref[3])
+        assert np.all(abs(x[6:8] - x_ref[6:8]) < 0.5), (t, "mass", x[6:8] - x_ref[6:8])
     # the stored controls are the flown control law at the stored samples
     idx = np.linspace(0, len(nom.t) - 1, 25).astype(int)
     for i in idx:
