@@ -22,6 +22,7 @@ import math
 
 import casadi as ca
 
+from . import actuators
 from . import dynamics as dyn
 from .mesh import Mesh
 from .ocp import Event, PathConstraint, Phase, Problem, StaticVariable
@@ -56,6 +57,23 @@ SMOOTHING = {
 }
 
 
+# The NLP holds the mated-stack limits this fraction inside them at its nodes, so that the flown
+# trajectory holds the limits themselves between nodes (0 % -> Senegal at the full limit: the
+# flight passed the heating limit by 2 kW/m^2 between nodes of its 800 s phase 1, measured).
+MATED_MARGIN = 0.03
+
+# Bounds also held between nodes (at segment midpoints, Phase.interpolant_bounds): the ones
+# plans ride — full thrust, ascent alpha on its lower limit, entry alpha on 45 deg and the bank.
+# Without them the entry alpha interpolant reached 45.2-45.7 deg (bound 45). The vehicle clips
+# the controls that still pass their bounds (`actuators`); the rates w2, w3 need no rows (same
+# Eq. 7.1 terms with and without them on 50 % -> Senegal, 192 rows fewer).
+INTERPOLANT_BOUNDS = {
+    "ascent": ("T1", "T2", "alpha"),
+    "oms": ("T2",),
+    "entry": ("alpha", "sigma"),
+}
+
+
 def scales(veh: VehicleConfig) -> dict[str, float]:
     """Per-variable scales (physical = scale * NLP variable). Length, speed and time are
     canonical (SPEC §1); masses and thrusts use round figures that make them O(1)."""
@@ -87,24 +105,25 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
         dynamics=lambda n: dyn.ascent_rates(n.x, n.u, veh),
         state_bounds={**kin, "m1": (0.0, 1e6), "m2": (0.0, veh.oms_load),
                       "alpha": tuple(b["alpha_ascent"])},
-        control_bounds={"T1": tuple(veh.T1_bounds), "T2": tuple(veh.T2_bounds),
-                        "w1": tuple(b["w1"]), "sigma": tuple(b["sigma_ascent"]),
-                        "beta": tuple(b["beta"])},
+        control_bounds=actuators.control_bounds(veh, "ascent", plan=True),
         scales=sc,
+        path=_mated_limits(veh),
         lagrange={"accel": lambda n: dyn.ascent_sensed_acceleration_sq(n.x, n.u, veh) / a_max2},
         duration_bounds=tuple(b["duration_ascent"]),
         control_smoothing=SMOOTHING["ascent"],
+        interpolant_bounds=INTERPOLANT_BOUNDS["ascent"],
     )
     oms = Phase(
         "oms", list(dyn.OMS_STATES), list(dyn.OMS_CONTROLS),
         dynamics=lambda n: dyn.oms_rates(n.x, n.u, veh),
         state_bounds={**kin, "m": budget.entry_mass_bounds()},
-        control_bounds={"T2": tuple(veh.T2_bounds), "zeta": tuple(b["zeta"]), "psi": tuple(b["psi"])},
+        control_bounds=actuators.control_bounds(veh, "oms", plan=True),
         scales=sc,
         path=[PathConstraint("h_min", lambda n: n.x["r"] - veh.Re, lo=veh.oms_phase_h_min,
                              only_if_active=True, scale=1e4)],
         duration_bounds=tuple(b["duration_oms"]),
         control_smoothing=SMOOTHING["oms"],
+        interpolant_bounds=INTERPOLANT_BOUNDS["oms"],
     )
     entry = _entry_phase(veh)
 
@@ -116,6 +135,9 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
         # Eq. 4.5 / 5.15: the tank and the ME propellant left in it drop at separation.
         Event("separation.mass", lambda bd: bd.initial("oms")["m"] - dyn.separation_mass(bd.final("ascent"), veh),
               scale=sc["m"]),
+        # Mated-stack limit at tank separation (vehicle.toml sep_q_max): out of the sensible atmosphere.
+        Event("separation.q_max", lambda bd: dyn.ascent_loads(bd.final("ascent"), veh)["q"], -math.inf,
+              (1.0 - MATED_MARGIN) * veh.sep_q_max, scale=veh.sep_q_max),
         # Eq. 4.6: climbing when the tank separates.
         Event("separation.gamma_min", lambda bd: bd.final("ascent")["gamma"], lo=veh.sep_gamma_min, hi=math.inf),
         # Eq. 4.7: at least 80 % of the OMS propellant burned by the end of phase 2.
@@ -141,6 +163,24 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
                    t0="t0", time_unit=veh.scale_time)
 
 
+def _mated_limits(veh: VehicleConfig) -> list[PathConstraint]:
+    """Phase-1 envelope of the mated stack (vehicle.toml [mated]): dynamic pressure and heating
+    indicator at most (1 - MATED_MARGIN) x their limits at the nodes — so the flown trajectory
+    between nodes stays under the limits themselves — or at most their value at the failure
+    state when that is already beyond (a dispersed start must be feasible and must not get worse)."""
+    k = 1.0 - MATED_MARGIN
+
+    def at_start(n, key):
+        return dyn.ascent_loads({"r": n.p["r0"], "v": n.p["v0"], "m1": n.p["m10"], "m2": n.p["m20"],
+                                 "alpha": 0.0}, veh)[key]
+    return [
+        PathConstraint("mated_q", lambda n: dyn.ascent_loads(n.x, veh)["q"]
+                       - ca.fmax(k * veh.mated_q_max, at_start(n, "q")), hi=0.0, scale=veh.mated_q_max),
+        PathConstraint("mated_qdot", lambda n: dyn.ascent_loads(n.x, veh)["qdot"]
+                       - ca.fmax(k * veh.mated_qdot_max, at_start(n, "qdot")), hi=0.0, scale=veh.mated_qdot_max),
+    ]
+
+
 def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: bool = False) -> Phase:
     """Phase 3, unpowered glide (Eq. 3.21) with J3 (Eq. 5.17); bank is a rate-limited state.
 
@@ -159,7 +199,7 @@ def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: 
         dynamics=lambda n: dyn.entry_rates(n.x, n.u, veh),
         state_bounds={**entry_kin, "m": veh.mass_budget().entry_mass_bounds(),
                       "alpha": tuple(b["alpha_entry"]), "sigma": tuple(b["sigma_entry"])},
-        control_bounds={"w2": tuple(b["w2"]), "w3": tuple(b["w3"])},
+        control_bounds=actuators.control_bounds(veh, "entry", plan=True),
         scales=sc,
         path=path,
         lagrange={
@@ -169,6 +209,7 @@ def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: 
         },
         duration_bounds=dur,
         control_smoothing=SMOOTHING["entry"],
+        interpolant_bounds=INTERPOLANT_BOUNDS["entry"],
     )
 
 

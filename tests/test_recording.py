@@ -1,5 +1,4 @@
 """MCAP recording (rosbag2 layout) and replay: read back with rosbags, schemas, QoS, counts."""
-import os
 import threading
 import time
 

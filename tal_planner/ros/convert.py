@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from tal_msgs_py import pack_phase, seconds_to_time, unpack_phase
+from tal_msgs_py import pack_phase, unpack_phase
 
 # topic of the simulated vehicle's re-plan requests (tal_msgs/msg/EngineFailure: same
 # failure_id, header.stamp = sim time of the request) and of its final TAEM report
