@@ -63,14 +63,16 @@ SMOOTHING = {
 MATED_MARGIN = 0.03
 
 # Bounds also held between nodes (at segment midpoints, Phase.interpolant_bounds): the ones
-# plans ride — full thrust, ascent alpha on its lower limit, entry alpha on 45 deg and the bank.
-# Without them the entry alpha interpolant reached 45.2-45.7 deg (bound 45). The vehicle clips
-# the controls that still pass their bounds (`actuators`); the rates w2, w3 need no rows (same
-# Eq. 7.1 terms with and without them on 50 % -> Senegal, 192 rows fewer).
+# plans ride — full thrust, ascent alpha on its lower limit, entry alpha on 45 deg, the bank and
+# the entry attitude rates. Without them the entry alpha interpolant reached 45.2-45.7 deg (bound
+# 45), and without the rates' rows the alpha-rate interpolant of 0 % -> Senegal k = (1, 1, 3)
+# reached -1.19 deg/s between nodes (bound 1): clipped in flight, the glide's alpha drifted
+# 1.1 deg from the plan in one segment and the flight missed by 0.74 half-widths (measured,
+# wip/diag_fly.py). The vehicle clips whatever still passes its bounds (`actuators`).
 INTERPOLANT_BOUNDS = {
     "ascent": ("T1", "T2", "alpha"),
     "oms": ("T2",),
-    "entry": ("alpha", "sigma"),
+    "entry": ("alpha", "sigma", "w2", "w3"),
 }
 
 

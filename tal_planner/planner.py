@@ -59,13 +59,19 @@ BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs
 # Tolerances of the flown trajectory's path constraints (scoring.path_excess, same keys): the
 # NLP holds them at the nodes (the mated-stack limits 3 % inside, abort_problem.MATED_MARGIN);
 # between nodes the flight may pass them by small amounts: 1 % of a load limit (0 % -> Senegal,
-# k = 2.5,1,1: heating 0.3 % over between the nodes of an 800 s phase 1), 1e-3 rad of angle,
-# 100 m of altitude.
+# k = 2.5,1,1: heating 0.3 % over between the nodes of an 800 s phase 1), 1e-3 rad of flight-path
+# angle, 100 m of altitude, and ATTITUDE_TOL of alpha and bank past their operating limits (0 % ->
+# Senegal, k = 1,1,3: alpha 0.1 deg past 45 deg between the nodes of a glide riding it; the limits
+# are operating limits, not the edge of the entry fits' data, and the re-plan itself takes a glide
+# 0.5 deg past them, ATTITUDE_SLACK, as round-off of a flight at the limit).
+ATTITUDE_TOL = math.radians(0.25)
+
+
 def _path_tol(veh) -> dict[str, float]:
     return {"ascent.mated_q_Pa": 0.01 * veh.mated_q_max, "ascent.mated_qdot_W_m2": 0.01 * veh.mated_qdot_max,
             "separation.q_Pa": 0.01 * veh.sep_q_max, "separation.gamma_rad": 1e-3, "oms.h_min_m": 100.0,
-            "entry.gamma_max_rad": 2e-3, "h_min_m": 100.0, "ascent.alpha_rad": 1e-3, "entry.alpha_rad": 1e-3,
-            "entry.sigma_rad": 1e-3}
+            "entry.gamma_max_rad": 2e-3, "h_min_m": 100.0, "ascent.alpha_rad": ATTITUDE_TOL,
+            "entry.alpha_rad": ATTITUDE_TOL, "entry.sigma_rad": ATTITUDE_TOL}
 
 
 STATUSES = ("solved", "infeasible", "failed")

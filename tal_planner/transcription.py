@@ -6,6 +6,7 @@ Built once (CasADi symbols, bounds, a name for every row); solved many times wit
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time as _time
@@ -279,6 +280,11 @@ class Transcription:
         self.lbg = np.concatenate(self._lbg) if self._lbg else np.zeros(0)
         self.ubg = np.concatenate(self._ubg) if self._ubg else np.zeros(0)
         self.x_names, self.g_names = self._xnames, self._gnames
+        # the decision vector's and the rows' names belong to the structure too: the same problem
+        # signature built by another revision of the code (a plan from disk, a worker started
+        # after an edit) may have other rows (measured: lam_g of 1645 rows into a 1837-row NLP)
+        names_digest = hashlib.sha1("\n".join(self.x_names + ["|"] + self.g_names).encode()).hexdigest()
+        self.structure_key = self.structure_key + (names_digest,)
         self._terms_fn = ca.Function("terms", [self.w, self.P], [terms])
         self._nlp = {"x": self.w, "p": self.P, "f": self.f, "g": self.g}
         self._solvers: dict[str, ca.Function] = {}

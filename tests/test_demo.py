@@ -17,9 +17,12 @@ from rosbags.highlevel import AnyReader
 
 from tal_planner.ros.demo import record_topics
 
-# Measured 2026-12 on the 2-core host: ~100-150 s (configure ~30 s, a 70 s lead at 3.5x,
-# the abort flight as fast as possible). Each timed-out re-plan costs replan_timeout_s = 120 s.
-WALL_BOUND_S = 330.0
+# Measured 2026-12 on the 2-core host: ~120-200 s (configure ~30 s, a 140 s lead at 3.5x = 40 s
+# wall, the abort flight as fast as possible). The lead leaves the first (cold) readiness round
+# time to finish before the failure: with the mated-stack limits a cold round took 35-39 s wall on
+# the host under a load of 6 (a 70 s lead then recorded no /abort/readiness). Each timed-out
+# re-plan costs replan_timeout_s = 120 s.
+WALL_BOUND_S = 360.0
 REPLAN = re.compile(r"^in-flight re-plan   : t = +([\d.]+) s \((\w+)\), (adopted|NOT adopted), ([\d.]+) s wall$",
                     re.M)
 
@@ -27,7 +30,7 @@ REPLAN = re.compile(r"^in-flight re-plan   : t = +([\d.]+) s \((\w+)\), (adopted
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory, domain_id):
     out = tmp_path_factory.mktemp("demo")
-    cmd = [sys.executable, "-m", "tal_planner.ros.demo", "--out", str(out), "--lead", "70", "--rate", "3.5",
+    cmd = [sys.executable, "-m", "tal_planner.ros.demo", "--out", str(out), "--lead", "140", "--rate", "3.5",
            "--domain-id", str(domain_id)]
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)

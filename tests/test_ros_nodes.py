@@ -112,7 +112,7 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     bag = tmp_path / "run50.mcap"
     rec_node = system.add_node(rclpy.create_node("rec50", context=system.ctx))
     sim = system.make_sim([Parameter("failure_id", value=1), Parameter("failure_pct", value=50.0),
-                           Parameter("start_time_s", value=T50 - 72.0), Parameter("rate", value=3.6),
+                           Parameter("start_time_s", value=T50 - 144.0), Parameter("rate", value=3.6),
                            Parameter("replan_at_s", value=[60.0])], name="sim_1")
     sim_pubs = (sim.pub_clock, sim.pub_state, sim.pub_fix, sim.pub_fail, sim.pub_replan)
     before = [p.get_subscription_count() for p in sim_pubs]
@@ -200,13 +200,16 @@ def test_entry_replans_correct_perturbed_entry_aerodynamics(system):
     full = [m for m in sim._plans if len(m.phases) == 3][-1]
     veh = sim.veh
     arcs = fly_plan(veh, C.plan_msg_to_phases(full), cl_scale=0.95)
-    open_loop = taem_report(veh, get_site(full.site_id), arcs[-1].final, arcs[-1].t[-1])
-    log.info("CL x 0.95: TAEM miss %.3f half-widths with %d entry re-plans, %.3f without; h err %.0f / %.0f m",
-             r["box_miss_half_widths"], r["entry_replans"], open_loop["box_miss_half_widths"], r["h_err_m"],
-             open_loop["h_err_m"])
+    open_loop = taem_report(veh, get_site(full.site_id), arcs[-1].final, arcs[-1].t[-1],
+                            reached=arcs[-1].event == "taem")
+    log.info("CL x 0.95: TAEM miss %.3f half-widths with %d entry re-plans, %.3f without; v err %.1f / %.1f m/s",
+             r["box_miss_half_widths"], r["entry_replans"], open_loop["box_miss_half_widths"], r["v_err_mps"],
+             open_loop["v_err_mps"])
     assert open_loop["box_miss_half_widths"] > 1.0, open_loop
     assert r["box_miss_half_widths"] < 0.5 * open_loop["box_miss_half_widths"], (r, open_loop)
-    assert abs(r["h_err_m"]) < abs(open_loop["h_err_m"]) and abs(r["v_err_mps"]) < abs(open_loop["v_err_mps"])
+    # both judged where they cross h_TAEM (h err ~0 by construction): the speed error shrinks too
+    assert r["reached"] and open_loop["reached"] and abs(r["h_err_m"]) < 1.0, (r, open_loop)
+    assert abs(r["v_err_mps"]) < abs(open_loop["v_err_mps"]), (r, open_loop)
 
 
 def test_bad_inputs(system):
