@@ -54,6 +54,11 @@ ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
 BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box
 BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs/model.md
+# A plan aimed at the shrunk box must also land inside it, flown, by this much (half-widths) — or
+# by the whole shrink when it is smaller (a full-box plan need only land inside). Terms 6-7 up to
+# ACCEPT_TERM would otherwise let a flight drift 0.1 half-width off its plan: measured before this
+# rule, 25 % / 50 % -> Senegal at k3 >= 2 landed only 0.005-0.009 half-widths inside.
+FLOWN_MARGIN = 0.02
 
 
 # Tolerances of the flown trajectory's path constraints (scoring.path_excess, same keys): the
@@ -253,6 +258,10 @@ class AbortPlanner:
                                  f"{', '.join(f'{t:.3f}' for t in score.terms[4:])} > {ACCEPT_TERM})"
         if not score.taem["inside"]:
             return False, score, f"flown TAEM crossing not inside: {score.taem['miss']}"
+        need = min(FLOWN_MARGIN, 1.0 - float(sol.params.get("box_fraction", 1.0)))
+        if score.taem["box_margin_half_widths"] < need:
+            return False, score, (f"flown TAEM crossing only {score.taem['box_margin_half_widths']:.3f} half-widths "
+                                  f"inside the box (< {need:.3f})")
         tol = _path_tol(self.veh)
         over = [f"{k} {v:.3g}" for k, v in score.path.items() if v > tol[k]]
         if over:
