@@ -158,6 +158,24 @@ def test_every_plan_flies_inside_the_box_with_margin(veh, plans):
         assert sc.taem["inside"] and sc.taem["box_margin_half_widths"] == pytest.approx(margin, abs=1e-9)
 
 
+def test_acceptance_wants_the_flown_margin_of_the_shrunk_box(planner, plans, monkeypatch):
+    """Finding 4: a plan aimed 5 % inside whose flight lands only 1 % inside is not accepted (its
+    terms 6-7 stay far below ACCEPT_TERM); the same flight of a full-box plan is."""
+    import dataclasses
+    from tal_planner import planner as P
+    sol = plans[(50, "senegal")].solution
+    real = P.score_plan
+
+    def edge(veh, s, *a, **k):  # the real score, its flight moved to 0.99 of a half-width
+        sc = real(veh, s, *a, **k)
+        return dataclasses.replace(sc, taem=dict(sc.taem, box_margin_half_widths=0.01))
+    monkeypatch.setattr(P, "score_plan", edge)
+    ok, sc, why = planner._accept(sol)
+    assert not ok and "0.010 half-widths inside" in why and max(sc.terms[5:]) < P.ACCEPT_TERM, why
+    full = dataclasses.replace(sol, params=dict(sol.params, box_fraction=1.0))
+    assert planner._accept(full)[0]
+
+
 def test_the_default_planned_box_is_shrunk_everywhere(planner):
     assert BOX_MARGIN >= 0.02 and planner.box_margin == BOX_MARGIN
     from tal_planner.ros.params import PLANNER_PARAMS
