@@ -349,11 +349,20 @@ and `tal_planner/data/vehicle.toml`.
   (q ≤ 2.8 kPa, heating indicator ≤ 110 kW/m², q ≤ 100 Pa at tank separation). The thesis
   evaluates its quadratic Mach fits up to Mach 21; unclipped, an optimiser dives the tank back
   into the atmosphere and sheds energy through extrapolated drag (CD up to 5.4). Our phase 1 flies
-  at 93–147 km past the 0 % start and drag removes 2–19 m/s.
+  at 92–147 km past the 0 % start and drag removes 2–19 m/s.
 * **Flights judged at the h_TAEM crossing, plans aimed 5 % inside the box.** Terms 5–7 compare the
   plan's end with the flight's h_TAEM crossing (not the state at the plan's end time); every plan
-  aims at the TAEM box shrunk by 5 % of a half-width, so its flight lands inside the real box
-  (optimal plans end on the corner of the box they aim at). The thesis plans to the full box.
+  aims at the TAEM box shrunk by 5 % of a half-width and is accepted only if its flight lands at
+  least 2 % of a half-width inside the real box (optimal plans end on the corner of the box they
+  aim at). The thesis plans to the full box.
+* **Entry loads are soft, as in the thesis — and 100 % → Senegal shows what that allows.** a_max,
+  Qdot_max and q_max appear only as normalisers of J3 and of Eq. 7.1, not as path constraints.
+  The integral J3 rewards a short entry: at 100 % the optimum this sweep reaches coasts ~590 s in
+  phase 2 and then flies a 200 s entry whose sensed acceleration peaks at ≈ 8 g (term 4 ≈ 11,
+  i.e. 3.3 a_max) — an optimiser's artefact no crew would fly. Other starts of the same case
+  reach a 4.7 cost minimum (tal-plan, one revision earlier: 4.66; SPEC §7.6: several local minima).
+  Hard entry load limits are the fix;
+  they change the thesis's problem and are not in this revision.
 * **Peaks by maximisation; vanished phases.** Terms 1–4 are the interpolant's peaks found by
   maximisation; a phase of zero duration scores 0 (at 100 % phase 1 vanishes).
 * **Rate-limited entry bank and smoothing.** Our entry bank angle is a state with a bounded rate
