@@ -537,7 +537,9 @@ class Transcription:
         for ph in self.problem.phases:
             v, lay = self._vars[ph.name], self.layouts[ph.name]
             off, nx, nu, n = v["offset"], v["nx"], v["nu"], lay.n
-            dur = w[off] * tu
+            # IPOPT relaxes bounds by ~1e-8 (bound_relax_factor): a vanished phase comes back
+            # -8e-6 s long, and a plan whose boundary times go backwards is rejected downstream
+            dur = max(float(w[off]), 0.0) * tu
             X = w[off + 1: off + 1 + nx * n].reshape(n, nx) * ph.state_scales()
             U = w[off + 1 + nx * n: off + 1 + (nx + nu) * n].reshape(n, nu) * ph.control_scales()
             phases[ph.name] = PhaseSolution(ph.name, t0 + dur * lay.phi, X, U, list(ph.states),

@@ -235,3 +235,21 @@ def test_infeasibility_is_rechecked_warm_from_an_infeasible_neighbour(planner):
     # one warm elastic solve against the shrunk box, one against the full box (the real verdict)
     assert [a["step"] for a in again.attempts] == ["elastic-warm", "elastic-warm"]
     assert again.iterations < first.iterations
+
+
+def test_a_vanished_phase_never_lasts_less_than_zero():
+    """IPOPT relaxes the duration bound 0 by ~1e-8: 100 % -> Senegal's phase 1 came back -8e-6 s
+    long, its boundary times went backwards and the decision node rejected the only feasible
+    site (benchmarks/latency.py, failure at MECO: NO FEASIBLE ABORT SITE)."""
+    import numpy as np
+    from tal_planner.abort_problem import DEFAULT_MESHES, build_abort_problem
+    from tal_planner.transcription import Transcription
+    tr = Transcription(build_abort_problem(), DEFAULT_MESHES)
+    w = tr.x0_default.copy()
+    w[tr._vars["ascent"]["offset"]] = -1e-8  # the ascent's duration variable, as IPOPT returned it
+    res = {"x": w, "g": np.zeros(len(tr.g_names)), "f": 0.0, "lam_x": np.zeros_like(w),
+           "lam_g": np.zeros(len(tr.g_names))}
+    sol = tr._make_solution(res, tr.param_vector(None), {}, 0.0, (tr.lbx, tr.ubx))
+    asc, oms = sol.phases["ascent"], sol.phases["oms"]
+    assert asc.duration == 0.0 and asc.tf == asc.t0 == oms.t0 and np.all(np.diff(asc.t) >= 0)
+
