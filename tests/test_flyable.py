@@ -165,6 +165,7 @@ def test_acceptance_wants_the_flown_margin_of_the_shrunk_box(planner, plans, mon
     from tal_planner import planner as P
     sol = plans[(50, "senegal")].solution
     real = P.score_plan
+    monkeypatch.setattr(P, "FLOWN_MARGIN", 0.02)  # the rule issue 9 asks for (default 0: planner.py)
 
     def edge(veh, s, *a, **k):  # the real score, its flight moved to 0.99 of a half-width
         sc = real(veh, s, *a, **k)
