@@ -230,14 +230,6 @@ class Transcription:
         self.meshes = {ph.name: meshes[ph.name] for ph in problem.phases}
         self.graph = graph
         self.solver_options = dict(solver_options or {})
-        # Names only (not id(problem)): equal across processes, so a plan computed in one
-        # process warm-starts the same NLP built in another. A collision merely reuses a
-        # decision vector of the same layout as the initial point.
-        signature = (tuple((ph.name, tuple(ph.states), tuple(ph.controls)) for ph in problem.phases),
-                     tuple(problem.parameters), tuple(ev.name for ev in problem.events),
-                     tuple(problem.variables))
-        self.structure_key = (signature, tuple((n, m.key()) for n, m in self.meshes.items()),
-                              str(defects))
         self._sym = ca.SX if graph == "sx" else ca.MX
         self.defects = {ph.name: defects if isinstance(defects, str) else defects.get(ph.name, "integral")
                         for ph in problem.phases}
@@ -280,11 +272,17 @@ class Transcription:
         self.lbg = np.concatenate(self._lbg) if self._lbg else np.zeros(0)
         self.ubg = np.concatenate(self._ubg) if self._ubg else np.zeros(0)
         self.x_names, self.g_names = self._xnames, self._gnames
-        # the decision vector's and the rows' names belong to the structure too: the same problem
-        # signature built by another revision of the code (a plan from disk, a worker started
-        # after an edit) may have other rows (measured: lam_g of 1645 rows into a 1837-row NLP)
+        # Names only (not id(problem)): equal across processes, so a plan computed in one
+        # process warm-starts the same NLP built in another. The decision vector's and the rows'
+        # names are part of it: the same problem built by another revision of the code (a plan
+        # from disk, a worker started after an edit) may have other rows (measured: lam_g of 1645
+        # rows into a 1837-row NLP crashed IPOPT).
+        signature = (tuple((ph.name, tuple(ph.states), tuple(ph.controls)) for ph in problem.phases),
+                     tuple(problem.parameters), tuple(ev.name for ev in problem.events),
+                     tuple(problem.variables))
         names_digest = hashlib.sha1("\n".join(self.x_names + ["|"] + self.g_names).encode()).hexdigest()
-        self.structure_key = self.structure_key + (names_digest,)
+        self.structure_key = (signature, tuple((n, m.key()) for n, m in self.meshes.items()),
+                              str(defects), names_digest)
         self._terms_fn = ca.Function("terms", [self.w, self.P], [terms])
         self._nlp = {"x": self.w, "p": self.P, "f": self.f, "g": self.g}
         self._solvers: dict[str, ca.Function] = {}

@@ -1,11 +1,12 @@
 """Diagnose why a plan's independent integration misses: per phase, per segment, flown from the
 plan's own node at each segment start (so errors do not accumulate), compare with the plan."""
-import sys, math, numpy as np
+import sys
+import numpy as np
 from tal_planner.planner import AbortPlanner
 from tal_planner.thesis_cases import thesis_state
 from tal_planner.sites import get_site
 from tal_planner import scoring, playback
-from tal_planner.solution import Solution
+
 
 pct = float(sys.argv[1]); site = sys.argv[2]; k = tuple(float(v) for v in sys.argv[3].split(","))
 pl = AbortPlanner()
@@ -15,7 +16,6 @@ def acc(sol):
     sols.append(sol); return orig(sol)
 pl._accept = acc
 pl.max_refinements = 0
-import tal_planner.planner as P
 out = pl.plan(thesis_state(pct), get_site(site), k, spline_score=False, progress=print)
 sol = sols[0]
 import pickle; pickle.dump(sols, open(f"/tmp/sols_{int(pct)}_{site}.pkl", "wb"))
