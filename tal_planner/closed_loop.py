@@ -1,0 +1,454 @@
+"""The closed loop, once, without ROS: plant + onboard guidance + planner.
+
+One flight = nominal ascent -> engine failure -> the abort plan (computed while the vehicle
+flies on) -> ascent and OMS phases of the plan flown from the vehicle's state -> the entry
+glide under closed-loop guidance (`guidance.EntryGuidance`, with entry re-plans every
+`replan_period_s` adopted when they arrive) -> judged where the glide crosses h_TAEM
+(`taem.judge`).
+
+Who does what:
+* the *plant* (`Plant`) integrates the model's equations of motion (`integrate.integrate_phase`,
+  i.e. `dynamics`) with the flight's true dispersions (entry CL, CD, density) and flies the
+  controls it is given; it is not a planner;
+* the *guidance* (on board) turns the current plan into attitude commands every cycle;
+* the *planner* is a port (`PlannerPort`): `InProcessPlanner` calls `AbortPlanner` directly
+  (the Monte Carlo, the tests); the simulated-vehicle node supplies one that talks ROS.
+
+Time does not stop for planning (`latency`): a plan requested at t is adopted at
+t + latency, the vehicle flying on meanwhile (two engines on the nominal steering after the
+failure; the current plan under guidance in the glide). latency = "measured" uses the planner's
+wall time as sim time (a real-time vehicle), a number is a fixed delay in sim seconds, and
+"held" (0) is the held clock of deterministic tests.
+
+Dispersions (`Dispersion`): the density scale multiplies rho in the entry glide, where it is
+flown as rho*CL and rho*CD (the entry equations see only those products); the mated ascent and
+the OMS phase are flown undispersed (decision, docs/guidance.md). The navigation error is added
+to the state handed to the planner (not to the guidance's state).
+
+States in ``dynamics.*_STATES`` order, SI units.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from . import dynamics as dyn
+from . import taem
+from .guidance import EntryGuidance, GuidanceConfig, autopilot_rates
+from .integrate import Arc, integrate_phase
+from .solution import PhaseSolution
+
+__all__ = ["Dispersion", "Plant", "InProcessPlanner", "ClosedLoop", "FlightResult", "fly_flight"]
+
+
+@dataclass
+class Dispersion:
+    cl_scale: float = 1.0
+    cd_scale: float = 1.0
+    rho_scale: float = 1.0
+    nav_pos_sigma_m: float = 0.0
+    nav_vel_sigma_mps: float = 0.0
+    seed: int = 0
+
+    def nav_error(self, rng, x, n_kin=6):
+        """x (state array, *_STATES order) with navigation error: 1-sigma position in m on
+        r/theta/phi, velocity in m/s on v and its direction."""
+        x = np.array(x, float)
+        if self.nav_pos_sigma_m <= 0 and self.nav_vel_sigma_mps <= 0:
+            return x
+        dp = rng.normal(0.0, self.nav_pos_sigma_m, 3)
+        dv = rng.normal(0.0, self.nav_vel_sigma_mps, 3)
+        r, v = x[0], x[3]
+        x[0] += dp[0]
+        x[1] += dp[1] / (r * math.cos(x[2]))
+        x[2] += dp[2] / r
+        x[3] += dv[0]
+        x[4] += dv[1] / v
+        x[5] += dv[2] / (v * math.cos(x[4]))
+        return x
+
+
+class Plant:
+    """The vehicle: flies given controls through the model's equations with the flight's true
+    aerodynamics. Entry: the autopilot flies attitude commands at the bounded rates."""
+
+    def __init__(self, veh, disp: Dispersion, rtol: float = 1e-8, gcfg: GuidanceConfig | None = None,
+                 entry_rtol: float = 1e-7):
+        self.veh, self.disp, self.rtol, self.entry_rtol = veh, disp, rtol, entry_rtol
+        self.gcfg = gcfg or GuidanceConfig()
+        self.kl = disp.cl_scale * disp.rho_scale
+        self.kd = disp.cd_scale * disp.rho_scale
+
+    def fly_ascent_law(self, x, t0, t1, law) -> Arc:
+        return integrate_phase(self.veh, "ascent", x, t0, t1, law, rtol=self.rtol, atol=self.rtol)
+
+    def fly_plan_phase(self, ps: PhaseSolution, x, t0, t1) -> Arc:
+        """Phase `ps` (ascent or oms) flown with the plan's controls from x over [t0, t1]."""
+        if t1 <= t0 + 1e-9:
+            return Arc(ps.name, np.array([t0]), np.asarray(x, float)[None, :], ps.u[:1].copy())
+        return integrate_phase(self.veh, ps.name, x, t0, t1, lambda t, _x: ps.interpolate(t)[1][0],
+                               rtol=self.rtol, atol=self.rtol)
+
+    def fly_entry(self, x, t0, t1, alpha_cmd, sigma_cmd) -> Arc:
+        """Entry glide over [t0, t1] with the autopilot on (alpha_cmd, sigma_cmd); stops at the
+        h_TAEM crossing (Arc.event = "taem")."""
+        h_t = self.veh.Re + self.veh.taem_h
+        cfg = self.gcfg
+
+        b = self.veh.bounds
+        lo2, hi2, lo3, hi3 = b["w2"].lo, b["w2"].hi, b["w3"].lo, b["w3"].hi
+
+        def law(_t, xx):  # guidance.autopilot_rates on floats (the plant's hot loop)
+            return np.array([min(max((alpha_cmd - xx[7]) / cfg.tau_alpha_s, lo2), hi2),
+                             min(max((sigma_cmd - xx[8]) / cfg.tau_sigma_s, lo3), hi3)])
+        return integrate_phase(self.veh, "entry", x, t0, t1, law, events={"taem": lambda t, xx: xx[0] - h_t},
+                               rtol=self.entry_rtol, atol=self.entry_rtol, cl_scale=self.kl, cd_scale=self.kd)
+
+    def sensed(self, x):
+        """Sensed (L, D) accelerations [m/s^2] in the glide (the IMU: the true aerodynamics)."""
+        a = dyn.entry_aero(dict(zip(dyn.ENTRY_STATES, (float(v) for v in x))), self.veh, self.kl, self.kd)
+        return float(a["L"]), float(a["D"])
+
+
+class PlannerPort:
+    """Where plans come from. `request(kind, state, t)` starts planning ("abort": from an
+    ascent state dict, "entry": from an entry state dict); `result(block)` returns the
+    finished answer {phases, site_id, wall_s} (phases None: no plan) or None while pending."""
+
+    def request(self, kind: str, state: dict, t: float, site_id: str | None = None):
+        raise NotImplementedError
+
+    def result(self, block: bool = False):
+        raise NotImplementedError
+
+
+class InProcessPlanner(PlannerPort):
+    """`AbortPlanner` called in this process: the failure plan to each site (cheapest feasible
+    wins), entry re-plans to the chosen site warm-started from the last plan. The call blocks;
+    its wall time is the measured latency."""
+
+    def __init__(self, sites=("senegal", "spain"), planner=None, veh=None, weights=(1.0, 1.0, 1.0)):
+        from .planner import AbortPlanner
+        from .sites import get_site
+        self.planner = planner or AbortPlanner(veh)
+        self.sites = [get_site(s) for s in sites]
+        self.weights = weights
+        self.warm = None
+        self._res = None
+        self.outcomes: list = []
+
+    def request(self, kind, state, t, site_id=None):
+        from .sites import get_site
+        w = time.perf_counter()
+        if kind == "abort":
+            best = None
+            for s in self.sites:
+                o = self.planner.plan(state, s, self.weights, spline_score=False)
+                self.outcomes.append(o)
+                if o.feasible and (best is None or o.cost < best.cost):
+                    best = o
+        else:
+            best = self.planner.plan(dict(state, phase="entry"), get_site(site_id), self.weights,
+                                     warm=self.warm, spline_score=False)
+            self.outcomes.append(best)
+            if not best.feasible:
+                best = None
+        if best is not None:
+            self.warm = best.solution
+        self._res = {"phases": dict(best.solution.phases) if best else None,
+                     "site_id": best.site.id if best else site_id, "wall_s": time.perf_counter() - w,
+                     "reason": best.reason if best else "no feasible plan"}
+
+    def result(self, block=False):
+        r, self._res = self._res, None
+        return r
+
+
+@dataclass
+class FlightResult:
+    report: dict
+    arcs: list            # flown Arcs in order (ascent law, plan phases, entry steps merged)
+    plans: list           # [{t_request, t_adopted, kind, site_id, wall_s, adopted, phases}]
+    guidance_log: list
+    dispersion: dict
+    events: list = field(default_factory=list)
+
+    def entry_track(self):
+        a = [x for x in self.arcs if x.phase == "entry"]
+        return (np.concatenate([x.t for x in a]), np.vstack([x.x for x in a])) if a else (None, None)
+
+
+def _entry_state_dict(t, x):
+    return dict(zip(dyn.ENTRY_STATES, (float(v) for v in x)), t0=float(t), phase="entry")
+
+
+def _ascent_state_dict(t, x):
+    return dict(zip(dyn.ASCENT_STATES, (float(v) for v in x)), t0=float(t))
+
+
+def _shift(ps: PhaseSolution, dt: float) -> PhaseSolution:
+    return PhaseSolution.from_arrays(ps.name, ps.t + dt, ps.x, ps.u, ps.states, ps.controls, ps.seg_start)
+
+
+class ClosedLoop:
+    """One flight. `run(t_fail)` flies it and returns a FlightResult.
+
+    latency: "measured" (adopt at request + the planner's wall time), "held" (adopt at the
+      request time: the held clock), "arrival" (adopt when the port delivers it: the ROS port),
+      or seconds (a fixed delay).
+    replan_at_s: failure-relative times of full abort re-plans while in the abort ascent.
+    replan_period_s: entry re-plan cadence from entry interface (0 = none; guidance alone).
+    step_s: plant step of the glide (commands held over a step); ascent_step_s: of the ascent.
+    on_state(t, x, phase, arc): called along the flight (the sim node publishes there).
+    plan_timeout_s: sim seconds to fly on without an answer before giving up on a request."""
+
+    def __init__(self, veh, planner: PlannerPort, disp: Dispersion | None = None, *, latency="measured",
+                 replan_at_s=(), replan_period_s: float = 150.0, replan_min_left_s: float = 60.0,
+                 step_s: float = 1.0, ascent_step_s: float = 5.0, gcfg: GuidanceConfig | None = None,
+                 nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None):
+        self.veh, self.planner = veh, planner
+        self.disp = disp or Dispersion()
+        self.rng = np.random.default_rng(self.disp.seed)
+        self.latency = latency
+        self.replan_at_s = sorted(float(s) for s in replan_at_s)
+        self.replan_period_s, self.replan_min_left_s = replan_period_s, replan_min_left_s
+        self.step_s, self.ascent_step_s = step_s, ascent_step_s
+        self.plan_timeout_s = plan_timeout_s
+        self.gcfg = gcfg or GuidanceConfig()
+        self.plant = Plant(veh, self.disp, gcfg=self.gcfg)
+        if nominal is None:
+            from .propagate import nominal as _nom
+            nominal = _nom()
+        self.nominal = nominal
+        self.on_state = on_state or (lambda t, x, phase, arc=None: None)
+        self.should_stop = should_stop or (lambda: False)
+        self.arcs: list[Arc] = []
+        self.plans: list[dict] = []
+        self.events: list[dict] = []
+        self.pending: dict | None = None
+        self.guidance: EntryGuidance | None = None
+        self._cur = None
+
+    # -- planning while flying ---------------------------------------------------------------
+    def _ask(self, kind, t, x_true, site_id=None):
+        x_nav = self.disp.nav_error(self.rng, x_true)
+        st = _ascent_state_dict(t, x_nav) if kind == "abort" else _clip_attitude(_entry_state_dict(t, x_nav), self.veh)
+        rec = {"kind": kind, "t_request": float(t), "site_id": site_id, "adopted": False, "t_ready": None}
+        self._cur = (float(t), np.array(x_true, float), self.arcs[-1] if self.arcs else None)
+        self.plans.append(rec)
+        self.pending = rec
+        self.planner.request(kind, st, t, site_id)
+        return rec
+
+    def _poll(self, t, block=False):
+        """The pending request's answer once it is due at sim time t, else None."""
+        rec = self.pending
+        if rec is None:
+            return None
+        if rec["t_ready"] is None:
+            res = self.planner.result(block=block or self.latency == "held")
+            if res is None:
+                if t - rec["t_request"] > self.plan_timeout_s:
+                    rec.update(reason="no answer within plan_timeout_s", timed_out=True)
+                    self.pending = None
+                return None
+            lat = self.latency
+            if lat == "measured":
+                t_ready = rec["t_request"] + float(res["wall_s"])
+            elif lat == "held":
+                t_ready = rec["t_request"]
+            elif lat == "arrival":
+                t_ready = t
+            else:
+                t_ready = rec["t_request"] + float(lat)
+            rec.update(wall_s=float(res["wall_s"]), site_id=res["site_id"] or rec["site_id"],
+                       reason=res.get("reason", ""), phases=res["phases"], t_ready=t_ready)
+        if t + 1e-9 < rec["t_ready"]:
+            return None
+        self.pending = None
+        return rec
+
+    def _emit(self, arc: Arc, skip_first=True):
+        self.arcs.append(arc)
+        for i, (tk, xk) in enumerate(zip(arc.t, arc.x)):
+            if i or not skip_first:
+                self.on_state(float(tk), xk, arc.phase, arc)
+
+    def _next_stop(self, t, *cands):
+        c = [v for v in cands if v is not None and v > t + 1e-9]
+        return min(c) if c else None
+
+    # -- the flight --------------------------------------------------------------------------
+    def run(self, t_fail: float) -> FlightResult:
+        """Fly from an engine failure at t_fail on the nominal ascent."""
+        x = np.array([self.nominal.state_at(t_fail)[k] for k in dyn.ASCENT_STATES], float)
+        return self.run_from(t_fail, x)
+
+    def current_state(self):
+        """The vehicle's (true) state now, *_STATES order of its phase."""
+        return None if self._cur is None else self._cur[1]
+
+    def current_arc(self):
+        return None if self._cur is None else self._cur[2]
+
+    def run_from(self, t_fail: float, x) -> FlightResult:
+        """Fly from an engine failure at t_fail in the ascent state x (ASCENT_STATES)."""
+        x = np.array(x, float)
+        self.t_fail = t = float(t_fail)
+        self.events.append({"what": "failure", "t_s": t})
+        self.on_state(t, x, "failure", None)
+        self._ask("abort", t, x)
+        # the vehicle flies on while the plan is computed: two engines, nominal steering
+        law = self.nominal.law
+        lo, hi = float(law.t_nodes[0]), float(law.t_nodes[-1])
+        rec = None
+        while rec is None:
+            if self.should_stop():
+                return self._result({"inside": False, "stopped": True, "miss": "stopped"})
+            rec = self._poll(t)
+            if rec is not None or self.pending is None:
+                break
+            t1 = t + self.ascent_step_s if self.pending["t_ready"] is None else max(self.pending["t_ready"], t + 1e-3)
+            t1 = min(t1, t + self.ascent_step_s)
+            arc = self.plant.fly_ascent_law(x, t, t1, lambda tt, _x: law(min(max(tt, lo), hi)))
+            arc.phase = "ascent"
+            self._emit(arc)
+            x, t = arc.final, float(arc.t[-1])
+        if rec is None or rec.get("phases") is None:
+            rep = {"inside": False, "inside_box": False, "no_plan": True, "reached": False,
+                   "miss": "no abort plan: " + (rec or {}).get("reason", "no answer")}
+            return self._result(rep)
+        try:
+            return self._fly_abort(rec, t, x, first=True)
+        except RuntimeError as exc:  # an integration the plant cannot continue: a lost flight
+            return self._result({"inside": False, "inside_box": False, "reached": False,
+                                 "miss": f"flight failed: {exc}", "error": str(exc)})
+
+    def _adopt(self, rec, t):
+        rec["adopted"], rec["t_adopted"] = True, float(t)
+        ph = rec.pop("phases")
+        rec["plan"] = ph
+        self.events.append({"what": "plan", "t_s": float(t), "kind": rec["kind"], "site_id": rec["site_id"]})
+        return ph
+
+    def _fly_abort(self, rec, t, x, first=False) -> FlightResult:
+        """Fly a full abort plan (ascent, OMS, entry) from (t, x) in the abort ascent, adopting
+        ascent re-plans on the way. The first plan (planned from the failure state, adopted
+        after the vehicle flew on meanwhile on the nominal steering) is flown from its start at
+        the adoption time (its clock shifted by the wait); a re-plan (planned from the state at
+        its request, the vehicle flying the previous plan meanwhile) at its own times."""
+        veh = self.veh
+        ph = self._adopt(rec, t)
+        if first and t - ph["ascent"].t0 > 1e-9:
+            ph = {n: _shift(ps, t - ph["ascent"].t0) for n, ps in ph.items()}
+            rec["plan"], rec["clock_shift_s"] = ph, float(t - rec["t_request"])
+        site_id = rec["site_id"]
+        asks = [self.t_fail + s for s in self.replan_at_s if self.t_fail + s > t + 1e-6]
+        asc = ph["ascent"]
+        if t <= asc.t0 + 1e-9:
+            x[8] = asc.x[0, 8]  # alpha is free at the plan start: take the plan's
+        while t < asc.tf - 1e-9:
+            if self.should_stop():
+                return self._result({"inside": False, "stopped": True, "miss": "stopped"})
+            got = self._poll(t)
+            if got is not None and got.get("phases") is not None:
+                ph = self._adopt(got, t)
+                site_id, asc = got["site_id"], ph["ascent"]
+                continue
+            if self.pending is None and asks and t >= asks[0] - 1e-9:
+                asks.pop(0)
+                self._ask("abort", t, x)
+                continue
+            t1 = min(t + self.ascent_step_s, asc.tf)
+            nxt = self._next_stop(t, asks[0] if asks and self.pending is None else None,
+                                  self.pending["t_ready"] if self.pending and self.pending["t_ready"] else None)
+            if nxt is not None:
+                t1 = min(t1, nxt)
+            arc = self.plant.fly_plan_phase(asc, x, t, t1)
+            self._emit(arc)
+            x, t = arc.final, float(arc.t[-1])
+        if self.pending is not None:  # an ascent re-plan still out at tank separation: too late
+            self.pending.update(reason="arrived after tank separation")
+            self.pending = None
+        oms, ent = ph["oms"], ph["entry"]
+        xa = dict(zip(dyn.ASCENT_STATES, x))
+        x2 = np.concatenate([x[:6], [float(dyn.separation_mass(xa, veh))]])
+        a2 = self.plant.fly_plan_phase(oms, x2, t, max(oms.tf, t))
+        self._emit(a2, skip_first=False)
+        x3 = np.concatenate([a2.final, ent.x[0, 7:9]])
+        return self._glide(x3, float(a2.t[-1]), ent, site_id)
+
+    def glide(self, t: float, x, entry_plan: PhaseSolution, site_id: str) -> FlightResult:
+        """Fly only the entry glide from (t, x) (ENTRY_STATES) with `entry_plan` as the first
+        baseline (entry re-plans as configured)."""
+        self.t_fail = float(t)
+        return self._glide(np.array(x, float), float(t), entry_plan, site_id)
+
+    def _glide(self, x, t, entry_plan: PhaseSolution, site_id) -> FlightResult:
+        from .sites import get_site
+        veh, site = self.veh, get_site(site_id)
+        g = self.guidance = EntryGuidance(veh, site, self.gcfg)
+        g.set_plan(entry_plan)
+        t_entry = t
+        next_replan = t_entry + self.replan_period_s if self.replan_period_s > 0 else math.inf
+        pieces = [Arc("entry", np.array([t]), x[None, :], np.zeros((1, 2)))]
+        self.on_state(t, x, "entry", pieces[0])
+        cross = None
+        while cross is None:
+            if t > t_entry + 4000.0 or self.should_stop():
+                break
+            if self.pending is None and t >= next_replan - 1e-9:
+                next_replan += self.replan_period_s
+                if g.tgo > self.replan_min_left_s:
+                    self._ask("entry", t, x, site_id)
+            got = self._poll(t)
+            if got is not None and got.get("phases") is not None:
+                ph = self._adopt(got, t)
+                g.set_plan(ph["entry"])
+            a_cmd, s_cmd = g.update(t, x, self.plant.sensed(x))
+            arc = self.plant.fly_entry(x, t, t + self.step_s, a_cmd, s_cmd)
+            piece = Arc("entry", arc.t[1:], arc.x[1:], arc.u[1:])
+            pieces.append(piece)
+            for tk, xk in zip(arc.t[1:], arc.x[1:]):
+                self.on_state(float(tk), xk, "entry", arc)
+            x, t = arc.final, float(arc.t[-1])
+            if arc.event == "taem":
+                cross = (t, x)
+            elif x[3] < 100.0:
+                break
+        if self.pending is not None:
+            self.pending.update(reason="still pending at the h_TAEM crossing")
+            self.pending = None
+        ent = Arc("entry", np.concatenate([p.t for p in pieces]), np.vstack([p.x for p in pieces]),
+                  np.vstack([p.u for p in pieces]), "taem" if cross else None)
+        self.arcs.append(ent)
+        rep = taem.judge(veh, site, x, t, reached=cross is not None)
+        entry_recs = [p for p in self.plans if p["kind"] == "entry"]
+        rep.update(cl_scale=self.disp.cl_scale, cd_scale=self.disp.cd_scale, rho_scale=self.disp.rho_scale,
+                   replans=sum(1 for p in self.plans[1:]), replans_adopted=sum(1 for p in self.plans[1:] if p["adopted"]),
+                   entry_replans=sum(1 for p in entry_recs if p["adopted"]), kl_est=g.kl, kd_est=g.kd)
+        self._guid_log = g.log
+        return self._result(rep)
+
+    def _result(self, rep):
+        return FlightResult(rep, self.arcs, self.plans, getattr(self, "_guid_log", []), asdict(self.disp),
+                            self.events)
+
+
+def _clip_attitude(st: dict, veh) -> dict:
+    for name in ("alpha", "sigma"):
+        b = veh.bounds[f"{name}_entry"]
+        st[name] = min(max(st[name], b.lo), b.hi)
+    return st
+
+
+def fly_flight(t_fail: float, disp: Dispersion | None = None, planner: PlannerPort | None = None,
+               veh=None, **kw) -> FlightResult:
+    """Convenience: one closed-loop flight from an engine failure at t_fail [s]."""
+    from .vehicle.config import load_vehicle
+    veh = veh or load_vehicle()
+    planner = planner or InProcessPlanner(veh=veh)
+    return ClosedLoop(veh, planner, disp, **kw).run(t_fail)
