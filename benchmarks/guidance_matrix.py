@@ -7,6 +7,11 @@ CL x 0.9/1.0/1.1 at CD 1 and CD x 0.9/1.1 at CL 1, each flight judged at its h_T
         [--replan-period 150] [--out out/guidance_matrix.csv] [--only 50:senegal]
 
 Prints one line per flight and `inside K/45`.
+
+The failure plan does not depend on the entry aerodynamics (the ascent is undispersed, no
+navigation error here): each worker solves it once per case and answers the other four flights
+of that case with the same plan and its measured wall time (a `PlannerPort` cache), so the five
+flights of a case differ only by what happens in the glide. Entry re-plans are always solved.
 """
 from __future__ import annotations
 
@@ -20,18 +25,34 @@ from pathlib import Path
 CASES = [(p, s) for p in (0, 25, 50, 75, 100) for s in ("senegal", "spain") if (p, s) != (100, "spain")]
 AERO = [(0.9, 1.0), (1.0, 1.0), (1.1, 1.0), (1.0, 0.9), (1.0, 1.1)]
 _PLANNER = None
+_FIRST: dict = {}
+
+
+def _cached_port(site, pct):
+    """InProcessPlanner whose failure plan is solved once per (pct, site) in this worker."""
+    from tal_planner.closed_loop import InProcessPlanner
+
+    class Cached(InProcessPlanner):
+        def request(self, kind, state, t, site_id=None):
+            if kind == "abort" and (pct, site) in _FIRST:
+                self._res, self.warm = dict(_FIRST[(pct, site)][0]), _FIRST[(pct, site)][1]
+                return
+            super().request(kind, state, t, site_id)
+            if kind == "abort" and self._res["phases"] is not None:
+                _FIRST[(pct, site)] = (dict(self._res), self.warm)
+    return Cached(sites=[site], planner=_PLANNER)
 
 
 def _flight(args):
     global _PLANNER
     pct, site, cl, cd, latency, period = args
-    from tal_planner.closed_loop import ClosedLoop, Dispersion, InProcessPlanner
+    from tal_planner.closed_loop import ClosedLoop, Dispersion
     from tal_planner.planner import AbortPlanner
     from tal_planner.thesis_cases import thesis_state
     if _PLANNER is None:
         _PLANNER = AbortPlanner()
     w = time.perf_counter()
-    port = InProcessPlanner(sites=[site], planner=_PLANNER)
+    port = _cached_port(site, pct)
     loop = ClosedLoop(_PLANNER.veh, port, Dispersion(cl_scale=cl, cd_scale=cd), latency=latency,
                       replan_period_s=period)
     r = loop.run(thesis_state(pct)["t0"]).report
@@ -56,8 +77,8 @@ def main(argv=None):
         cases = [c for c in CASES if c in want]
     jobs = [(p, s, cl, cd, lat, a.replan_period) for p, s in cases for cl, cd in AERO]
     rows = []
-    with ProcessPoolExecutor(a.workers) as ex:
-        for row in ex.map(_flight, jobs):
+    with ProcessPoolExecutor(a.workers) as ex:  # chunks of 5: a case's flights in one worker
+        for row in ex.map(_flight, jobs, chunksize=5):
             rows.append(row)
             print(f"{row['pct']:3d}% {row['site']:8s} CL x{row['cl']} CD x{row['cd']}: "
                   f"{'INSIDE' if row['inside'] else 'miss  '} dv {row['v_err_mps']:+6.1f} m/s dgamma "

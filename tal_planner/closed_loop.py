@@ -406,8 +406,12 @@ class ClosedLoop:
                     self._ask("entry", t, x, site_id)
             got = self._poll(t)
             if got is not None and got.get("phases") is not None:
-                ph = self._adopt(got, t)
-                g.set_plan(ph["entry"])
+                if g.offer_plan(got["phases"]["entry"], x):  # guidance keeps the better baseline
+                    self._adopt(got, t)
+                else:
+                    got["reason"] = "declined: predicted to miss more than the current plan under guidance"
+                    got["declined"] = True
+                    got.pop("phases")
             a_cmd, s_cmd = g.update(t, x, self.plant.sensed(x))
             arc = self.plant.fly_entry(x, t, t + self.step_s, a_cmd, s_cmd)
             piece = Arc("entry", arc.t[1:], arc.x[1:], arc.u[1:])

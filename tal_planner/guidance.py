@@ -202,6 +202,7 @@ class EntryGuidance:
     tgo: float = np.inf
     last_pred: np.ndarray | None = None
     log: list = field(default_factory=list)
+    offers: list = field(default_factory=list)  # re-plans offered: adopted?, predicted costs
 
     def set_plan(self, entry_phase):
         """Adopt a (new) plan's entry phase as the baseline; the corrections start from zero
@@ -239,26 +240,55 @@ class EntryGuidance:
         self.kl += g * (sensed[0] / L0 - self.kl)
         self.kd += g * (sensed[1] / D0 - self.kd)
 
-    def correct(self, x):
-        """Damped Gauss-Newton on p (finite-difference Jacobian, all candidates in one batch)."""
+    def _gauss_newton(self, base, p, x, iterations):
+        """Damped Gauss-Newton on corrections p for baseline `base` from state x (finite-
+        difference Jacobian, all candidates in one batch). Returns (p, residual of the last
+        prediction, its crossing state, its time to go)."""
         cfg = self.cfg
         sc = np.asarray(cfg.p_scale)
-        # far out one iteration a cycle (the cycles iterate), near the end cfg.iterations
-        for _ in range(cfg.iterations if self.tgo < cfg.far_s else 1):
+        p = np.array(p, float)
+        for _ in range(iterations):
             dp = 0.02 * sc
-            P = np.vstack([self.p] + [self.p + np.eye(NP)[i] * dp[i] for i in range(NP)])
-            xc, tgo = predict(self.veh, self.base, x, P, self.kl, self.kd, cfg)
+            P = np.vstack([p] + [p + np.eye(NP)[i] * dp[i] for i in range(NP)])
+            xc, tgo = predict(self.veh, base, x, P, self.kl, self.kd, cfg)
             r = self.residual(xc, tgo)
             J = ((r[1:] - r[0]) / dp[:, None]).T * sc  # d r / d(p/sc)
             A = J.T @ J + cfg.reg * np.eye(NP) * max(1.0, np.trace(J.T @ J) / NP)
             step = -np.linalg.solve(A, J.T @ r[0]) * sc
-            # trust region: at most half a scale per parameter per iteration
-            step = np.clip(step, -0.3 * sc, 0.3 * sc)
-            self.p = np.clip(self.p + step, -2.0 * sc, 2.0 * sc)
-            self.last_pred, self.tgo = xc[0], float(tgo[0])
+            step = np.clip(step, -0.3 * sc, 0.3 * sc)  # trust region per iteration
+            p_prev, r_prev, xc_prev, tgo_prev = p, r[0], xc[0], float(tgo[0])
+            p = np.clip(p + step, -2.0 * sc, 2.0 * sc)
             if np.max(np.abs(r[0])) < 0.3:  # converged well inside the tolerances
                 break
-        return r[0]
+        return p, r_prev, xc_prev, tgo_prev
+
+    def correct(self, x):
+        """One guidance cycle's correction of self.p (far out one iteration a cycle: the cycles
+        iterate; near the end cfg.iterations)."""
+        it = self.cfg.iterations if self.tgo < self.cfg.far_s else 1
+        self.p, r, self.last_pred, self.tgo = self._gauss_newton(self.base, self.p, x, it)
+        return r
+
+    def offer_plan(self, entry_phase, x) -> bool:
+        """A new plan (e.g. an entry re-plan) arrives at state x: adopt it as the baseline only
+        if, corrected for the aerodynamics the vehicle measures, it is predicted to miss less
+        than the current baseline with its current corrections (a plan made for the nominal
+        model can be worse than the corrected old one, most of all late in the glide). Returns
+        whether it was adopted."""
+        x = np.asarray(x, float)
+        cand = Baseline(self.veh, entry_phase)
+        it = self.cfg.iterations + 1
+        p_new, r_new, xc_new, tgo_new = self._gauss_newton(cand, np.zeros(NP), x, it)
+        xc_now, tgo_now = predict(self.veh, self.base, x, self.p[None, :], self.kl, self.kd, self.cfg)
+        r_now = self.residual(xc_now, tgo_now)[0]
+        xc_chk, tgo_chk = predict(self.veh, cand, x, p_new[None, :], self.kl, self.kd, self.cfg)
+        r_chk = self.residual(xc_chk, tgo_chk)[0]
+        better = float(r_chk @ r_chk) < float(r_now @ r_now)
+        self.offers.append({"adopted": better, "cost_new": float(r_chk @ r_chk), "cost_now": float(r_now @ r_now)})
+        if better:
+            self.base, self.p, self.last_pred, self.tgo = cand, p_new, xc_chk[0], float(tgo_chk[0])
+            self.t_next = -np.inf
+        return better
 
     def update(self, t, x, sensed=None):
         """Guidance cycle at time t from state x; returns (alpha_cmd, sigma_cmd) [rad]."""

@@ -28,10 +28,14 @@ STATUSES = ("solved", "infeasible", "failed")
 
 
 class Progress:
-    """Counts case files as they appear (workers write them) and prints one line on change."""
+    """Counts case files as they appear (workers write them) and prints one line on change.
+    subdir/statuses: where the files are and the "status" values counted (the Monte Carlo
+    counts its flights with the same class)."""
 
-    def __init__(self, out: Path, keys: list[str], stream=sys.stderr, interval=1.0):
-        self.dir, self.keys, self.stream, self.interval = out / "cases", keys, stream, interval
+    def __init__(self, out: Path, keys: list[str], stream=sys.stderr, interval=1.0, subdir: str = "cases",
+                 statuses=STATUSES):
+        self.dir, self.keys, self.stream, self.interval = out / subdir, keys, stream, interval
+        self.statuses = tuple(statuses)
         self.seen: dict[str, str] = {}
         self._last = None
         self._stop = threading.Event()
@@ -46,8 +50,8 @@ class Progress:
                         self.seen[k] = json.loads(p.read_text())["status"]
                     except (OSError, ValueError, KeyError):
                         pass
-        counts = {s: sum(1 for v in self.seen.values() if v == s) for s in STATUSES}
-        line = f"[{len(self.seen)}/{len(self.keys)}] " + " ".join(f"{s} {counts[s]}" for s in STATUSES)
+        counts = {s: sum(1 for v in self.seen.values() if v == s) for s in self.statuses}
+        line = f"[{len(self.seen)}/{len(self.keys)}] " + " ".join(f"{s} {counts[s]}" for s in self.statuses)
         if line != self._last:
             self.stream.write(line + "\n")
             self.stream.flush()

@@ -1,0 +1,107 @@
+"""tal-montecarlo: dispersions per flight independent of N, outputs (results.csv with
+`inside`, report.md's first line and misses by cause), resume after an interruption, the Dask
+executor, and one real closed-loop flight through the Monte Carlo's flight task.
+
+The plumbing tests use a stand-in flight task (module-level: it pickles into the process pool
+and the Dask worker) that writes a record in milliseconds; the real flight is one."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from tal_planner import montecarlo as MC
+
+
+def fake_flight(spec, out_dir, sites, replan_period_s, latency, figure):
+    """Stand-in for run_flight: inside when CL x CD > 1; appends its key to calls.txt."""
+    from tal_planner.study.sweep import write_json
+    fdir = Path(out_dir) / "flights"
+    fdir.mkdir(parents=True, exist_ok=True)
+    j = fdir / f"{spec['key']}.json"
+    with open(Path(out_dir) / "calls.txt", "a") as fh:
+        fh.write(spec["key"] + "\n")
+    inside = spec["cl_scale"] * spec["cd_scale"] > 1.0
+    rep = {"site_id": "senegal", "inside": inside, "inside_box": inside, "reached": True,
+           "v_err_mps": 1.0 if inside else 30.0, "gamma_err_deg": 0.1, "lon_err_half_widths": 0.2,
+           "lat_err_half_widths": -0.1, "box_margin_half_widths": 0.8 if inside else -0.2,
+           "miss": "" if inside else "outside the box"}
+    rec = {"spec": spec, "report": rep, "status": "inside" if inside else "miss", "cause": MC.miss_cause(rep),
+           "wall_s": 0.01, "pid": os.getpid(), "plans": [], "track": [[-20.0, 10.0], [-17.4, 14.7]]}
+    write_json(j, rec)
+    return rec
+
+
+def _rows(out):
+    with open(out / "results.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_sampling_is_per_flight_and_in_range():
+    a = [MC.sample_flight(1, i) for i in range(5)]
+    b = [MC.sample_flight(1, i) for i in range(3)]
+    assert a[:3] == b  # flight i does not depend on N
+    assert MC.sample_flight(2, 0) != a[0]
+    many = [MC.sample_flight(1, i) for i in range(300)]
+    for k, lo, hi in (("t_fail", 0, 387), ("cl_scale", 0.9, 1.1), ("cd_scale", 0.9, 1.1), ("rho_scale", 0.85, 1.15)):
+        v = [s[k] for s in many]
+        assert lo <= min(v) and max(v) <= hi and max(v) - min(v) > 0.8 * (hi - lo), k
+    assert {s["engine"] for s in many} == {1, 2, 3}
+
+
+def test_wilson_interval():
+    lo, hi = MC.wilson(198, 200)
+    assert lo == pytest.approx(0.9643, abs=1e-3) and hi == pytest.approx(0.9973, abs=1e-3)
+    assert MC.wilson(0, 10)[0] == 0.0 and MC.wilson(10, 10)[1] == pytest.approx(1.0)
+
+
+def test_outputs_and_resume(tmp_path):
+    out = tmp_path / "mc"
+    s = MC.run_montecarlo(out, 12, seed=4, workers=2, quiet=True, figures=True, flight_fn=fake_flight)
+    rows = _rows(out)
+    assert len(rows) == 12 and {"inside", "cause", "t_fail", "cl_scale"} <= set(rows[0])
+    k = sum(r["inside"] == "True" for r in rows)
+    first = (out / "report.md").read_text().splitlines()[0]
+    assert first.startswith(f"inside {k}/12 (") and "95 % CI" in first, first
+    assert 0 < k < 12  # the stand-in misses some: misses by cause are listed
+    assert "outside the box" in (out / "report.md").read_text().splitlines()[1]
+    for f in ("miss_histogram.png", "taem_scatter.png", "ground_tracks.png"):
+        assert (out / "figures" / f).stat().st_size > 1000
+    # an interrupted run: two flights never finished; the resume flies those two only
+    for key in ("f00003", "f00007"):
+        (out / "flights" / f"{key}.json").unlink()
+    (out / "calls.txt").unlink()
+    s = MC.run_montecarlo(out, 12, seed=4, workers=2, quiet=True, figures=False, flight_fn=fake_flight)
+    assert sorted((out / "calls.txt").read_text().split()) == ["f00003", "f00007"]
+    assert s["resumed"] == 10 and len(_rows(out)) == 12
+
+
+def test_dask_executor(tmp_path):
+    from dask import distributed
+    out = tmp_path / "mc_dask"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  dashboard_address=None) as cluster:
+        addr = cluster.scheduler_address.replace("tcp://", "")
+        s = MC.run_montecarlo(out, 3, seed=1, executor=f"dask://{addr}", quiet=True, figures=False,
+                              flight_fn=fake_flight)
+    assert not s["errors"] and len(_rows(out)) == 3
+    rec = json.loads((out / "flights" / "f00000.json").read_text())
+    assert rec["pid"] == os.getpid()  # flown by the in-process Dask worker, not a local pool
+
+
+def test_one_real_flight(tmp_path):
+    """The real flight task: a dispersed flight (sample 0 of seed 1: failure at 270.5 s, CL x1.029,
+    CD x0.964, density x0.879, navigation error) through the closed loop, with its figure; the
+    record carries the dispersions, the verdict at the crossing and the plans. (~60-200 s: one
+    AbortPlanner build, one cold plan, one guided glide.)"""
+    spec = MC.sample_flight(1, 0)
+    rec = MC.run_flight(spec, str(tmp_path), sites=("senegal",), replan_period_s=0.0, latency="held", figure=True)
+    rep = rec["report"]
+    assert "error" not in rep, rep
+    assert rep["reached"] and rec["status"] in ("inside", "miss") and rec["plans"][0]["adopted"]
+    assert rep["inside"], rep
+    assert (tmp_path / "flights" / "f00000.png").stat().st_size > 1000
+    assert MC.run_flight(spec, str(tmp_path))["resumed"]
