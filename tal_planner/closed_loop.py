@@ -86,11 +86,16 @@ class Plant:
         return integrate_phase(self.veh, "ascent", x, t0, t1, law, rtol=self.rtol, atol=self.rtol)
 
     def fly_plan_phase(self, ps: PhaseSolution, x, t0, t1) -> Arc:
-        """Phase `ps` (ascent or oms) flown with the plan's controls from x over [t0, t1]."""
+        """Phase `ps` (ascent or oms) flown with the plan's controls (held at the phase's ends
+        outside it) from x over [t0, t1]. The ascent stops where the main-engine propellant runs
+        out (Arc.event = "depletion": the engines cut off, the tank goes)."""
         if t1 <= t0 + 1e-9:
             return Arc(ps.name, np.array([t0]), np.asarray(x, float)[None, :], ps.u[:1].copy())
-        return integrate_phase(self.veh, ps.name, x, t0, t1, lambda t, _x: ps.interpolate(t)[1][0],
-                               rtol=self.rtol, atol=self.rtol)
+        lo, hi = ps.t0, ps.tf
+        ev = {"depletion": lambda t, xx: xx[6]} if ps.name == "ascent" else None
+        return integrate_phase(self.veh, ps.name, x, t0, t1,
+                               lambda t, _x: ps.interpolate(min(max(t, lo), hi))[1][0],
+                               events=ev, rtol=self.rtol, atol=self.rtol)
 
     def fly_entry(self, x, t0, t1, alpha_cmd, sigma_cmd) -> Arc:
         """Entry glide over [t0, t1] with the autopilot on (alpha_cmd, sigma_cmd); stops at the
@@ -301,9 +306,12 @@ class ClosedLoop:
         self.events.append({"what": "failure", "t_s": t})
         self.on_state(t, x, "failure", None)
         self._ask("abort", t, x)
-        # the vehicle flies on while the plan is computed: two engines, nominal steering
-        law = self.nominal.law
-        lo, hi = float(law.t_nodes[0]), float(law.t_nodes[-1])
+        # the vehicle flies on while the plan is computed: two engines on the nominal steering,
+        # the thrust angle raised to hold the flight-path angle of the failure (with a third
+        # less thrust the nominal steering alone sinks: measured gamma -0.76 deg 15 s after a
+        # 50 % failure, a dive into the atmosphere after 76 s)
+        law = self._bridge_law(float(x[4]))
+        lo, hi = -math.inf, math.inf
         rec = None
         while rec is None:
             if self.should_stop():
@@ -313,7 +321,7 @@ class ClosedLoop:
                 break
             t1 = t + self.ascent_step_s if self.pending["t_ready"] is None else max(self.pending["t_ready"], t + 1e-3)
             t1 = min(t1, t + self.ascent_step_s)
-            arc = self.plant.fly_ascent_law(x, t, t1, lambda tt, _x: law(min(max(tt, lo), hi)))
+            arc = self.plant.fly_ascent_law(x, t, t1, law)
             arc.phase = "ascent"
             self._emit(arc)
             x, t = arc.final, float(arc.t[-1])
@@ -326,6 +334,21 @@ class ClosedLoop:
         except RuntimeError as exc:  # an integration the plant cannot continue: a lost flight
             return self._result({"inside": False, "inside_box": False, "reached": False,
                                  "miss": f"flight failed: {exc}", "error": str(exc)})
+
+    BRIDGE_GAIN = 25.0  # rad of thrust angle per rad of flight-path-angle error
+
+    def _bridge_law(self, gamma_hold: float):
+        law = self.nominal.law
+        lo, hi = float(law.t_nodes[0]), float(law.t_nodes[-1])
+        b = self.veh.bounds["beta"]
+        ib = dyn.ASCENT_CONTROLS.index("beta")
+
+        def u(t, x=None):
+            uu = np.array(law(min(max(t, lo), hi)), float)
+            if x is not None:
+                uu[ib] = min(max(uu[ib] + self.BRIDGE_GAIN * (gamma_hold - x[4]), b.lo), b.hi)
+            return uu
+        return u
 
     def _adopt(self, rec, t):
         rec["adopted"], rec["t_adopted"] = True, float(t)
@@ -370,6 +393,10 @@ class ClosedLoop:
             arc = self.plant.fly_plan_phase(asc, x, t, t1)
             self._emit(arc)
             x, t = arc.final, float(arc.t[-1])
+            if arc.event == "depletion":  # the propellant ran out before the plan's cut-off
+                x[6] = 0.0
+                self.events.append({"what": "depletion", "t_s": t})
+                break
         if self.pending is not None:  # an ascent re-plan still out at tank separation: too late
             self.pending.update(reason="arrived after tank separation")
             self.pending = None
