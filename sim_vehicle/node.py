@@ -155,6 +155,7 @@ class SimVehicleNode(Node):
         self.clock_offset = 0.0
         self.t = 0.0
         self.published: dict[str, int] = {}
+        self._published_states: list = []  # every VehicleState published (tests: time never goes back)
 
     # ------------------------------------------------------------------ subscriptions
     def _on_plan(self, msg):
@@ -196,6 +197,7 @@ class SimVehicleNode(Node):
         m.header.stamp, m.header.frame_id = self._stamp(t), "earth"
         self.pub_state.publish(m)
         self._count(T.VEHICLE_STATE)
+        self._published_states.append(m)
         f = self._cls["fix"]()
         f.header.stamp, f.header.frame_id = m.header.stamp, "earth"
         f.latitude, f.longitude = math.degrees(x["phi"]), math.degrees(x["theta"])
@@ -277,151 +279,92 @@ class SimVehicleNode(Node):
         self.failure_wall = time.perf_counter()
         self._event("failure", engine=fm.engine)
         log.warning(f"engine {fm.engine} failed at t={t_fail:.2f} s (failure_id {fm.failure_id})")
-        # ---- wait for the decision / plan
-        plan = self._wait_plan(0, p["decision_timeout_s"], p, t_fail, x_fail)
-        if plan is None:
+        self._fly_closed_loop(t_fail, np.array([x_fail[k] for k in dyn.ASCENT_STATES], float), p)
+
+    # ------------------------------------------------------------------ the abort: the closed loop
+    def _fly_closed_loop(self, t_fail, x_fail, p):
+        """Fly the abort through `tal_planner.closed_loop.ClosedLoop` (the same loop the Monte
+        Carlo and the tests run in-process), with the planner on the other side of ROS
+        (`_RosPlannerPort`). Time does not stop for planning unless hold_for_plan is set: the
+        vehicle flies on (two engines on the nominal steering, then its plan under guidance)
+        while a plan is computed, and adopts it when it arrives."""
+        from tal_planner.closed_loop import ClosedLoop, Dispersion
+        log = self.get_logger()
+        port = _RosPlannerPort(self, p)
+        self._last_pub = -math.inf
+        self._p = p
+        loop = ClosedLoop(self.veh, port, Dispersion(cl_scale=p["cl_scale"], cd_scale=p["cd_scale"]),
+                          latency="held" if p["hold_for_plan"] else "arrival",
+                          replan_at_s=p["replan_at_s"], replan_period_s=p["entry_replan_period_s"],
+                          replan_min_left_s=ENTRY_REPLAN_MIN_LEFT_S, on_state=self._on_loop_state,
+                          plan_timeout_s=math.inf, should_stop=self._stop.is_set)
+        self.loop = loop
+        port.loop = loop
+        res = loop.run_from(t_fail, x_fail)
+        self.flight = res
+        for rec in res.plans[1:]:
+            self._event("replan", adopted=bool(rec["adopted"]), phase="ascent" if rec["kind"] == "abort" else "entry",
+                        latency_wall_s=float(rec.get("wall_s", math.nan)), site=rec.get("site_id") or "",
+                        t_request=rec["t_request"], declined=bool(rec.get("declined")),
+                        t_adopted=rec.get("t_adopted"))
+            self.events[-1]["t_s"] = rec["t_request"]
+        if res.plans and res.plans[0].get("adopted"):
+            first = res.plans[0]
+            self.events.insert(1, {"what": "plan", "site": first["site_id"], "latency_wall_s": first.get("wall_s"),
+                                   "t_s": first.get("t_adopted"), "wall": 0.0})
+        if self._stop.is_set():
+            return
+        rep = dict(res.report)
+        if rep.get("no_plan"):
             d = self._decision
-            self.report = {"inside": False, "inside_box": False, "no_plan": True,
-                           "reason": d.summary if d is not None else "no decision within decision_timeout_s"}
+            rep.setdefault("reason", d.summary if d is not None else "no decision within decision_timeout_s")
+            self.report = rep
             log.error(f"no abort plan: {self.report['reason']}")
             self._publish_report()
             return
-        self._event("plan", site=plan.site_id, latency_wall_s=time.perf_counter() - self.failure_wall)
-        # ---- fly
-        x_asc = np.array([x_fail[k] for k in dyn.ASCENT_STATES], float)
-        self._fly(plan, x_asc, t_fail, p)
-
-    def _wait_plan(self, n_before: int, timeout_s: float, p, t, x, replan_stamp_ns=None):
-        """Wait for plan number n_before+1 (or, for a re-plan, a failed answer). Returns the plan or None."""
-        deadline = time.perf_counter() + timeout_s
-        from tal_planner import dynamics as dyn
-        with self._cv:
-            while not self._stop.is_set():
-                if len(self._plans) > n_before:
-                    return self._plans[-1]
-                if replan_stamp_ns is not None and any(s >= replan_stamp_ns for s in self._replan_failed):
-                    return None
-                if replan_stamp_ns is None and self._decision is not None and not self._decision.feasible:
-                    return None
-                left = deadline - time.perf_counter()
-                if left <= 0:
-                    return None
-                if p["hold_for_plan"] or replan_stamp_ns is not None:
-                    self._cv.wait(min(left, 0.1))
-                else:  # sim time runs on; the vehicle is held on its state (no model of the wait)
-                    self._cv.release()
-                    try:
-                        step = p["state_period_s"]
-                        self._pace(step, p["rate"])
-                        t += step
-                        self._publish(t, x, phase=0, engines=2, tank=True,
-                                      mass=float(dyn.ascent_mass(x, self.veh)))
-                    finally:
-                        self._cv.acquire()
-        return None
-
-    def _fly(self, plan, x_start, t_start, p):
-        """Fly `plan` from (t_start, x_start), re-planning on the way: at each `replan_at_s` in the
-        abort ascent (a full abort plan from the current ascent state) and every
-        `entry_replan_period_s` in the entry glide (an entry-only plan from the current glide state).
-        An adopted re-plan is flown from the state of its request time; after a failed one the
-        vehicle flies on along the current arcs."""
-        from tal_planner import dynamics as dyn
-        from tal_planner.sites import get_site
-        log = self.get_logger()
-        ascent_req = sorted(t_start + float(s) for s in p["replan_at_s"])
-        t, t_entry = t_start, None
-        arcs, fresh = self._fly_arcs(plan, t_start, x_start, p), True
-        while True:
-            if arcs[0].phase != "entry":  # a full plan: its entry interface anchors the entry re-plans
-                t_entry = float(arcs[-1].t[0])
-            t_req = self._next_request(arcs, t, t_entry, ascent_req, p)
-            stop = self._fly_until(arcs, t, t_req, p, dyn, include_start=fresh)
-            if stop is None:
-                return
-            if t_req is None:
-                break
-            xk, phase = stop
-            ascent_req = [r for r in ascent_req if r > t_req + 1e-6]
-            new = self._request_replan(t_req, xk, p, phase)
-            t, fresh = t_req, new is not None
-            if new is not None:
-                plan, arcs = new, self._fly_arcs(new, t_req, xk, p)
-        xf, tf = arcs[-1].final, float(arcs[-1].t[-1])
-        site = get_site(plan.site_id)
-        adopted = [e for e in self.events if e["what"] == "replan" and e.get("adopted")]
-        self.report = taem_report(self.veh, site, xf, tf, reached=arcs[-1].event == "taem")
-        self.report.update(cl_scale=p["cl_scale"], cd_scale=p["cd_scale"], replans=len(adopted),
-                           entry_replans=sum(1 for e in adopted if e.get("phase") == "entry"))
-        self._publish_abort(tf, xf, PHASE_CODES["taem"], arcs[-1], dyn)
+        rep.update(cl_scale=p["cl_scale"], cd_scale=p["cd_scale"])
+        self.report = rep
+        if "h_err_m" not in rep:  # the flight was lost before the glide (e.g. the plant failed)
+            log.error(f"abort flight lost: {rep.get('miss')}")
+            self._publish_report()
+            return
+        ent = res.arcs[-1]
+        self._publish_abort(float(ent.t[-1]), ent.final, PHASE_CODES["taem"], ent, None)
         self._event("taem", **self.report)
-        taem_msg = ("TAEM: " + ("INSIDE" if self.report["inside"] else f"NOT inside ({self.report['miss']})")
-                    + f"; h err {self.report['h_err_m']:.0f} m, v err {self.report['v_err_mps']:.1f} m/s, "
-                      f"gamma err {self.report['gamma_err_deg']:.2f} deg, lon/lat "
-                      f"{self.report['lon_err_half_widths']:+.3f}/{self.report['lat_err_half_widths']:+.3f} half-widths")
-        if self.report["inside"]:  # one severity per call site (rclpy refuses to change it between calls)
+        taem_msg = ("TAEM: " + ("INSIDE" if rep["inside"] else f"NOT inside ({rep['miss']})")
+                    + f"; h err {rep['h_err_m']:.0f} m, v err {rep['v_err_mps']:.1f} m/s, "
+                      f"gamma err {rep['gamma_err_deg']:.2f} deg, lon/lat "
+                      f"{rep['lon_err_half_widths']:+.3f}/{rep['lat_err_half_widths']:+.3f} half-widths")
+        if rep["inside"]:  # one severity per call site (rclpy refuses to change it between calls)
             log.info(taem_msg)
         else:
             log.warning(taem_msg)
         self._publish_report()
 
-    def _fly_arcs(self, plan, t, x, p) -> list:
-        """Integrate `plan` (full abort or entry-only, shifted to start at t) from the state x
-        (ASCENT_STATES for a full plan, ENTRY_STATES for an entry-only one)."""
-        from tal_planner.scoring import fly_plan
-        phases = _shift_phases(C.plan_msg_to_phases(plan), t - plan.phase_boundary_times_s[0])
-        x0 = np.array(x, float)
-        if "ascent" in phases:
-            x0[8] = phases["ascent"].x[0, 8]  # alpha is free at the plan start: take the plan's
-        tw = time.perf_counter()
-        arcs = fly_plan(self.veh, phases, control="plan", cl_scale=p["cl_scale"], cd_scale=p["cd_scale"], x0=x0)
-        self.get_logger().info(
-            f"flying {'/'.join(a.phase for a in arcs)} plan to {plan.site_id} from t={t:.1f} s (integration "
-            f"{time.perf_counter() - tw:.1f} s; phases end at {', '.join(f'{a.t[-1]:.0f}' for a in arcs)} s)")
-        return arcs
+    def _on_loop_state(self, t, x, phase, arc):
+        """The loop's states: published every abort_state_period_s (and at phase changes), paced
+        by abort_rate; while a plan is pending, at least at real time (sim time is never held, and
+        planning costs the vehicle its wall time)."""
+        p = self._p
+        if phase == "failure":
+            self._last_pub, self._last_phase = t, "failure"
+            return
+        code = {"ascent": 1, "oms": 2, "entry": 3}[phase]
+        if t - self._last_pub < p["abort_state_period_s"] - 1e-9 and phase == self._last_phase:
+            return
+        rate = p["abort_rate"]
+        if getattr(self, "loop", None) is not None and self.loop.pending is not None and not p["hold_for_plan"]:
+            rate = rate if rate > 0 else 1.0
+        dt = max(t - self._last_pub, 0.0)
+        self._publish_abort(t, x, code, arc, None)
+        self._pace(dt, rate)
+        self._last_pub, self._last_phase = t, phase
 
-    @staticmethod
-    def _next_request(arcs, t, t_entry, ascent_req, p):
-        """Sim time of the next re-plan request along `arcs` after t, or None: the next pending
-        `replan_at_s` time inside the abort ascent, or the next multiple of `entry_replan_period_s`
-        after the entry interface t_entry that leaves at least ENTRY_REPLAN_MIN_LEFT_S of glide."""
-        cand = []
-        if arcs[0].phase == "ascent":
-            cand += [r for r in ascent_req if t + 1e-6 < r < arcs[0].t[-1] - 1.0][:1]
-        period = p["entry_replan_period_s"]
-        if period > 0 and t_entry is not None:
-            k = max(1, math.floor((t - t_entry) / period + 1e-9) + 1)
-            r = t_entry + k * period
-            if r < arcs[-1].t[-1] - ENTRY_REPLAN_MIN_LEFT_S:
-                cand.append(r)
-        return min(cand) if cand else None
-
-    def _fly_until(self, arcs, t, t_stop, p, dyn, include_start=True):
-        """Publish the states along `arcs` from t to t_stop (None: to the end), paced by abort_rate.
-        Returns (state at t_stop, its phase name), (final state, phase) at the end, None if stopped."""
-        prev, last = t, None
-        for arc in arcs:
-            if arc.t[-1] <= t + 1e-9 and arc is not arcs[-1]:
-                continue
-            end = arc.t[-1] if t_stop is None else min(arc.t[-1], t_stop)
-            grid = np.append(np.arange(max(t, arc.t[0]), end, p["abort_state_period_s"]), end)
-            if not include_start:
-                grid = grid[grid > t + 1e-9]
-            for tk in grid:
-                if self._stop.is_set():
-                    return None
-                xk = np.array([np.interp(tk, arc.t, arc.x[:, j]) for j in range(arc.x.shape[1])])
-                self._publish_abort(tk, xk, PHASE_CODES[arc.phase], arc, dyn)
-                self._pace(max(tk - prev, 0.0), p["abort_rate"])
-                prev, last = tk, (xk, arc.phase)
-            if t_stop is not None and t_stop <= arc.t[-1]:
-                break
-        return last
-
-    def _publish_abort(self, t, xk, phase, arc, dyn):
+    def _publish_abort(self, t, xk, phase, arc, _unused=None):
+        from tal_planner import dynamics as dyn
         if phase == 1:
             x = dict(zip(dyn.ASCENT_STATES, xk))
-            sigma = float(np.interp(t, arc.t, arc.u[:, dyn.ASCENT_CONTROLS.index("sigma")]))
+            sigma = float(np.interp(t, arc.t, arc.u[:, dyn.ASCENT_CONTROLS.index("sigma")])) if arc is not None else 0.0
             self._publish(t, x, phase=1, engines=2, tank=True, mass=float(dyn.ascent_mass(x, self.veh)), sigma=sigma)
         elif phase == 2:
             x = dict(zip(dyn.OMS_STATES, xk))
@@ -432,25 +375,83 @@ class SimVehicleNode(Node):
             x.update(m1=0.0, m2=max(0.0, float(xk[6] - self.veh.orbiter_inert_mass)))
             self._publish(t, x, phase=phase, engines=0, tank=False, mass=float(xk[6]), sigma=float(xk[8]))
 
-    def _request_replan(self, t_req, xk, p, phase="ascent"):
-        n = len(self._plans)
-        rq = self._cls["fail"]()
-        rq.header.stamp = self._stamp(t_req)
-        rq.t_failure_s, rq.engine, rq.failure_id = float(t_req), int(p["failed_engine"]), int(p["failure_id"])
-        w = time.perf_counter()
-        self.pub_replan.publish(rq)
-        self._count(C.REPLAN_REQUEST)
-        self.get_logger().info(f"re-plan requested at t={t_req:.1f} s ({phase})")
-        new = self._wait_plan(n, p["replan_timeout_s"], p, t_req, None,
-                              replan_stamp_ns=T.time_to_ns(rq.header.stamp))
-        self._event("replan", adopted=new is not None, phase=phase, latency_wall_s=time.perf_counter() - w,
-                    site=new.site_id if new is not None else "")
-        if new is None:
-            self.get_logger().warning("re-plan failed or timed out: continuing with the current plan")
-        return new
-
     def _publish_report(self):
         s = self._cls["str"]()
         s.data = json.dumps(self.report, sort_keys=True)
         self.pub_report.publish(s)
         self._count(C.TAEM_REPORT)
+
+
+class _RosPlannerPort:
+    """`closed_loop.PlannerPort` over ROS: the failure is the EngineFailure already published
+    (the planner node plans from its own state stream), a re-plan is a request on
+    /abort/replan_request after the current state; answers are the AbortPlan of our failure on
+    /abort/plan, or a non-solved candidate / infeasible decision (no plan)."""
+
+    def __init__(self, node: SimVehicleNode, p):
+        self.node, self.p = node, p
+        self.loop = None
+        self._req = None
+
+    def request(self, kind, state, t, site_id=None):
+        n = self.node
+        with n._cv:
+            first = self._req is None and not getattr(self, "_asked", False)
+            self._asked = True
+            # the first request is the EngineFailure already published: its plan may be in before
+            # this call (plans of this failure only: none before it), so count from zero
+            self._req = {"kind": kind, "n_before": 0 if first else len(n._plans),
+                         "wall": n.failure_wall if first else time.perf_counter(), "stamp": None,
+                         "timeout": self.p["decision_timeout_s"] if first else self.p["replan_timeout_s"],
+                         "first": first}
+        if first:
+            return
+        rq = n._cls["fail"]()
+        rq.header.stamp = n._stamp(t)
+        rq.t_failure_s, rq.engine, rq.failure_id = float(t), int(self.p["failed_engine"]), int(self.p["failure_id"])
+        # the planner plans from its latest state: make it this one
+        from tal_planner import dynamics as dyn
+        x = np.array([state[k] for k in (dyn.ASCENT_STATES if kind == "abort" else dyn.ENTRY_STATES)], float)
+        x_true = self.loop.current_state() if self.loop is not None else None
+        n._publish_abort(t, x if x_true is None else x_true, 1 if kind == "abort" else 3,
+                         self.loop.current_arc() if self.loop is not None else None)
+        n._last_pub = t
+        self._req["stamp"] = T.time_to_ns(rq.header.stamp)
+        n.pub_replan.publish(rq)
+        n._count(C.REPLAN_REQUEST)
+        n.get_logger().info(f"re-plan requested at t={t:.1f} s ({'ascent' if kind == 'abort' else 'entry'})")
+
+    def result(self, block=False):
+        n, rq = self.node, self._req
+        if rq is None:
+            return None
+        with n._cv:
+            deadline = time.perf_counter() + (rq["timeout"] if block else 0.0)
+            while True:
+                ans = self._answer(rq)
+                if ans is not None or not block or n._stop.is_set():
+                    break
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    ans = {"phases": None, "site_id": None, "reason": "no answer within the time-out"}
+                    break
+                n._cv.wait(min(left, 0.1))
+        if ans is None:
+            if time.perf_counter() - rq["wall"] > rq["timeout"]:
+                ans = {"phases": None, "site_id": None, "reason": "no answer within the time-out"}
+            else:
+                return None
+        ans["wall_s"] = time.perf_counter() - rq["wall"]
+        self._req = None
+        return ans
+
+    def _answer(self, rq):
+        n = self.node
+        if len(n._plans) > rq["n_before"]:
+            msg = n._plans[-1]
+            return {"phases": C.plan_msg_to_phases(msg), "site_id": msg.site_id, "reason": "solved"}
+        if rq["stamp"] is not None and any(s >= rq["stamp"] for s in n._replan_failed):
+            return {"phases": None, "site_id": None, "reason": "re-plan not solved"}
+        if rq["first"] and n._decision is not None and not n._decision.feasible:
+            return {"phases": None, "site_id": None, "reason": n._decision.summary}
+        return None

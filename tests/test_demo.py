@@ -20,7 +20,8 @@ from tal_planner.ros.demo import record_topics
 # Measured 2026-12 on the 2-core host: ~100-150 s (configure ~30 s, a 70 s lead at 3.5x,
 # the abort flight as fast as possible). Each timed-out re-plan costs replan_timeout_s = 120 s.
 WALL_BOUND_S = 330.0
-REPLAN = re.compile(r"^in-flight re-plan   : t = +([\d.]+) s \((\w+)\), (adopted|NOT adopted), ([\d.]+) s wall$",
+REPLAN = re.compile(r"^in-flight re-plan   : t = +([\d.]+) s \((\w+)\), (adopted|declined by guidance|NOT adopted), "
+                    r"([\d.]+) s wall$",
                     re.M)
 
 
@@ -59,7 +60,8 @@ def test_demo_summary_events_and_wall_time(demo):
     # one ascent re-plan (replan_at_s = [60]) and entry re-plans every 150 s of the glide
     phases = [p for _, p, _, _ in replans]
     assert "ascent" in phases and "entry" in phases, replans
-    not_adopted = [r for r in replans if r[2] != "adopted"]
+    # every re-plan answered with a plan (the guidance may keep its current one: "declined")
+    not_adopted = [r for r in replans if r[2] == "NOT adopted"]
     assert not not_adopted, f"re-plans not adopted: {not_adopted}"
     assert all(float(w) < 60.0 for *_, w in replans), replans  # none waited out its time-out
 

@@ -94,7 +94,10 @@ def reactivate(system, **planner_params):
 def run_sim(system, **params):
     sim = system.make_sim([Parameter(k, value=v) for k, v in params.items()], name=f"sim_{params['failure_id']}")
     sim.start()
-    assert sim.done.wait(300), "simulation did not finish"
+    # 600 s: the abort is flown under closed-loop guidance (~20-60 s of CPU per glide) and sim
+    # time runs at real time while plans are pending (issue 15); 300 s was measured too short on
+    # the loaded 2-core host (load average ~8)
+    assert sim.done.wait(600), "simulation did not finish"
     return sim
 
 
@@ -120,7 +123,7 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     # the recorder's subscriptions matched the sim's publishers (instead of sleeping)
     assert wait_for(lambda: all(p.get_subscription_count() > n for p, n in zip(sim_pubs, before)), 10)
     sim.start()
-    assert sim.done.wait(300)
+    assert sim.done.wait(600)
     d = probe.decision(1, 30)
     assert d is not None and d.feasible, d
     # readiness plans (SiteReachability) arrived before the failure
@@ -206,7 +209,8 @@ def test_entry_replans_correct_perturbed_entry_aerodynamics(system):
              open_loop["h_err_m"])
     assert open_loop["box_miss_half_widths"] > 1.0, open_loop
     assert r["box_miss_half_widths"] < 0.5 * open_loop["box_miss_half_widths"], (r, open_loop)
-    assert abs(r["h_err_m"]) < abs(open_loop["h_err_m"]) and abs(r["v_err_mps"]) < abs(open_loop["v_err_mps"])
+    # both are judged at their h_TAEM crossing (h error ~1e-9 m either way): compare the speed
+    assert abs(r["h_err_m"]) < 1.0 and abs(r["v_err_mps"]) < abs(open_loop["v_err_mps"])
 
 
 def test_bad_inputs(system):
@@ -377,3 +381,58 @@ def test_killed_worker_failed_at_once_decision_by_deadline_and_site_back(system)
         assert sen and sen[0].status == AbortPlan.SOLVED, sen
     finally:
         system.decision.set_parameters([Parameter("deadline_s", value=150.0)])
+
+
+class _ReplayPort:
+    """closed_loop.PlannerPort that answers the k-th request with the k-th answer the node's
+    flight got (its plan, or none): the in-process loop then sees what the node saw."""
+
+    def __init__(self, plans):
+        self.answers = [{"phases": p.get("plan"), "site_id": p.get("site_id"), "wall_s": 0.0,
+                         "reason": p.get("reason", "")} for p in plans]
+        self.k, self.pending = 0, None
+
+    def request(self, kind, state, t, site_id=None):
+        self.pending = self.answers[self.k]
+        self.k += 1
+
+    def result(self, block=False):
+        r, self.pending = self.pending, None
+        return r
+
+
+def test_node_flies_the_ros_free_closed_loop(system):
+    """The sim node wraps closed_loop.ClosedLoop: the same flight (held clock, entry CD x 1.1,
+    one ascent and the entry re-plans) flown in-process with the answers the node received is
+    the node's flight, crossing for crossing."""
+    import numpy as np
+    from tal_planner.closed_loop import ClosedLoop, Dispersion
+    reactivate(system, readiness_enabled=False)
+    sim = run_sim(system, failure_id=21, failure_pct=75.0, start_time_s=T75 - 2.0, rate=0.0, replan_at_s=[40.0],
+                  cd_scale=1.1, hold_for_plan=True)
+    r = sim.report
+    assert r["inside"], r
+    assert len(sim.flight.plans) >= 3, sim.flight.plans  # the failure plan + re-plans
+    loop = ClosedLoop(sim.veh, _ReplayPort(sim.flight.plans), Dispersion(cd_scale=1.1), latency="held",
+                      replan_at_s=[40.0], replan_period_s=150.0)
+    mine = loop.run(T75)
+    assert [p["t_request"] for p in mine.plans] == pytest.approx([p["t_request"] for p in sim.flight.plans])
+    node_x, own_x = sim.flight.arcs[-1].final, mine.arcs[-1].final
+    np.testing.assert_allclose(own_x, node_x, rtol=1e-9, atol=1e-9)
+    assert mine.report["inside"] == r["inside"]
+
+
+def test_time_does_not_stop_for_planning(system):
+    """Default (hold_for_plan false), as fast as possible: sim time runs on while the plans are
+    computed (each adopted after its request, by at least its wall latency in sim time: at least
+    real time while one is pending), published state times never go back, and the flight lands."""
+    reactivate(system, readiness_enabled=False)
+    sim = run_sim(system, failure_id=22, failure_pct=75.0, start_time_s=T75 - 2.0, rate=0.0, abort_rate=0.0,
+                  replan_at_s=[40.0])
+    r = sim.report
+    assert r["inside"], r
+    plans = [p for p in sim.flight.plans if p["adopted"]]
+    assert plans and all(p["t_adopted"] - p["t_request"] >= 0.9 * p["wall_s"] - 0.5 for p in plans), plans
+    assert plans[0]["t_adopted"] > plans[0]["t_request"]
+    ts = [m.t_s for m in sim._published_states] if hasattr(sim, "_published_states") else None
+    assert ts is not None and all(b >= a for a, b in zip(ts, ts[1:])), "sim time went backwards"

@@ -143,7 +143,7 @@ def format_summary(sys_: System, sim, rec_counts=None, bag=None, fid=1) -> str:
     for e in sim.events:
         if e["what"] == "replan":
             lines.append(f"in-flight re-plan   : t = {e['t_s']:.1f} s ({e.get('phase', 'ascent')}), "
-                         f"{'adopted' if e['adopted'] else 'NOT adopted'}, "
+                         f"{'adopted' if e['adopted'] else 'declined by guidance' if e.get('declined') else 'NOT adopted'}, "
                          f"{e['latency_wall_s']:.2f} s wall")
     r = sim.report
     if r.get("no_plan"):
@@ -178,6 +178,7 @@ def run(argv=None) -> dict:
     ap.add_argument("--entry-replan-period", type=float, default=None,
                     help="sim s between entry-only re-plans in the glide (0 = off; default: config)")
     ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--no-figure", action="store_true", help="do not write the flight's figure beside the bag")
     a = ap.parse_args(argv)
 
     import rclpy
@@ -233,11 +234,22 @@ def run(argv=None) -> dict:
         time.sleep(1.0)
         rec.wait_for({k: v for k, v in sim.published.items()}, timeout_s=10)
     counts = rec.close()
+    fig = None
+    if not a.no_figure and getattr(sim, "flight", None) is not None:
+        from tal_planner.flight_figure import flight_figure
+        try:
+            fig = flight_figure(sim.veh, sim.flight, bag.with_suffix(".png"),
+                                title=f"tal-demo: failure at {a.failure_pct:g} %, entry CL x{sim.report.get('cl_scale', 1)}, "
+                                      f"CD x{sim.report.get('cd_scale', 1)}")
+        except Exception as exc:  # noqa: BLE001 - the figure never costs the flight its summary
+            print(f"tal-demo: figure not written: {exc!r}", file=sys.stderr)
     summary = format_summary(sysm, sim, counts, bag)
+    if fig is not None:
+        summary += f"\nfigure              : {fig}"
     print(summary, flush=True)
     print(f"total wall time {time.perf_counter() - t_wall0:.1f} s", flush=True)
     d = sysm.decision.decided.get(1)
-    out = {"report": dict(sim.report), "bag": str(bag), "counts": counts,
+    out = {"report": dict(sim.report), "bag": str(bag), "counts": counts, "figure": str(fig) if fig else "",
            "latency_s": d.decision_latency_s if d is not None else math.nan,
            "chosen": d.chosen_site_id if d is not None else "", "interrupted": stop.signal_name}
     sysm.shutdown()

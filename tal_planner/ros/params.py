@@ -94,8 +94,9 @@ SIM_PARAMS = [
     Param("entry_replan_period_s", 150.0, "sim-time period [s] of entry-only re-plan requests during the "
           "entry glide (first one this long after entry interface; none in the last 60 s of the "
           "planned glide); the vehicle flies the entry-only plan that comes back; 0 = off", 0.0, 3600.0),
-    Param("hold_for_plan", True, "hold sim time while waiting for the decision / a re-plan (planning "
-          "takes zero sim time; its wall latency is measured and reported)"),
+    Param("hold_for_plan", False, "hold sim time while waiting for the decision / a re-plan (planning "
+          "takes zero sim time: deterministic tests only). Default false: the vehicle flies on while a "
+          "plan is computed (sim time at least at real time while one is pending) and adopts it on arrival"),
     Param("decision_timeout_s", 300.0, "wall time to wait for /abort/plan after the failure [s]", 1.0, 3600.0),
     Param("replan_timeout_s", 120.0, "wall time to wait for a re-plan [s]", 1.0, 3600.0),
     Param("nominal_bag", "", "optional: replay VehicleState from this bag instead of the nominal-ascent "

@@ -53,6 +53,7 @@ class PlannerNode(LifecycleNode):
         self.latest_msg = None           # last VehicleState received (valid or not)
         self.latest_state = None         # its planner dict, or None if invalid
         self.latest_invalid = ""         # why the last state was rejected
+        self.latest_nominal = None       # (msg, state) of the last valid nominal-ascent state
         self.failures: dict[int, dict] = {}
         self.replan_requests: set[tuple] = set()  # (failure_id, stamp ns) handled: latched re-deliveries ignored
         self.active_failure: int | None = None
@@ -136,7 +137,7 @@ class PlannerNode(LifecycleNode):
         with self._lock:
             self.active_failure, self.chosen_site, self.readiness_round = None, None, None
             self.last_readiness_t = self.last_replan_t = -math.inf
-            self.latest_msg = self.latest_state = None
+            self.latest_msg = self.latest_state = self.latest_nominal = None
             self.pending_replan = None
             self.p = values(self, PLANNER_PARAMS) | {"sites": self.p.get("sites", [])}
             if self.pool is not None:  # flight isolation: no warm start from the previous flight
@@ -239,6 +240,8 @@ class PlannerNode(LifecycleNode):
             try:
                 self.latest_state = C.state_from_msg(msg)
                 self.latest_invalid = ""
+                if msg.flight_phase == 0:
+                    self.latest_nominal = (msg, self.latest_state)
             except ValueError as exc:
                 self.latest_state = None
                 self.latest_invalid = str(exc)
@@ -277,10 +280,10 @@ class PlannerNode(LifecycleNode):
         if not self.readiness_round["pending"]:
             self._finish_readiness()
 
-    def _failure_state(self, t_fail: float):
+    def _failure_state(self, t_fail: float, st: dict | None = None):
         """(state at the failure, note): the latest state, propagated to t_fail with the nominal
         three-engine controls when it is older (by at most max_state_age_s, checked before)."""
-        st = dict(self.latest_state)
+        st = dict(self.latest_state if st is None else st)
         if t_fail - st["t0"] <= 1e-6:
             return st, ""
         from tal_planner.propagate import propagate_three_engine
@@ -318,24 +321,32 @@ class PlannerNode(LifecycleNode):
                           f"{self.active_failure}'s plan")
             elif not (1 <= msg.engine <= 3) or not math.isfinite(t_fail):
                 reason = f"invalid engine failure event (engine {msg.engine}, t_failure_s {t_fail})"
-            elif self.latest_msg is None:
+            # the vehicle flies on after the failure (time does not stop for planning): states of
+            # the abort published after t_fail leave the failure's own nominal state the one to use
+            lmsg, lst = self.latest_msg, self.latest_state
+            if (lmsg is not None and lmsg.flight_phase != 0 and lst is not None and lst["t0"] >= t_fail - 1e-6
+                    and self.latest_nominal is not None):
+                lmsg, lst = self.latest_nominal
+            if reason:
+                pass
+            elif lmsg is None:
                 reason = "no vehicle state received before the engine failure"
-            elif self.latest_state is None:
+            elif lst is None:
                 reason = f"latest vehicle state is invalid: {self.latest_invalid}"
-            elif t_fail - self.latest_state["t0"] > self.p["max_state_age_s"]:
-                reason = (f"latest vehicle state (t={self.latest_state['t0']:.2f} s) is older than "
+            elif t_fail - lst["t0"] > self.p["max_state_age_s"]:
+                reason = (f"latest vehicle state (t={lst['t0']:.2f} s) is older than "
                           f"max_state_age_s={self.p['max_state_age_s']} s at the failure")
-            elif self.latest_msg.flight_phase != 0:
+            elif lmsg.flight_phase != 0:
                 reason = "engine failure outside the nominal ascent (flight phase " \
-                         f"{T.FLIGHT_PHASE_NAMES.get(self.latest_msg.flight_phase)})"
-            elif self.latest_state["t0"] - t_fail > self.p["max_state_age_s"]:
-                reason = (f"engine failure at t={t_fail:.2f} s is {self.latest_state['t0'] - t_fail:.2f} s before "
-                          f"the latest vehicle state (t={self.latest_state['t0']:.2f} s): more than "
+                         f"{T.FLIGHT_PHASE_NAMES.get(lmsg.flight_phase)})"
+            elif lst["t0"] - t_fail > self.p["max_state_age_s"]:
+                reason = (f"engine failure at t={t_fail:.2f} s is {lst['t0'] - t_fail:.2f} s before "
+                          f"the latest vehicle state (t={lst['t0']:.2f} s): more than "
                           f"max_state_age_s={self.p['max_state_age_s']} s")
             st, note = None, ""
             if not reason:
                 try:
-                    st, note = self._failure_state(t_fail)
+                    st, note = self._failure_state(t_fail, lst)
                 except (ValueError, RuntimeError) as exc:
                     reason = f"cannot propagate the latest state to the failure time: {exc}"
             if reason:
