@@ -37,7 +37,7 @@ import numpy as np
 
 from . import dynamics as dyn
 from . import taem
-from .guidance import EntryGuidance, GuidanceConfig, autopilot_rates
+from .guidance import EntryGuidance, GuidanceConfig
 from .integrate import Arc, integrate_phase
 from .solution import PhaseSolution
 
@@ -311,7 +311,6 @@ class ClosedLoop:
         # less thrust the nominal steering alone sinks: measured gamma -0.76 deg 15 s after a
         # 50 % failure, a dive into the atmosphere after 76 s)
         law = self._bridge_law(float(x[4]))
-        lo, hi = -math.inf, math.inf
         rec = None
         while rec is None:
             if self.should_stop():

@@ -256,7 +256,7 @@ class EntryGuidance:
             A = J.T @ J + cfg.reg * np.eye(NP) * max(1.0, np.trace(J.T @ J) / NP)
             step = -np.linalg.solve(A, J.T @ r[0]) * sc
             step = np.clip(step, -0.3 * sc, 0.3 * sc)  # trust region per iteration
-            p_prev, r_prev, xc_prev, tgo_prev = p, r[0], xc[0], float(tgo[0])
+            r_prev, xc_prev, tgo_prev = r[0], xc[0], float(tgo[0])
             p = np.clip(p + step, -2.0 * sc, 2.0 * sc)
             if np.max(np.abs(r[0])) < 0.3:  # converged well inside the tolerances
                 break
