@@ -83,7 +83,15 @@ class Plant:
         self.kd = disp.cd_scale * disp.rho_scale
 
     def fly_ascent_law(self, x, t0, t1, law) -> Arc:
-        return integrate_phase(self.veh, "ascent", x, t0, t1, law, rtol=self.rtol, atol=self.rtol)
+        """Mated ascent on a control law over [t0, t1]; stops where the main-engine propellant
+        runs out (Arc.event = "depletion")."""
+        return integrate_phase(self.veh, "ascent", x, t0, t1, law, events={"depletion": lambda t, xx: xx[6]},
+                               rtol=self.rtol, atol=self.rtol)
+
+    def fly_coast(self, x, t0, t1) -> Arc:
+        """Orbiter alone after tank separation, engines off (OMS phase, T2 = 0), over [t0, t1]."""
+        u0 = np.zeros(len(dyn.OMS_CONTROLS))
+        return integrate_phase(self.veh, "oms", x, t0, t1, lambda t, _x: u0, rtol=self.rtol, atol=self.rtol)
 
     def fly_plan_phase(self, ps: PhaseSolution, x, t0, t1) -> Arc:
         """Phase `ps` (ascent or oms) flown with the plan's controls (held at the phase's ends
@@ -148,7 +156,13 @@ class InProcessPlanner(PlannerPort):
     def request(self, kind, state, t, site_id=None):
         from .sites import get_site
         w = time.perf_counter()
-        if kind == "abort":
+        if kind == "abort" and site_id is not None and self.warm is not None:
+            # an ascent re-plan of the chosen site, warm from the plan being flown
+            best = self.planner.plan(state, get_site(site_id), self.weights, warm=self.warm, spline_score=False)
+            self.outcomes.append(best)
+            if not best.feasible:
+                best = None
+        elif kind == "abort":
             best = None
             for s in self.sites:
                 o = self.planner.plan(state, s, self.weights, spline_score=False)
@@ -208,12 +222,17 @@ class ClosedLoop:
     replan_period_s: entry re-plan cadence from entry interface (0 = none; guidance alone).
     step_s: plant step of the glide (commands held over a step); ascent_step_s: of the ascent.
     on_state(t, x, phase, arc): called along the flight (the sim node publishes there).
-    plan_timeout_s: sim seconds to fly on without an answer before giving up on a request."""
+    plan_timeout_s: sim seconds to fly on without an answer before giving up on a request.
+    catchup_s: an ascent plan adopted more than this after its request (the first plan: flown
+      from a state the vehicle no longer has, its clock shifted) is followed at once by a re-plan
+      of the chosen site from the vehicle's state, at most `catchup_max` times in a row and only
+      while more than `catchup_min_left_s` of the powered ascent is left (0 = never)."""
 
     def __init__(self, veh, planner: PlannerPort, disp: Dispersion | None = None, *, latency="measured",
                  replan_at_s=(), replan_period_s: float = 150.0, replan_min_left_s: float = 60.0,
                  step_s: float = 1.0, ascent_step_s: float = 5.0, gcfg: GuidanceConfig | None = None,
-                 nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None):
+                 nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None,
+                 catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0):
         self.veh, self.planner = veh, planner
         self.disp = disp or Dispersion()
         self.rng = np.random.default_rng(self.disp.seed)
@@ -222,6 +241,7 @@ class ClosedLoop:
         self.replan_period_s, self.replan_min_left_s = replan_period_s, replan_min_left_s
         self.step_s, self.ascent_step_s = step_s, ascent_step_s
         self.plan_timeout_s = plan_timeout_s
+        self.catchup_s, self.catchup_max, self.catchup_min_left_s = catchup_s, catchup_max, catchup_min_left_s
         self.gcfg = gcfg or GuidanceConfig()
         self.plant = Plant(veh, self.disp, gcfg=self.gcfg)
         if nominal is None:
@@ -320,10 +340,17 @@ class ClosedLoop:
                 break
             t1 = t + self.ascent_step_s if self.pending["t_ready"] is None else max(self.pending["t_ready"], t + 1e-3)
             t1 = min(t1, t + self.ascent_step_s)
-            arc = self.plant.fly_ascent_law(x, t, t1, law)
-            arc.phase = "ascent"
-            self._emit(arc)
-            x, t = arc.final, float(arc.t[-1])
+            if len(x) == len(dyn.ASCENT_STATES):
+                arc = self.plant.fly_ascent_law(x, t, t1, law)
+                arc.phase = "ascent"
+                self._emit(arc)
+                x, t = arc.final, float(arc.t[-1])
+                if arc.event == "depletion":  # the two engines burnt the tank dry: cut-off, the tank goes
+                    x = self._separate(x, t)
+            else:
+                arc = self.plant.fly_coast(x, t, t1)
+                self._emit(arc)
+                x, t = arc.final, float(arc.t[-1])
         if rec is None or rec.get("phases") is None:
             rep = {"inside": False, "inside_box": False, "no_plan": True, "reached": False,
                    "miss": "no abort plan: " + (rec or {}).get("reason", "no answer")}
@@ -334,6 +361,7 @@ class ClosedLoop:
             return self._result({"inside": False, "inside_box": False, "reached": False,
                                  "miss": f"flight failed: {exc}", "error": str(exc)})
 
+    SKIP_AFTER_S, SKIP_ABOVE_M = 1200.0, 90e3  # a glide still this high this long after the OMS phase is not entering
     BRIDGE_GAIN = 25.0  # rad of thrust angle per rad of flight-path-angle error
 
     def _bridge_law(self, gamma_hold: float):
@@ -348,6 +376,14 @@ class ClosedLoop:
                 uu[ib] = min(max(uu[ib] + self.BRIDGE_GAIN * (gamma_hold - x[4]), b.lo), b.hi)
             return uu
         return u
+
+    def _separate(self, x, t):
+        """Main-engine cut-off at depletion in ascent state x: the OMS-phase state after the tank goes."""
+        x = np.array(x, float)
+        x[6] = 0.0
+        self.events.append({"what": "depletion", "t_s": float(t)})
+        xa = dict(zip(dyn.ASCENT_STATES, x))
+        return np.concatenate([x[:6], [float(dyn.separation_mass(xa, self.veh))]])
 
     def _adopt(self, rec, t):
         rec["adopted"], rec["t_adopted"] = True, float(t)
@@ -370,8 +406,16 @@ class ClosedLoop:
         site_id = rec["site_id"]
         asks = [self.t_fail + s for s in self.replan_at_s if self.t_fail + s > t + 1e-6]
         asc = ph["ascent"]
+        if len(x) == len(dyn.OMS_STATES):  # the tank went while the plan was computed
+            return self._fly_oms_entry(ph, t, x, site_id)
         if t <= asc.t0 + 1e-9:
             x[8] = asc.x[0, 8]  # alpha is free at the plan start: take the plan's
+        catchups = 0
+
+        def stale(r):  # adopted this late after its request, with powered flight left to correct it
+            return (self.catchup_s > 0 and t - r["t_request"] > self.catchup_s and catchups < self.catchup_max
+                    and asc.tf - t > self.catchup_min_left_s)
+        catch_up = stale(rec)
         while t < asc.tf - 1e-9:
             if self.should_stop():
                 return self._result({"inside": False, "stopped": True, "miss": "stopped"})
@@ -379,10 +423,16 @@ class ClosedLoop:
             if got is not None and got.get("phases") is not None:
                 ph = self._adopt(got, t)
                 site_id, asc = got["site_id"], ph["ascent"]
+                catch_up = stale(got)
+                continue
+            if self.pending is None and catch_up:
+                catch_up, catchups = False, catchups + 1
+                self.events.append({"what": "catch-up re-plan", "t_s": float(t)})
+                self._ask("abort", t, x, site_id)
                 continue
             if self.pending is None and asks and t >= asks[0] - 1e-9:
                 asks.pop(0)
-                self._ask("abort", t, x)
+                self._ask("abort", t, x, site_id)
                 continue
             t1 = min(t + self.ascent_step_s, asc.tf)
             nxt = self._next_stop(t, asks[0] if asks and self.pending is None else None,
@@ -393,15 +443,19 @@ class ClosedLoop:
             self._emit(arc)
             x, t = arc.final, float(arc.t[-1])
             if arc.event == "depletion":  # the propellant ran out before the plan's cut-off
-                x[6] = 0.0
-                self.events.append({"what": "depletion", "t_s": t})
+                x = self._separate(x, t)
                 break
         if self.pending is not None:  # an ascent re-plan still out at tank separation: too late
             self.pending.update(reason="arrived after tank separation")
             self.pending = None
+        if len(x) == len(dyn.ASCENT_STATES):  # cut-off at the plan's time
+            xa = dict(zip(dyn.ASCENT_STATES, x))
+            x = np.concatenate([x[:6], [float(dyn.separation_mass(xa, veh))]])
+        return self._fly_oms_entry(ph, t, x, site_id)
+
+    def _fly_oms_entry(self, ph, t, x2, site_id) -> FlightResult:
+        """The plan's OMS phase from the orbiter state x2 (OMS_STATES) at t, then the glide."""
         oms, ent = ph["oms"], ph["entry"]
-        xa = dict(zip(dyn.ASCENT_STATES, x))
-        x2 = np.concatenate([x[:6], [float(dyn.separation_mass(xa, veh))]])
         a2 = self.plant.fly_plan_phase(oms, x2, t, max(oms.tf, t))
         self._emit(a2, skip_first=False)
         x3 = np.concatenate([a2.final, ent.x[0, 7:9]])
@@ -423,8 +477,12 @@ class ClosedLoop:
         pieces = [Arc("entry", np.array([t]), x[None, :], np.zeros((1, 2)))]
         self.on_state(t, x, "entry", pieces[0])
         cross = None
+        skipped = False
         while cross is None:
             if t > t_entry + 4000.0 or self.should_stop():
+                break
+            if t > t_entry + self.SKIP_AFTER_S and x[0] - veh.Re > self.SKIP_ABOVE_M:
+                skipped = True  # not entering (a glide reaches the TAEM altitude in 450-900 s)
                 break
             if self.pending is None and t >= next_replan - 1e-9:
                 next_replan += self.replan_period_s
@@ -456,6 +514,9 @@ class ClosedLoop:
                   np.vstack([p.u for p in pieces]), "taem" if cross else None)
         self.arcs.append(ent)
         rep = taem.judge(veh, site, x, t, reached=cross is not None)
+        if skipped:
+            rep["miss"] = (f"not entering: {(x[0] - veh.Re) / 1e3:.0f} km up {t - t_entry:.0f} s after the OMS phase "
+                           f"(v {x[3]:.0f} m/s); " + rep.get("miss", ""))
         entry_recs = [p for p in self.plans if p["kind"] == "entry"]
         rep.update(cl_scale=self.disp.cl_scale, cd_scale=self.disp.cd_scale, rho_scale=self.disp.rho_scale,
                    replans=sum(1 for p in self.plans[1:]), replans_adopted=sum(1 for p in self.plans[1:] if p["adopted"]),

@@ -78,3 +78,73 @@ def test_the_vehicle_flies_on_while_the_plan_is_computed(veh, latency, flown):
     assert res.report["no_plan"] and not res.report["inside"]
     assert res.plans[0]["t_ready"] == pytest.approx(t0 + flown)
     assert max(seen) == pytest.approx(t0 + flown) and all(b >= a for a, b in zip(seen, seen[1:]))
+
+
+def test_the_bridge_cuts_off_at_depletion_and_the_orbiter_coasts(veh):
+    """A failure 0.01 s before the nominal cut-off with a 20 s plan: two engines burn the
+    ~11 t left in ~12 s, then the engines stop and the tank goes. Before this, the bridge burnt
+    on with negative propellant (m1 -6660 kg after 20 s, v 8236 m/s: beyond orbital speed)."""
+    seen = []
+    loop = ClosedLoop(veh, _Scripted(20.0), latency="measured", nominal=nominal(),
+                      on_state=lambda t, x, ph, arc: seen.append((t, ph, np.array(x))), ascent_step_s=5.0)
+    t0 = thesis_state(100)["t0"]
+    res = loop.run(t0)
+    dep = [e for e in res.events if e["what"] == "depletion"]
+    assert len(dep) == 1 and t0 + 5.0 < dep[0]["t_s"] < t0 + 20.0, res.events
+    mated = [x for _, ph, x in seen if len(x) == len(dyn.ASCENT_STATES)]
+    assert min(x[6] for x in mated) > -1e-3  # never negative propellant
+    coast = [(t, x) for t, ph, x in seen if ph == "oms"]
+    assert coast and coast[-1][0] == pytest.approx(t0 + 20.0)
+    # engines off: the orbiter keeps its mass, and gains no speed beyond what gravity gives
+    m_sep = coast[0][1][6]
+    assert all(x[6] == pytest.approx(m_sep) for _, x in coast)
+    v_dep = max(x[3] for x in mated)
+    assert max(x[3] for _, x in coast) < v_dep + 1.0
+    assert v_dep < math.sqrt(veh.mu / mated[-1][0]) + 300.0
+
+
+class _Canned(PlannerPort):
+    """Answers every request with the same plan (phases) after `wall` s; records the requests."""
+
+    def __init__(self, phases, wall):
+        self.phases, self.wall, self.res, self.requests = phases, wall, None, []
+
+    def request(self, kind, state, t, site_id=None):
+        self.requests.append((kind, float(t), site_id))
+        self.res = {"phases": self.phases, "site_id": "senegal", "wall_s": self.wall, "reason": "canned"}
+
+    def result(self, block=False):
+        r, self.res = self.res, None
+        return r
+
+
+def _fake_plan(t0, dur):
+    """A stand-in three-phase plan (constant controls) long enough for the loop's bookkeeping."""
+    from tal_planner.solution import PhaseSolution
+
+    def ph(name, a, b, nx, u):
+        t = np.linspace(a, b, 5)
+        return PhaseSolution.from_arrays(name, t, np.zeros((5, nx)), np.tile(u, (5, 1)),
+                                         list(dyn.PHASES[name][0]), list(dyn.PHASES[name][1]), [0])
+    return {"ascent": ph("ascent", t0, t0 + dur, 9, [3.0e6, 0.0, 0.0, 0.0, 0.0]),
+            "oms": ph("oms", t0 + dur, t0 + dur, 7, [0.0, 0.0, 0.0]),
+            "entry": ph("entry", t0 + dur, t0 + dur + 10.0, 9, [0.0, 0.0])}
+
+
+@pytest.mark.parametrize("wall, catchups", [(10.0, 2), (1.0, 0)])
+def test_a_late_plan_is_followed_by_a_re_plan_from_the_state_now(veh, wall, catchups, monkeypatch):
+    """A plan adopted more than catchup_s after its request was made for a state the vehicle no
+    longer has: the loop asks at once for a re-plan of the chosen site from the state now (at
+    most catchup_max in a row, only with powered flight left). Without it a 15 s cold plan of
+    a failure at 44 s was flown 15 s late open loop: 13 half-widths and 126 m/s off at TAEM
+    (Monte Carlo seed 1, flight 3; with the re-plans: inside)."""
+    t0 = thesis_state(25)["t0"]
+    port = _Canned(_fake_plan(t0, 200.0), wall)
+    loop = ClosedLoop(veh, port, latency="measured", nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0)
+    monkeypatch.setattr(ClosedLoop, "_fly_oms_entry", lambda self, ph, t, x, site: self._result({"stub": True}))
+    loop.run(t0)
+    asks = port.requests
+    assert asks[0] == ("abort", t0, None)
+    assert len(asks) == 1 + catchups, asks
+    for k, (kind, t, site) in enumerate(asks[1:], 1):  # each right at the previous adoption, for the chosen site
+        assert kind == "abort" and site == "senegal" and t == pytest.approx(t0 + k * wall)

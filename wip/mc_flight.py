@@ -1,0 +1,28 @@
+"""Re-fly one Monte Carlo flight (tal-montecarlo's flight I of SEED) and print its plans and TAEM report.
+
+    .venv/bin/python wip/mc_flight.py SEED I [--latency measured|held|SECONDS] [--catchup-s S]
+"""
+import argparse
+import json
+
+from tal_planner.closed_loop import ClosedLoop, Dispersion, InProcessPlanner
+from tal_planner.montecarlo import sample_flight
+from tal_planner.planner import AbortPlanner
+
+ap = argparse.ArgumentParser()
+ap.add_argument("seed", type=int)
+ap.add_argument("i", type=int)
+ap.add_argument("--latency", default="measured")
+ap.add_argument("--catchup-s", type=float, default=2.0)
+a = ap.parse_args()
+s = sample_flight(a.seed, a.i)
+print(s)
+pl = AbortPlanner()
+lat = a.latency if a.latency in ("measured", "held") else float(a.latency)
+d = Dispersion(cl_scale=s["cl_scale"], cd_scale=s["cd_scale"], rho_scale=s["rho_scale"],
+               nav_pos_sigma_m=s["nav_pos_sigma_m"], nav_vel_sigma_mps=s["nav_vel_sigma_mps"], seed=s["nav_seed"])
+loop = ClosedLoop(pl.veh, InProcessPlanner(planner=pl), d, latency=lat, catchup_s=a.catchup_s)
+res = loop.run(s["t_fail"])
+for p in res.plans:
+    print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in p.items() if k not in ("plan", "phases")})
+print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.report.items()}))
