@@ -4,7 +4,7 @@
 CL x 0.9/1.0/1.1 at CD 1 and CD x 0.9/1.1 at CL 1, each flight judged at its h_TAEM crossing.
 
     .venv/bin/python benchmarks/guidance_matrix.py [--workers 2] [--latency measured|held|SECONDS]
-        [--replan-period 150] [--out out/guidance_matrix.csv] [--only 50:senegal]
+        [--replan-period 150] [--plan-lead 10] [--out out/guidance_matrix.csv] [--only 50:senegal]
 
 Prints one line per flight and `inside K/45`.
 
@@ -34,18 +34,18 @@ def _cached_port(site, pct):
 
     class Cached(InProcessPlanner):
         def request(self, kind, state, t, site_id=None):
-            if kind == "abort" and (pct, site) in _FIRST:
+            if kind == "abort" and site_id is None and (pct, site) in _FIRST:
                 self._res, self.warm = dict(_FIRST[(pct, site)][0]), _FIRST[(pct, site)][1]
                 return
             super().request(kind, state, t, site_id)
-            if kind == "abort" and self._res["phases"] is not None:
+            if kind == "abort" and site_id is None and self._res["phases"] is not None:
                 _FIRST[(pct, site)] = (dict(self._res), self.warm)
     return Cached(sites=[site], planner=_PLANNER)
 
 
 def _flight(args):
     global _PLANNER
-    pct, site, cl, cd, latency, period = args
+    pct, site, cl, cd, latency, period, lead = args
     from tal_planner.closed_loop import ClosedLoop, Dispersion
     from tal_planner.planner import AbortPlanner
     from tal_planner.thesis_cases import thesis_state
@@ -54,7 +54,7 @@ def _flight(args):
     w = time.perf_counter()
     port = _cached_port(site, pct)
     loop = ClosedLoop(_PLANNER.veh, port, Dispersion(cl_scale=cl, cd_scale=cd), latency=latency,
-                      replan_period_s=period)
+                      replan_period_s=period, plan_lead_s=lead)
     r = loop.run(thesis_state(pct)["t0"]).report
     keys = ("inside", "v_err_mps", "gamma_err_deg", "lon_err_half_widths", "lat_err_half_widths", "miss",
             "replans", "replans_adopted")
@@ -67,6 +67,8 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--latency", default="measured")
     ap.add_argument("--replan-period", type=float, default=150.0)
+    ap.add_argument("--plan-lead", type=float, default=10.0,
+                    help="plan the failure from the bridge state this many s ahead (tal-montecarlo's default)")
     ap.add_argument("--out", default="out/guidance_matrix.csv")
     ap.add_argument("--only", default="", help="comma list of PCT:SITE cases")
     a = ap.parse_args(argv)
@@ -75,7 +77,7 @@ def main(argv=None):
     if a.only:
         want = {(int(c.split(":")[0]), c.split(":")[1]) for c in a.only.split(",")}
         cases = [c for c in CASES if c in want]
-    jobs = [(p, s, cl, cd, lat, a.replan_period) for p, s in cases for cl, cd in AERO]
+    jobs = [(p, s, cl, cd, lat, a.replan_period, a.plan_lead) for p, s in cases for cl, cd in AERO]
     rows = []
     with ProcessPoolExecutor(a.workers) as ex:  # chunks of 5: a case's flights in one worker
         for row in ex.map(_flight, jobs, chunksize=5):

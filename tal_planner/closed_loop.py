@@ -140,8 +140,9 @@ class PlannerPort:
 
 class InProcessPlanner(PlannerPort):
     """`AbortPlanner` called in this process: the failure plan to each site (cheapest feasible
-    wins), entry re-plans to the chosen site warm-started from the last plan. The call blocks;
-    its wall time is the measured latency."""
+    wins), ascent and entry re-plans to the chosen site warm-started from the last plan. The
+    call blocks; its wall time is the measured latency (for the failure plan: the slowest
+    site's, as the planner node solves the sites in parallel workers)."""
 
     def __init__(self, sites=("senegal", "spain"), planner=None, veh=None, weights=(1.0, 1.0, 1.0)):
         from .planner import AbortPlanner
@@ -163,12 +164,17 @@ class InProcessPlanner(PlannerPort):
             if not best.feasible:
                 best = None
         elif kind == "abort":
-            best = None
+            best, walls = None, []
             for s in self.sites:
+                ws = time.perf_counter()
                 o = self.planner.plan(state, s, self.weights, spline_score=False)
+                walls.append(time.perf_counter() - ws)
                 self.outcomes.append(o)
                 if o.feasible and (best is None or o.cost < best.cost):
                     best = o
+            # the planner node solves the sites side by side, one worker each: its latency is
+            # the slowest site's, not the sum this process spends on them one after another
+            w = time.perf_counter() - max(walls)
         else:
             best = self.planner.plan(dict(state, phase="entry"), get_site(site_id), self.weights,
                                      warm=self.warm, spline_score=False)
@@ -226,13 +232,18 @@ class ClosedLoop:
     catchup_s: an ascent plan adopted more than this after its request (the first plan: flown
       from a state the vehicle no longer has, its clock shifted) is followed at once by a re-plan
       of the chosen site from the vehicle's state, at most `catchup_max` times in a row and only
-      while more than `catchup_min_left_s` of the powered ascent is left (0 = never)."""
+      while more than `catchup_min_left_s` of the powered ascent is left (0 = never).
+    plan_lead_s: the failure plan is asked for the state predicted this far ahead on the bridge
+      (the vehicle's own nominal model; before depletion), so a plan that takes less is adopted
+      on time at its own start. 0: planned from the failure state (the ROS planner node's way,
+      which plans from its state stream; it answers from warm readiness plans in ~1 s)."""
 
     def __init__(self, veh, planner: PlannerPort, disp: Dispersion | None = None, *, latency="measured",
                  replan_at_s=(), replan_period_s: float = 150.0, replan_min_left_s: float = 60.0,
                  step_s: float = 1.0, ascent_step_s: float = 5.0, gcfg: GuidanceConfig | None = None,
                  nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None,
-                 catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0):
+                 catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0,
+                 plan_lead_s: float = 0.0):
         self.veh, self.planner = veh, planner
         self.disp = disp or Dispersion()
         self.rng = np.random.default_rng(self.disp.seed)
@@ -242,6 +253,7 @@ class ClosedLoop:
         self.step_s, self.ascent_step_s = step_s, ascent_step_s
         self.plan_timeout_s = plan_timeout_s
         self.catchup_s, self.catchup_max, self.catchup_min_left_s = catchup_s, catchup_max, catchup_min_left_s
+        self.plan_lead_s = float(plan_lead_s)
         self.gcfg = gcfg or GuidanceConfig()
         self.plant = Plant(veh, self.disp, gcfg=self.gcfg)
         if nominal is None:
@@ -258,10 +270,14 @@ class ClosedLoop:
         self._cur = None
 
     # -- planning while flying ---------------------------------------------------------------
-    def _ask(self, kind, t, x_true, site_id=None):
+    def _ask(self, kind, t, x_true, site_id=None, t_state=None):
+        """Request a plan at sim time t from state x_true at t_state (default t; later: a
+        predicted state, whose plan is not adopted before t_state)."""
+        ts = float(t if t_state is None else t_state)
         x_nav = self.disp.nav_error(self.rng, x_true)
-        st = _ascent_state_dict(t, x_nav) if kind == "abort" else _clip_attitude(_entry_state_dict(t, x_nav), self.veh)
-        rec = {"kind": kind, "t_request": float(t), "site_id": site_id, "adopted": False, "t_ready": None}
+        st = _ascent_state_dict(ts, x_nav) if kind == "abort" else _clip_attitude(_entry_state_dict(ts, x_nav), self.veh)
+        rec = {"kind": kind, "t_request": float(t), "t_state": ts, "site_id": site_id, "adopted": False,
+               "t_ready": None}
         self._cur = (float(t), np.array(x_true, float), self.arcs[-1] if self.arcs else None)
         self.plans.append(rec)
         self.pending = rec
@@ -289,6 +305,7 @@ class ClosedLoop:
                 t_ready = t
             else:
                 t_ready = rec["t_request"] + float(lat)
+            t_ready = max(t_ready, rec.get("t_state", t_ready))  # a plan from a predicted state starts there
             rec.update(wall_s=float(res["wall_s"]), site_id=res["site_id"] or rec["site_id"],
                        reason=res.get("reason", ""), phases=res["phases"], t_ready=t_ready)
         if t + 1e-9 < rec["t_ready"]:
@@ -325,12 +342,13 @@ class ClosedLoop:
         self.t_fail = t = float(t_fail)
         self.events.append({"what": "failure", "t_s": t})
         self.on_state(t, x, "failure", None)
-        self._ask("abort", t, x)
+        law = self._bridge_law(float(x[4]))
+        x_plan, t_plan = self._predicted_state(t, x, law)
+        self._ask("abort", t, x_plan, t_state=t_plan)
         # the vehicle flies on while the plan is computed: two engines on the nominal steering,
         # the thrust angle raised to hold the flight-path angle of the failure (with a third
         # less thrust the nominal steering alone sinks: measured gamma -0.76 deg 15 s after a
         # 50 % failure, a dive into the atmosphere after 76 s)
-        law = self._bridge_law(float(x[4]))
         rec = None
         while rec is None:
             if self.should_stop():
@@ -377,6 +395,21 @@ class ClosedLoop:
             return uu
         return u
 
+    def _predicted_state(self, t, x, law):
+        """(x, None) to plan from the failure state, or (x_pred, t_pred): the state the vehicle's
+        nominal model predicts plan_lead_s ahead on the bridge, at most up to 1 s before the
+        main-engine propellant runs out (the planner needs a mated state)."""
+        if self.plan_lead_s <= 0:
+            return x, None
+        pred = Plant(self.veh, Dispersion(), rtol=self.plant.rtol)
+        arc = pred.fly_ascent_law(x, t, t + self.plan_lead_s, law)
+        if arc.event == "depletion":
+            t_end = float(arc.t[-1]) - 1.0
+            if t_end <= t:
+                return x, None
+            arc = pred.fly_ascent_law(x, t, t_end, law)
+        return arc.final, float(arc.t[-1])
+
     def _separate(self, x, t):
         """Main-engine cut-off at depletion in ascent state x: the OMS-phase state after the tank goes."""
         x = np.array(x, float)
@@ -402,7 +435,7 @@ class ClosedLoop:
         ph = self._adopt(rec, t)
         if first and t - ph["ascent"].t0 > 1e-9:
             ph = {n: _shift(ps, t - ph["ascent"].t0) for n, ps in ph.items()}
-            rec["plan"], rec["clock_shift_s"] = ph, float(t - rec["t_request"])
+            rec["plan"], rec["clock_shift_s"] = ph, float(t - rec["t_state"])
         site_id = rec["site_id"]
         asks = [self.t_fail + s for s in self.replan_at_s if self.t_fail + s > t + 1e-6]
         asc = ph["ascent"]
@@ -412,8 +445,8 @@ class ClosedLoop:
             x[8] = asc.x[0, 8]  # alpha is free at the plan start: take the plan's
         catchups = 0
 
-        def stale(r):  # adopted this late after its request, with powered flight left to correct it
-            return (self.catchup_s > 0 and t - r["t_request"] > self.catchup_s and catchups < self.catchup_max
+        def stale(r):  # adopted this late after its state's time, with powered flight left to correct it
+            return (self.catchup_s > 0 and t - r["t_state"] > self.catchup_s and catchups < self.catchup_max
                     and asc.tf - t > self.catchup_min_left_s)
         catch_up = stale(rec)
         while t < asc.tf - 1e-9:

@@ -37,6 +37,10 @@ import numpy as np
 __all__ = ["sample_flight", "run_flight", "run_montecarlo", "wilson", "miss_cause", "main"]
 
 SECOND_STAGE_S = (0.0, 387.0)
+# The failure plan is asked for the bridge state this far ahead (closed_loop.ClosedLoop
+# plan_lead_s): above the cold two-site latency measured in-process on the 2-core host
+# (README Performance: 3.9-8.9 s), so most failure plans are adopted on time, unshifted.
+PLAN_LEAD_S = 10.0
 STATUSES = ("inside", "miss", "error")
 _PLANNER = None
 
@@ -80,7 +84,7 @@ def _planner():
 
 
 def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_period_s: float = 150.0,
-               latency="measured", figure: bool = False) -> dict:
+               latency="measured", figure: bool = False, plan_lead_s: float = PLAN_LEAD_S) -> dict:
     """One Monte Carlo flight (a worker task). Writes OUT/flights/<key>.json (+ .png) unless it
     exists (resume); returns the record."""
     from .closed_loop import ClosedLoop, Dispersion, InProcessPlanner
@@ -99,7 +103,7 @@ def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_peri
                       seed=spec["nav_seed"])
     try:
         loop = ClosedLoop(pl.veh, InProcessPlanner(sites=sites, planner=pl), disp, latency=latency,
-                          replan_period_s=replan_period_s)
+                          replan_period_s=replan_period_s, plan_lead_s=plan_lead_s)
         res = loop.run(spec["t_fail"])
         rep = dict(res.report)
     except Exception as exc:  # noqa: BLE001 - one crashed flight is a result, the run goes on
@@ -254,7 +258,7 @@ def _figures(out: Path, recs) -> str:
 def run_montecarlo(out, n: int, seed: int = 1, executor: str = "local", workers: int | None = None,
                    sites=("senegal", "spain"), replan_period_s: float = 150.0, latency="measured",
                    flight_figures: bool = False, figures: bool = True, quiet: bool = False, command: str = "",
-                   flight_fn=None) -> dict:
+                   flight_fn=None, plan_lead_s: float = PLAN_LEAD_S) -> dict:
     """Run (or resume) N flights and write the outputs; flight_fn (default run_flight, same
     signature, a module-level function) is the per-flight task."""
     from .study.cli import Progress, _code_version
@@ -275,7 +279,7 @@ def run_montecarlo(out, n: int, seed: int = 1, executor: str = "local", workers:
         stream.write(f"tal-montecarlo: {n} flight(s), seed {seed} on {desc}; out {out}\n")
         with Progress(out, [s["key"] for s in specs], stream, subdir="flights", statuses=STATUSES):
             futs = {ex.submit(flight_fn or run_flight, s, str(out.resolve()), tuple(sites), replan_period_s, latency,
-                              flight_figures): s for s in todo}
+                              flight_figures, plan_lead_s): s for s in todo}
             for f in as_completed(futs):
                 try:
                     rec = f.result()
@@ -313,6 +317,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sites", default="senegal,spain")
     ap.add_argument("--replan-period", type=float, default=150.0, help="entry re-plan period [s] (0 = none)")
     ap.add_argument("--latency", default="measured", help="measured | held | SECONDS (sim delay of each plan)")
+    ap.add_argument("--plan-lead", type=float, default=PLAN_LEAD_S,
+                    help="plan the failure from the bridge state this many s ahead (0 = from the failure state)")
     ap.add_argument("--flight-figures", action="store_true", help="a figure per flight beside its JSON")
     ap.add_argument("--no-figures", action="store_true")
     a = ap.parse_args(argv)
@@ -320,6 +326,8 @@ def main(argv=None) -> int:
     from .sites import get_site
     if a.n < 1:
         ap.error(f"--n must be >= 1, got {a.n}")
+    if not (0.0 <= a.plan_lead < 60.0):
+        ap.error(f"--plan-lead must be in [0, 60) s, got {a.plan_lead}")
     try:
         parse_spec(a.executor)
         sites = [get_site(s.strip()).id for s in a.sites.split(",") if s.strip()]
@@ -327,7 +335,7 @@ def main(argv=None) -> int:
     except (ValueError, KeyError) as exc:
         ap.error(str(exc))
     summary = run_montecarlo(a.out, a.n, a.seed, a.executor, a.workers, sites, a.replan_period, latency,
-                             a.flight_figures, not a.no_figures,
+                             a.flight_figures, not a.no_figures, plan_lead_s=a.plan_lead,
                              command="tal-montecarlo " + " ".join(argv if argv is not None else sys.argv[1:]))
     for e in summary["errors"]:
         sys.stderr.write(f"tal-montecarlo: flight crashed: {e}\n")

@@ -107,11 +107,13 @@ class _Canned(PlannerPort):
     """Answers every request with the same plan (phases) after `wall` s; records the requests."""
 
     def __init__(self, phases, wall):
-        self.phases, self.wall, self.res, self.requests = phases, wall, None, []
+        self.phases, self.wall, self.res, self.requests, self.states = phases, wall, None, [], []
 
     def request(self, kind, state, t, site_id=None):
         self.requests.append((kind, float(t), site_id))
-        self.res = {"phases": self.phases, "site_id": "senegal", "wall_s": self.wall, "reason": "canned"}
+        self.states.append(dict(state))
+        ph = self.phases if self.phases is not None else _fake_plan(state["t0"], 200.0)
+        self.res = {"phases": ph, "site_id": "senegal", "wall_s": self.wall, "reason": "canned"}
 
     def result(self, block=False):
         r, self.res = self.res, None
@@ -148,3 +150,37 @@ def test_a_late_plan_is_followed_by_a_re_plan_from_the_state_now(veh, wall, catc
     assert len(asks) == 1 + catchups, asks
     for k, (kind, t, site) in enumerate(asks[1:], 1):  # each right at the previous adoption, for the chosen site
         assert kind == "abort" and site == "senegal" and t == pytest.approx(t0 + k * wall)
+
+
+@pytest.mark.parametrize("pct, wall, lead", [(25, 3.0, 10.0), (25, 14.0, 10.0), (100, 3.0, 15.0)])
+def test_the_failure_plan_is_asked_for_the_state_predicted_at_its_adoption(veh, pct, wall, lead, monkeypatch):
+    """plan_lead_s: the failure plan is asked for the bridge state that far ahead (or 1 s
+    before depletion: 100 % has 11.6 s of propellant on two engines); a plan that takes less is
+    adopted exactly at its start, unshifted, from the state it was planned for; a later one is
+    shifted by its delay (and followed by a catch-up re-plan). Measured before (100 % -> Senegal,
+    3 s latency): the 3 s of two-engine burn the plan never saw put TAEM 2.3 half-widths long."""
+    t0 = thesis_state(pct)["t0"]
+    port = _Canned(None, wall)
+    seen = []
+    loop = ClosedLoop(veh, port, latency="measured", nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0,
+                      plan_lead_s=lead, catchup_s=2.0, on_state=lambda t, x, ph, arc: seen.append((t, np.array(x))))
+    monkeypatch.setattr(ClosedLoop, "_fly_oms_entry", lambda self, ph, t, x, site: self._result({"stub": True}))
+    res = loop.run(t0)
+    first, st = res.plans[0], port.states[0]
+    if pct < 100:
+        assert st["t0"] == pytest.approx(t0 + lead)
+    else:  # 1 s before the bridge's depletion
+        dep = Plant(veh, Dispersion()).fly_ascent_law(
+            np.array([nominal().state_at(t0)[k] for k in dyn.ASCENT_STATES]), t0, t0 + 20.0,
+            loop._bridge_law(float(nominal().state_at(t0)["gamma"])))
+        assert dep.event == "depletion" and st["t0"] == pytest.approx(dep.t[-1] - 1.0, abs=1e-6)
+    assert first["t_request"] == pytest.approx(t0)
+    on_time = wall <= st["t0"] - t0
+    assert first["t_adopted"] == pytest.approx(max(st["t0"], t0 + wall))
+    assert ("clock_shift_s" in first) == (not on_time)
+    if on_time:  # the vehicle is where the plan starts (no navigation error here)
+        x_at = [x for t, x in seen if t == pytest.approx(st["t0"])][-1]
+        np.testing.assert_allclose(x_at[:6], [st[k] for k in dyn.ASCENT_STATES[:6]], rtol=1e-6)
+        assert len(port.requests) == 1  # on time: no catch-up
+    else:
+        assert port.requests[1][0] == "abort" and port.requests[1][1] == pytest.approx(t0 + wall)

@@ -15,11 +15,12 @@ ap.add_argument("site")
 ap.add_argument("--cl", type=float, default=1.0)
 ap.add_argument("--cd", type=float, default=1.0)
 ap.add_argument("--latency", default="measured")
+ap.add_argument("--lead", type=float, default=10.0)
 a = ap.parse_args()
 pl = AbortPlanner()
 lat = a.latency if a.latency in ("measured", "held") else float(a.latency)
 loop = ClosedLoop(pl.veh, InProcessPlanner(sites=[a.site], planner=pl), Dispersion(cl_scale=a.cl, cd_scale=a.cd),
-                  latency=lat)
+                  latency=lat, plan_lead_s=a.lead)
 res = loop.run(thesis_state(a.pct)["t0"])
 for p in res.plans:
     print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in p.items() if k not in ("plan", "phases")})
