@@ -82,11 +82,15 @@ class Plant:
         self.kl = disp.cl_scale * disp.rho_scale
         self.kd = disp.cd_scale * disp.rho_scale
 
-    def fly_ascent_law(self, x, t0, t1, law) -> Arc:
+    def fly_ascent_law(self, x, t0, t1, law, e_cutoff: float | None = None) -> Arc:
         """Mated ascent on a control law over [t0, t1]; stops where the main-engine propellant
-        runs out (Arc.event = "depletion")."""
-        return integrate_phase(self.veh, "ascent", x, t0, t1, law, events={"depletion": lambda t, xx: xx[6]},
-                               rtol=self.rtol, atol=self.rtol)
+        runs out (Arc.event = "depletion") or, given e_cutoff, where the specific energy
+        v^2/2 - mu/r [J/kg] reaches it (Arc.event = "cutoff")."""
+        ev = {"depletion": lambda t, xx: xx[6]}
+        if e_cutoff is not None:
+            mu = self.veh.mu
+            ev["cutoff"] = lambda t, xx: e_cutoff - (0.5 * xx[3] * xx[3] - mu / xx[0])
+        return integrate_phase(self.veh, "ascent", x, t0, t1, law, events=ev, rtol=self.rtol, atol=self.rtol)
 
     def fly_coast(self, x, t0, t1) -> Arc:
         """Orbiter alone after tank separation, engines off (OMS phase, T2 = 0), over [t0, t1]."""
@@ -260,6 +264,10 @@ class ClosedLoop:
             from .propagate import nominal as _nom
             nominal = _nom()
         self.nominal = nominal
+        xf = nominal.state_at(float(nominal.law.t_nodes[-1]))
+        # the bridge never burns past the nominal ascent's cut-off energy (beyond it the vehicle
+        # heads for orbit, and no plan from the failure state expected that energy)
+        self.e_cutoff = 0.5 * xf["v"] ** 2 - veh.mu / xf["r"]
         self.on_state = on_state or (lambda t, x, phase, arc=None: None)
         self.should_stop = should_stop or (lambda: False)
         self.arcs: list[Arc] = []
@@ -359,12 +367,12 @@ class ClosedLoop:
             t1 = t + self.ascent_step_s if self.pending["t_ready"] is None else max(self.pending["t_ready"], t + 1e-3)
             t1 = min(t1, t + self.ascent_step_s)
             if len(x) == len(dyn.ASCENT_STATES):
-                arc = self.plant.fly_ascent_law(x, t, t1, law)
+                arc = self.plant.fly_ascent_law(x, t, t1, law, self.e_cutoff)
                 arc.phase = "ascent"
                 self._emit(arc)
                 x, t = arc.final, float(arc.t[-1])
-                if arc.event == "depletion":  # the two engines burnt the tank dry: cut-off, the tank goes
-                    x = self._separate(x, t)
+                if arc.event in ("depletion", "cutoff"):  # tank dry, or the nominal cut-off energy: the tank goes
+                    x = self._separate(x, t, arc.event)
             else:
                 arc = self.plant.fly_coast(x, t, t1)
                 self._emit(arc)
@@ -402,19 +410,21 @@ class ClosedLoop:
         if self.plan_lead_s <= 0:
             return x, None
         pred = Plant(self.veh, Dispersion(), rtol=self.plant.rtol)
-        arc = pred.fly_ascent_law(x, t, t + self.plan_lead_s, law)
-        if arc.event == "depletion":
+        arc = pred.fly_ascent_law(x, t, t + self.plan_lead_s, law, self.e_cutoff)
+        if arc.event in ("depletion", "cutoff"):
             t_end = float(arc.t[-1]) - 1.0
             if t_end <= t:
                 return x, None
-            arc = pred.fly_ascent_law(x, t, t_end, law)
+            arc = pred.fly_ascent_law(x, t, t_end, law, self.e_cutoff)
         return arc.final, float(arc.t[-1])
 
-    def _separate(self, x, t):
-        """Main-engine cut-off at depletion in ascent state x: the OMS-phase state after the tank goes."""
+    def _separate(self, x, t, why="depletion"):
+        """Main-engine cut-off in ascent state x (at depletion, or at the nominal cut-off energy
+        with propellant left, which goes with the tank): the OMS-phase state after separation."""
         x = np.array(x, float)
-        x[6] = 0.0
-        self.events.append({"what": "depletion", "t_s": float(t)})
+        if why == "depletion":
+            x[6] = 0.0
+        self.events.append({"what": why, "t_s": float(t)})
         xa = dict(zip(dyn.ASCENT_STATES, x))
         return np.concatenate([x[:6], [float(dyn.separation_mass(xa, self.veh))]])
 

@@ -80,27 +80,41 @@ def test_the_vehicle_flies_on_while_the_plan_is_computed(veh, latency, flown):
     assert max(seen) == pytest.approx(t0 + flown) and all(b >= a for a, b in zip(seen, seen[1:]))
 
 
-def test_the_bridge_cuts_off_at_depletion_and_the_orbiter_coasts(veh):
-    """A failure 0.01 s before the nominal cut-off with a 20 s plan: two engines burn the
-    ~11 t left in ~12 s, then the engines stop and the tank goes. Before this, the bridge burnt
-    on with negative propellant (m1 -6660 kg after 20 s, v 8236 m/s: beyond orbital speed)."""
+@pytest.mark.parametrize("energy_cutoff", [False, True])
+def test_the_bridge_cuts_off_and_the_orbiter_coasts(veh, energy_cutoff):
+    """A failure at the nominal cut-off (100 %) with a 20 s plan. The bridge stops the main
+    engines at the nominal cut-off energy (at once here); without that rule, at depletion (two
+    engines burn the ~11 t left in ~12 s). Either way the tank goes and the orbiter coasts.
+    Before this the bridge burnt on with negative propellant (m1 -6660 kg after 20 s, v 8236
+    m/s: beyond orbital speed); with depletion only, 10 s of two-engine burn left Senegal
+    unreachable from the state a plan could be asked for (83 s, no feasible plan)."""
     seen = []
     loop = ClosedLoop(veh, _Scripted(20.0), latency="measured", nominal=nominal(),
                       on_state=lambda t, x, ph, arc: seen.append((t, ph, np.array(x))), ascent_step_s=5.0)
+    if not energy_cutoff:
+        loop.e_cutoff = None
     t0 = thesis_state(100)["t0"]
     res = loop.run(t0)
-    dep = [e for e in res.events if e["what"] == "depletion"]
-    assert len(dep) == 1 and t0 + 5.0 < dep[0]["t_s"] < t0 + 20.0, res.events
+    cut = [e for e in res.events if e["what"] in ("depletion", "cutoff")]
+    assert len(cut) == 1, res.events
+    if energy_cutoff:
+        assert cut[0]["what"] == "cutoff" and cut[0]["t_s"] < t0 + 0.1, res.events
+    else:
+        assert cut[0]["what"] == "depletion" and t0 + 5.0 < cut[0]["t_s"] < t0 + 20.0, res.events
     mated = [x for _, ph, x in seen if len(x) == len(dyn.ASCENT_STATES)]
     assert min(x[6] for x in mated) > -1e-3  # never negative propellant
     coast = [(t, x) for t, ph, x in seen if ph == "oms"]
     assert coast and coast[-1][0] == pytest.approx(t0 + 20.0)
-    # engines off: the orbiter keeps its mass, and gains no speed beyond what gravity gives
+    # engines off: the orbiter keeps its mass (the tank and any propellant left went), and gains
+    # no speed beyond what gravity gives
+    x_cut = mated[-1]
     m_sep = coast[0][1][6]
+    assert m_sep == pytest.approx(dyn.separation_mass(dict(zip(dyn.ASCENT_STATES, x_cut)), veh), rel=1e-9) or \
+        m_sep == pytest.approx(float(dyn.separation_mass(dict(zip(dyn.ASCENT_STATES, x_cut)), veh)), rel=1e-9)
     assert all(x[6] == pytest.approx(m_sep) for _, x in coast)
-    v_dep = max(x[3] for x in mated)
-    assert max(x[3] for _, x in coast) < v_dep + 1.0
-    assert v_dep < math.sqrt(veh.mu / mated[-1][0]) + 300.0
+    v_cut = max(x[3] for x in mated)
+    assert max(x[3] for _, x in coast) < v_cut + 1.0
+    assert v_cut < math.sqrt(veh.mu / x_cut[0]) + (5.0 if energy_cutoff else 300.0)
 
 
 class _Canned(PlannerPort):
@@ -152,10 +166,10 @@ def test_a_late_plan_is_followed_by_a_re_plan_from_the_state_now(veh, wall, catc
         assert kind == "abort" and site == "senegal" and t == pytest.approx(t0 + k * wall)
 
 
-@pytest.mark.parametrize("pct, wall, lead", [(25, 3.0, 10.0), (25, 14.0, 10.0), (100, 3.0, 15.0)])
+@pytest.mark.parametrize("pct, wall, lead", [(25, 3.0, 10.0), (25, 14.0, 10.0), (100, 3.0, 10.0)])
 def test_the_failure_plan_is_asked_for_the_state_predicted_at_its_adoption(veh, pct, wall, lead, monkeypatch):
     """plan_lead_s: the failure plan is asked for the bridge state that far ahead (or 1 s
-    before depletion: 100 % has 11.6 s of propellant on two engines); a plan that takes less is
+    before the bridge's cut-off; at 100 % that is at once: the failure state); a plan that takes less is
     adopted exactly at its start, unshifted, from the state it was planned for; a later one is
     shifted by its delay (and followed by a catch-up re-plan). Measured before (100 % -> Senegal,
     3 s latency): the 3 s of two-engine burn the plan never saw put TAEM 2.3 half-widths long."""
@@ -169,11 +183,8 @@ def test_the_failure_plan_is_asked_for_the_state_predicted_at_its_adoption(veh, 
     first, st = res.plans[0], port.states[0]
     if pct < 100:
         assert st["t0"] == pytest.approx(t0 + lead)
-    else:  # 1 s before the bridge's depletion
-        dep = Plant(veh, Dispersion()).fly_ascent_law(
-            np.array([nominal().state_at(t0)[k] for k in dyn.ASCENT_STATES]), t0, t0 + 20.0,
-            loop._bridge_law(float(nominal().state_at(t0)["gamma"])))
-        assert dep.event == "depletion" and st["t0"] == pytest.approx(dep.t[-1] - 1.0, abs=1e-6)
+    else:  # the failure at the nominal cut-off energy: the bridge cuts off at once, plan from the failure state
+        assert st["t0"] == pytest.approx(t0) and [e["what"] for e in res.events][1] == "cutoff"
     assert first["t_request"] == pytest.approx(t0)
     on_time = wall <= st["t0"] - t0
     assert first["t_adopted"] == pytest.approx(max(st["t0"], t0 + wall))
@@ -182,5 +193,7 @@ def test_the_failure_plan_is_asked_for_the_state_predicted_at_its_adoption(veh, 
         x_at = [x for t, x in seen if t == pytest.approx(st["t0"])][-1]
         np.testing.assert_allclose(x_at[:6], [st[k] for k in dyn.ASCENT_STATES[:6]], rtol=1e-6)
         assert len(port.requests) == 1  # on time: no catch-up
-    else:
+    elif pct < 100:
         assert port.requests[1][0] == "abort" and port.requests[1][1] == pytest.approx(t0 + wall)
+    else:  # the orbiter alone: no ascent left to re-plan
+        assert len(port.requests) == 1
