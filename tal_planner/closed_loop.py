@@ -443,6 +443,7 @@ class ClosedLoop:
         its request, the vehicle flying the previous plan meanwhile) at its own times."""
         veh = self.veh
         ph = self._adopt(rec, t)
+        self._plan_lag = t - rec["t_state"]  # how late the plan being flown was adopted
         if first and t - ph["ascent"].t0 > 1e-9:
             ph = {n: _shift(ps, t - ph["ascent"].t0) for n, ps in ph.items()}
             rec["plan"], rec["clock_shift_s"] = ph, float(t - rec["t_state"])
@@ -467,6 +468,7 @@ class ClosedLoop:
                 ph = self._adopt(got, t)
                 site_id, asc = got["site_id"], ph["ascent"]
                 catch_up = stale(got)
+                self._plan_lag = t - got["t_state"]
                 continue
             if self.pending is None and catch_up:
                 catch_up, catchups = False, catchups + 1
@@ -517,6 +519,8 @@ class ClosedLoop:
         g.set_plan(entry_plan)
         t_entry = t
         next_replan = t_entry + self.replan_period_s if self.replan_period_s > 0 else math.inf
+        if self.replan_period_s > 0 and getattr(self, "_plan_lag", 0.0) > self.catchup_s:
+            next_replan = t_entry  # the plan was adopted late and not caught up in the ascent: re-plan the glide at once
         pieces = [Arc("entry", np.array([t]), x[None, :], np.zeros((1, 2)))]
         self.on_state(t, x, "entry", pieces[0])
         cross = None
