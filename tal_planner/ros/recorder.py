@@ -51,7 +51,28 @@ __all__ = [
 ]
 
 SEPARATOR = "=" * 80
-ROS_DISTRO = os.environ.get("ROS_DISTRO", "kilted")
+
+
+def installed_ros_distro() -> str:
+    """The ROS 2 distribution of the installed rclpy: the ``ros-<distro>-rclpy`` metapackage if
+    one is installed, else rclpy's major version (7 Jazzy, 9 Kilted); ``ROS_DISTRO`` from the
+    environment only if neither tells (bags record it as ``ros_distro``)."""
+    from importlib import metadata
+    for distro in ("jazzy", "kilted", "rolling", "humble"):
+        try:
+            metadata.version(f"ros-{distro}-rclpy")
+            return distro
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        major = int(metadata.version("ros-rclpy").split(".")[0])
+        return {7: "jazzy", 9: "kilted"}[major]
+    except (metadata.PackageNotFoundError, ValueError, KeyError):
+        pass
+    return os.environ.get("ROS_DISTRO", "") or "unknown"
+
+
+ROS_DISTRO = installed_ros_distro()
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
     "int32", "uint32", "int64", "uint64", "string", "wstring",
