@@ -36,7 +36,14 @@ class Param:
     live: bool = True               # applied when set (else at the next transition; see docs/ros.md)
 
 
+#: lifecycle nodes: configure + activate at start (standalone commands; tal-demo drives them
+#: itself). false: wait unconfigured for a lifecycle manager (the Nav2 pattern).
+AUTOSTART = Param("autostart", True, "standalone command: configure and activate at start; false: start "
+                  "unconfigured and wait for transitions over the lifecycle_msgs services (a lifecycle "
+                  "manager)", read_only=True)
+
 PLANNER_PARAMS = [
+    AUTOSTART,
     Param("sites", list(DEFAULT_SITE_IDS), "landing-site ids (tal_planner/data/sites.csv) to plan to; "
           "one planner worker process per known site; unknown ids give FAILED candidates", read_only=True,
           nonempty=True),
@@ -61,6 +68,7 @@ PLANNER_PARAMS = [
 ]
 
 DECISION_PARAMS = [
+    AUTOSTART,
     Param("sites", list(DEFAULT_SITE_IDS), "site ids whose candidates the decision waits for "
           "(non-empty; candidates of other sites are rejected)", nonempty=True),
     Param("deadline_s", 90.0, "wall-clock deadline from the failure to the decision [s]; at the "
@@ -124,21 +132,35 @@ def declare_all(node, table) -> None:
             continue
         if isinstance(overrides, dict) and p.name in overrides:  # YAML/CLI int for a double
             v = overrides[p.name].value
+            if isinstance(p.default, list) and v is None:  # `-p name:=[]` arrives without a type
+                v = []
             why = check(table, p.name, v)
             if why:
                 raise ValueError(f"parameter {why}")
             c = _coerce_value(p, v)
-            if isinstance(p.default, list) and not c:  # [] from YAML has no element type
+            if isinstance(p.default, list) and not c:
+                # [] (YAML, `-p name:=[]`) has no element type, and rclpy's declare_parameter
+                # rebuilds the override from its bare value (an empty list reads as a byte array):
+                # declare with the default, then set the typed empty list
+                del overrides[p.name]
                 typ = Parameter.Type.STRING_ARRAY if p.default and isinstance(p.default[0], str) \
                     else Parameter.Type.DOUBLE_ARRAY
-                overrides[p.name] = Parameter(p.name, typ, [])
-            elif c is not v:
+                _declare(node, p)
+                r = node.set_parameters([Parameter(p.name, typ, [])])[0]
+                if not r.successful:
+                    raise ValueError(f"parameter {p.name}: {r.reason}")
+                continue
+            if c is not v:
                 overrides[p.name] = Parameter(p.name, value=c)
-        default = p.default
-        if isinstance(default, list) and not default:
-            node.declare_parameter(p.name, Parameter.Type.DOUBLE_ARRAY, _descriptor(p))
-        else:
-            node.declare_parameter(p.name, default, _descriptor(p))
+        _declare(node, p)
+
+
+def _declare(node, p: Param) -> None:
+    from rclpy.parameter import Parameter
+    if isinstance(p.default, list) and not p.default:
+        node.declare_parameter(p.name, Parameter.Type.DOUBLE_ARRAY, _descriptor(p))
+    else:
+        node.declare_parameter(p.name, p.default, _descriptor(p))
 
 
 def values(node, table) -> dict:
@@ -239,9 +261,30 @@ def check(table, name: str, value) -> str:
 
 
 def install_validation(node, table, apply=None):
-    """On-set-parameters callback: refuse a change that fails ``check`` (with its reason);
-    otherwise call ``apply(name, python value)`` for each accepted parameter."""
+    """Pre-set callback: an integer (or integer list) set for a double (double list) parameter
+    becomes a double, so ``ros2 param set ... deadline_s 60`` works like ``60.0``. On-set
+    callback: refuse a change that fails ``check`` (with its reason); otherwise call
+    ``apply(name, python value)`` for each accepted parameter."""
     from rcl_interfaces.msg import SetParametersResult
+    from rclpy.parameter import Parameter
+
+    by_name = {p.name: p for p in table}
+
+    def pre_set(params):
+        out = []
+        for prm in params:
+            p = by_name.get(prm.name)
+            if p is not None and prm.type_ in (Parameter.Type.INTEGER, Parameter.Type.INTEGER_ARRAY):
+                c = _coerce_value(p, prm.value if prm.type_ == Parameter.Type.INTEGER else list(prm.value))
+                if isinstance(c, float):
+                    prm = Parameter(prm.name, Parameter.Type.DOUBLE, c)
+                elif isinstance(c, list) and c and all(isinstance(a, float) for a in c):
+                    prm = Parameter(prm.name, Parameter.Type.DOUBLE_ARRAY, c)
+            out.append(prm)
+        return out
+
+    if hasattr(node, "add_pre_set_parameters_callback"):  # rclpy >= Iron (Jazzy: yes)
+        node.add_pre_set_parameters_callback(pre_set)
 
     def on_set(params):
         for prm in params:
