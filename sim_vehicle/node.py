@@ -42,7 +42,17 @@ PHASE_CODES = {"ascent": 1, "oms": 2, "entry": 3, "taem": 4}  # VehicleState.fli
 ENTRY_REPLAN_MIN_LEFT_S = 60.0
 
 SIM_EXTRA = [Param("abort_rate", 0.0, "sim-time / wall-time factor while flying the abort (0 = as fast as "
-                   "possible)", 0.0, 1000.0)]
+                   "possible)", 0.0, 1000.0),
+             # the standalone command (tal-sim-vehicle, tal_planner.ros.commands) only:
+             Param("wait_for_subscribers", 0, "tal-sim-vehicle: start the flight only when /vehicle/state and "
+                   "/clock each have at least this many subscribers (e.g. 3: planner, decision, recorder); "
+                   "volatile samples published before a reader matched are lost to it (0 = no wait)", 0, 64, 1),
+             Param("wait_for_subscribers_timeout_s", 120.0, "tal-sim-vehicle: start anyway (with a warning) "
+                   "after this much wall time without the subscribers", 0.0, 3600.0),
+             Param("match_settle_s", 1.0, "tal-sim-vehicle: wall time between the subscribers matching and "
+                   "the first sample (the other side's discovery finishing too)", 0.0, 60.0),
+             Param("linger_s", 2.0, "tal-sim-vehicle: stay up this long after the flight (late readers get "
+                   "the last samples) before exiting", 0.0, 600.0)]
 
 
 class _SyntheticAscent:

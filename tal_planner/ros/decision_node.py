@@ -413,11 +413,13 @@ class DecisionNode(LifecycleNode):
         self.diagnostics_published += 1  # not in `published` (that lists the TAL topics)
 
 
-def main(args=None):
-    """Standalone: `python -m tal_planner.ros.decision_node [--ros-args ...]` (configure + activate)."""
-    from tal_planner.ros.runner import spin_lifecycle_node
-    spin_lifecycle_node(DecisionNode, multi_threaded=False, args=args)
+def main(args=None) -> int:
+    """`tal-decision-node [--ros-args ...]` (or `python -m tal_planner.ros.decision_node`): this node alone in
+    its own process (`runner.run_node`: autostart, lifecycle services, SIGINT/SIGTERM exit 0)."""
+    from tal_planner.ros.runner import run_node
+    return run_node(DecisionNode, args=args, lifecycle=True, multi_threaded=False)
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

@@ -526,11 +526,13 @@ def _pubargs(topic: str):
     return get_message_class(T.TOPIC_TYPES[topic]), topic, T.qos_for_topic(topic)
 
 
-def main(args=None):
-    """Standalone: `python -m tal_planner.ros.planner_node [--ros-args ...]` (configure + activate)."""
-    from tal_planner.ros.runner import spin_lifecycle_node
-    spin_lifecycle_node(PlannerNode, multi_threaded=True, args=args)
+def main(args=None) -> int:
+    """`tal-planner-node [--ros-args ...]` (or `python -m tal_planner.ros.planner_node`): this node alone in
+    its own process (`runner.run_node`: autostart, lifecycle services, SIGINT/SIGTERM exit 0)."""
+    from tal_planner.ros.runner import run_node
+    return run_node(PlannerNode, args=args, lifecycle=True, multi_threaded=True)
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

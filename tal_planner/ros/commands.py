@@ -1,0 +1,151 @@
+"""Console scripts that run one node each in its own process, the way ``ros2 run`` runs a node
+(``--ros-args`` with ``--params-file``, ``-p name:=value``, remaps, ``__node:=``, ``__ns:=``):
+
+    tal-planner-node  [--ros-args ...]     planner (lifecycle; tal_planner.ros.planner_node.main)
+    tal-decision-node [--ros-args ...]     decision (lifecycle; tal_planner.ros.decision_node.main)
+    tal-sim-vehicle   [--ros-args ...]     simulated vehicle: flies one flight, then exits
+    tal-record [-o OUT] (-a | --tal | TOPIC ...) [--ros-args ...]   MCAP recorder (rosbag2 layout)
+
+SIGINT / SIGTERM end every one of them with exit status 0 (the recorder finishes its bag
+first). See docs/ros.md ("Running the nodes as separate processes").
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+
+# --------------------------------------------------------------------------- sim vehicle
+
+def _wait_for_subscribers(node, stop, n: int, timeout_s: float) -> bool:
+    """Wait until /vehicle/state and /clock have at least ``n`` subscribers (wall time)."""
+    log = node.get_logger()
+    t_end = time.monotonic() + timeout_s
+    pubs = (node.pub_state, node.pub_clock)
+    while not stop.is_set():
+        counts = [p.get_subscription_count() for p in pubs]
+        if min(counts) >= n:
+            log.info(f"subscribers matched (/vehicle/state {counts[0]}, /clock {counts[1]})")
+            return True
+        if time.monotonic() > t_end:
+            log.warning(f"wait_for_subscribers: only {counts[0]} subscriber(s) of /vehicle/state and "
+                        f"{counts[1]} of /clock after {timeout_s:.0f} s (wanted {n}); starting anyway")
+            return False
+        time.sleep(0.05)
+    return False
+
+
+def sim_vehicle_main(args=None) -> int:
+    """``tal-sim-vehicle``: the simulated vehicle alone in its own process. It waits until
+    ``wait_for_subscribers`` subscribers of /vehicle/state and /clock have matched (volatile
+    samples published before that are lost to them), flies one flight, keeps publishing
+    nothing but stays up ``linger_s`` so late readers get the last samples, and exits: 0 when
+    the flight ran to its end (whatever the TAEM verdict, which is on /vehicle/taem_report and
+    in the log), 1 if the simulation failed; 0 on SIGINT/SIGTERM."""
+    from sim_vehicle.node import SimVehicleNode
+    from tal_planner.ros.runner import run_node
+
+    def fly(node, stop) -> int:
+        n = int(node.get_parameter("wait_for_subscribers").value)
+        if n > 0:
+            _wait_for_subscribers(node, stop, n, float(node.get_parameter("wait_for_subscribers_timeout_s").value))
+            settle = float(node.get_parameter("match_settle_s").value)
+            if stop.wait(settle):
+                return 0
+        if stop.is_set():
+            return 0
+        node.start()
+        while not node.done.wait(0.1):
+            if stop.is_set():
+                node.stop()
+                return 0
+        if not stop.is_set():
+            stop.wait(float(node.get_parameter("linger_s").value))
+        return 1 if "error" in node.report else 0
+
+    return run_node(SimVehicleNode, args=args, lifecycle=False, multi_threaded=True, main=fly)
+
+
+# --------------------------------------------------------------------------- recorder
+
+def record_main(args=None) -> int:
+    """``tal-record``: record topics into an MCAP bag (rosbag2 layout) until SIGINT/SIGTERM (or
+    ``--max-duration``); the bag is finished (summary, index, metadata) before the exit (0)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from tal_planner.ros.demo import record_topics
+    from tal_planner.ros.recorder import DEFAULT_EXCLUDE, BagRecorder
+    from tal_planner.ros.runner import Spinner, StopFlag, init_rclpy
+
+    stop = StopFlag().install()
+    argv = init_rclpy(args)
+    ap = argparse.ArgumentParser(
+        prog="tal-record", description="Record ROS 2 topics into an MCAP bag (rosbag2 layout) until "
+        "SIGINT/SIGTERM. Log times are the node's clock: sim time (/clock) with "
+        "--ros-args -p use_sim_time:=true, else wall time.")
+    ap.add_argument("topics", nargs="*", help="topics to record (type from tal_msgs_py or discovery)")
+    ap.add_argument("-a", "--all", action="store_true", help="record every discovered topic "
+                    f"(except {', '.join(DEFAULT_EXCLUDE)} and hidden ones)")
+    ap.add_argument("--tal", action="store_true", help="record the TAL topics (the set tal-demo records)")
+    ap.add_argument("-o", "--output", default=None,
+                    help="bag path: NAME.mcap (one file) or a directory (rosbag2 layout); "
+                         "default bags/<timestamp>.mcap")
+    ap.add_argument("--exclude", default="", help="with -a: comma-separated topics not to record")
+    ap.add_argument("--compression", choices=("none", "zstd", "lz4"), default="none")
+    ap.add_argument("--max-duration", type=float, default=0.0, help="stop after this many wall seconds (0: never)")
+    a = ap.parse_args(argv[1:])
+    if not (a.topics or a.all or a.tal):
+        ap.error("give topics, -a/--all or --tal")
+    if a.all:
+        topics = None
+    else:
+        topics = list(a.topics)
+        if a.tal:
+            topics += [t for t in record_topics() if t[0] not in a.topics]
+    out = Path(a.output) if a.output else Path("bags") / (datetime.now().strftime("%Y%m%d-%H%M%S") + ".mcap")
+    node = rclpy.create_node("tal_recorder")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    spinner = Spinner(ex, name="tal-recorder-executor", period_s=0.05)
+    log = node.get_logger()
+    rec = None
+    status = 0
+    try:
+        exclude = tuple(DEFAULT_EXCLUDE) + tuple(t for t in a.exclude.split(",") if t)
+        rec = BagRecorder(str(out), node, topics=topics, exclude=exclude, compression=a.compression)
+        clock = "sim time (/clock)" if node.get_parameter("use_sim_time").value else "wall time"
+        log.info(f"recording to {rec.path} ({'all topics' if topics is None else len(topics)} topics; "
+                 f"log times: {clock})")
+        t_end = time.monotonic() + a.max_duration if a.max_duration > 0 else None
+        while not stop.wait(0.2):
+            if t_end is not None and time.monotonic() > t_end:
+                break
+            if not spinner.alive():
+                break
+    except (FileExistsError, OSError) as exc:
+        log.error(f"cannot record: {exc}")
+        status = 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        spinner.stop()
+        if rec is not None:
+            counts = rec.close()
+            print(f"tal-record: {stop.name + ': ' if stop.name else ''}bag {rec.path} finished, "
+                  f"{sum(counts.values())} messages", flush=True)
+            for t, n in sorted(counts.items()):
+                print(f"  {t}: {n}", flush=True)
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":  # python -m tal_planner.ros.commands {sim|record} ...
+    cmd = sys.argv.pop(1) if len(sys.argv) > 1 else ""
+    sys.exit({"sim": sim_vehicle_main, "record": record_main}[cmd]())
