@@ -436,7 +436,9 @@ class BagRecorder:
     rosbag2): reliable unless a publisher is best-effort, transient_local when every
     publisher is (so latched plans and decisions published before the recorder started
     are recorded too). log_time is the node's clock at reception (sim time when the
-    node has ``use_sim_time``), publish_time the publisher's source timestamp.
+    node has ``use_sim_time``; with /clock recorded, the time of the latest /clock recorded,
+    so a /clock message is logged at its own time), publish_time the publisher's source
+    timestamp.
 
     The node must be spun by an executor (in any thread). ``close()`` stops recording,
     flushes and returns the counts per topic.
@@ -449,6 +451,7 @@ class BagRecorder:
         self.flush_period_s = float(flush_period_s)
         self._queue: collections.deque = collections.deque()   # before any subscription exists
         self._received: dict[str, int] = {}
+        self._last_clock_ns = 0                # sim time of the latest /clock recorded
         self._count_lock = threading.Lock()
         self.depth = int(depth)
         self.exclude = set(exclude)
@@ -559,9 +562,20 @@ class BagRecorder:
 
     def _on_message(self, topic: str, data: bytes, info) -> None:
         # log time = the node's clock at reception; without sim time that is the system clock,
-        # read directly (25 us less per message than rclpy's clock call)
+        # read directly (25 us less per message than rclpy's clock call). With sim time and /clock
+        # recorded, the log times follow the recorded /clock: a /clock message is logged at its
+        # own time and any other message at the latest /clock recorded. (The node's own clock
+        # comes from rclpy's keep-last /clock subscription, which runs ahead of a backlog of
+        # recorded messages: seen 6 s of sim time ahead with the vehicle at rate 0.)
         clock = self.node.get_clock()
-        log_ns = clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
+        if clock.ros_time_is_active:
+            if topic == "/clock":
+                c = self._clock_ns(data)
+                if c is not None:
+                    self._last_clock_ns = c
+            log_ns = self._last_clock_ns or clock.now().nanoseconds
+        else:
+            log_ns = time.time_ns()
         pub_ns = None
         if isinstance(info, dict):
             pub_ns = info.get("source_timestamp") or None
@@ -570,6 +584,16 @@ class BagRecorder:
         self._queue.append((topic, data, log_ns, pub_ns))
         with self._count_lock:
             self._received[topic] = self._received.get(topic, 0) + 1
+
+    @staticmethod
+    def _clock_ns(data: bytes) -> int | None:
+        from rclpy.serialization import deserialize_message
+        from rosgraph_msgs.msg import Clock
+        try:
+            c = deserialize_message(data, Clock).clock
+        except Exception:  # noqa: BLE001 - not a Clock after all: the node clock then
+            return None
+        return int(c.sec) * 1_000_000_000 + int(c.nanosec)
 
     # -- reporting / closing
     @property
