@@ -1,0 +1,266 @@
+"""The console scripts run as a ROS user runs nodes (issue 12): each node in its own process on a
+private domain, started with ``--ros-args``, driven from this process through the standard
+lifecycle_msgs / rcl_interfaces services only, and stopped with SIGINT / SIGTERM (exit 0, no
+traceback, no "terminate called without an active exception"). Cheap: the planner runs with
+an unknown site only (no worker process, no NLP), the vehicle flies no abort (no planner
+answers: no plan after decision_timeout_s)."""
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import rclpy
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
+
+import tal_msgs_py as T
+from tal_msgs.msg import AbortDecision, EngineFailure
+from tal_planner.ros.runner import Spinner, wait_for
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def ros(domain_id):
+    """A client context on the module's private domain: ``ros.node``, ``ros.domain``."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node("cmd_test_client", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    sp = Spinner(ex, name="cmd-test-executor", period_s=0.05)
+    node.domain = domain_id
+    yield node
+    sp.stop()
+    node.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+class Proc:
+    """A console script in its own process (own session), output to a file."""
+
+    def __init__(self, tmp_path, name, args, domain):
+        self.log = tmp_path / f"{name}.log"
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+        self.fh = open(self.log, "w")
+        self.p = subprocess.Popen([str(BIN / name), *args], cwd=tmp_path, env=env, stdout=self.fh,
+                                  stderr=subprocess.STDOUT, start_new_session=True)
+
+    def text(self) -> str:
+        if not self.fh.closed:
+            self.fh.flush()
+        return self.log.read_text()
+
+    def stop(self, sig=signal.SIGINT, timeout=20) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            return self.p.wait(timeout)
+        finally:
+            self.kill()
+
+    def kill(self):
+        if self.p.poll() is None:
+            os.killpg(self.p.pid, signal.SIGKILL)
+            self.p.wait()
+        if not self.fh.closed:
+            self.fh.close()
+
+
+def assert_clean(text: str):
+    for bad in ("Traceback", "terminate called", "ExternalShutdownException", "Aborted"):
+        assert bad not in text, text[-3000:]
+
+
+def call(node, srv_type, name, request, timeout=30.0):
+    cli = node.create_client(srv_type, name)
+    try:
+        assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+        fut = cli.call_async(request)
+        assert wait_for(fut.done, timeout), f"no answer from {name}"
+        return fut.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def get_state(node, fqn) -> int:
+    return call(node, GetState, f"{fqn}/get_state", GetState.Request()).current_state.id
+
+
+def change_state(node, fqn, transition_id) -> bool:
+    req = ChangeState.Request()
+    req.transition.id = transition_id
+    return call(node, ChangeState, f"{fqn}/change_state", req, timeout=120).success
+
+
+def pval(value) -> ParameterValue:
+    v = ParameterValue()
+    if isinstance(value, bool):
+        v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, list):
+        v.type, v.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, value
+    else:
+        v.type, v.string_value = ParameterType.PARAMETER_STRING, value
+    return v
+
+
+def set_param(node, fqn, name, value):
+    req = SetParameters.Request()
+    req.parameters = [ParameterMsg(name=name, value=pval(value))]
+    return call(node, SetParameters, f"{fqn}/set_parameters", req).results[0]
+
+
+def get_param(node, fqn, name) -> ParameterValue:
+    req = GetParameters.Request()
+    req.names = [name]
+    return call(node, GetParameters, f"{fqn}/get_parameters", req).values[0]
+
+
+def test_decision_node_lifecycle_by_services_live_params_and_sigint(ros, tmp_path):
+    """autostart:=false: unconfigured until configure/activate over lifecycle_msgs; a YAML
+    integer for a double in --params-file is accepted; deadline_s set live (as an integer) over
+    the parameter service applies to the next failure at once; SIGINT exits 0, cleanly."""
+    params = tmp_path / "p.yaml"
+    params.write_text("/t12/dec_cmd:\n  ros__parameters:\n    deadline_s: 60\n    sites: [senegal]\n")
+    proc = Proc(tmp_path, "tal-decision-node", ["--ros-args", "-r", "__node:=dec_cmd", "-r", "__ns:=/t12",
+                                                "--params-file", str(params), "-p", "autostart:=false"], ros.domain)
+    fqn = "/t12/dec_cmd"
+    try:
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_UNCONFIGURED, proc.text()
+        v = get_param(ros, fqn, "deadline_s")
+        assert v.type == ParameterType.PARAMETER_DOUBLE and v.double_value == 60.0
+        assert change_state(ros, fqn, Transition.TRANSITION_CONFIGURE)
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_INACTIVE
+        assert change_state(ros, fqn, Transition.TRANSITION_ACTIVATE)
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_ACTIVE
+        # refused with the reason (range); an integer for the double is taken as a double
+        r = set_param(ros, fqn, "deadline_s", 5000.0)
+        assert not r.successful and "deadline_s" in r.reason
+        r = set_param(ros, fqn, "deadline_s", 1)
+        assert r.successful, r.reason
+        v = get_param(ros, fqn, "deadline_s")
+        assert v.type == ParameterType.PARAMETER_DOUBLE and v.double_value == 1.0
+        # live: a failure now is decided at the new 1 s deadline (no candidates: no feasible site),
+        # not at the 60 s of the parameter file
+        got = []
+        sub = ros.create_subscription(AbortDecision, "/abort/decision", got.append, T.qos_for_topic(T.ABORT_DECISION))
+        pub = ros.create_publisher(EngineFailure, T.ENGINE_FAILURE, T.qos_for_topic(T.ENGINE_FAILURE))
+        assert wait_for(lambda: pub.get_subscription_count() > 0, 20)
+        m = EngineFailure()
+        m.t_failure_s, m.engine, m.failure_id = 190.0, 1, 77
+        t0 = time.monotonic()
+        pub.publish(m)
+        assert wait_for(lambda: any(d.failure_id == 77 for d in got), 15), proc.text()
+        assert time.monotonic() - t0 < 15
+        d = next(d for d in got if d.failure_id == 77)
+        assert not d.feasible and 0.9 <= d.decision_latency_s < 10, d
+        ros.destroy_subscription(sub)
+        ros.destroy_publisher(pub)
+        rc = proc.stop(signal.SIGINT)
+    finally:
+        proc.kill()
+    text = proc.text()
+    assert rc == 0, text[-3000:]
+    assert_clean(text)
+    assert "SIGINT: shutting down" in text
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_planner_node_lifecycle_read_only_sites_and_signal(ros, tmp_path, sig):
+    """The planner (an unknown site: no worker) waits unconfigured, is configured and activated
+    over the services, refuses a live change of the read-only sites with the reason, and exits
+    0 on SIGTERM / SIGINT."""
+    name = f"plan_cmd_{sig.name.lower()}"
+    proc = Proc(tmp_path, "tal-planner-node", ["--ros-args", "-r", f"__node:={name}", "-p", "sites:=[atlantis]",
+                                               "-p", "autostart:=false", "-p", "readiness_period_s:=30"], ros.domain)
+    fqn = f"/{name}"
+    try:
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_UNCONFIGURED, proc.text()
+        assert change_state(ros, fqn, Transition.TRANSITION_CONFIGURE)
+        assert change_state(ros, fqn, Transition.TRANSITION_ACTIVATE)
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_ACTIVE
+        r = set_param(ros, fqn, "sites", ["senegal"])
+        assert not r.successful and "sites" in r.reason and "read-only" in r.reason
+        assert set_param(ros, fqn, "readiness_period_s", 45).successful  # an int for a double
+        assert get_param(ros, fqn, "readiness_period_s").double_value == 45.0
+        rc = proc.stop(sig)
+    finally:
+        proc.kill()
+    text = proc.text()
+    assert rc == 0, text[-3000:]
+    assert_clean(text)
+
+
+def test_autostart_default_comes_up_active(ros, tmp_path):
+    proc = Proc(tmp_path, "tal-decision-node", ["--ros-args", "-r", "__node:=dec_auto"], ros.domain)
+    try:
+        assert wait_for(lambda: get_state(ros, "/dec_auto") == State.PRIMARY_STATE_ACTIVE, 30), proc.text()
+        rc = proc.stop(signal.SIGTERM)
+    finally:
+        proc.kill()
+    assert rc == 0 and "autostart: active" in proc.text()
+    assert_clean(proc.text())
+
+
+def test_sim_vehicle_and_recorder_commands_sim_time_bag(ros, tmp_path):
+    """tal-sim-vehicle and, 3 s later, tal-record (use_sim_time) as two processes: the vehicle
+    waits for the recorder's subscriptions, so the bag has every state from the first one on; the bag's
+    log times are sim time (they follow /clock), its ros_distro is the installed one (jazzy);
+    the vehicle exits 0 by itself after its flight (no planner: no plan), the recorder exits 0
+    on SIGINT with a finished bag."""
+    from rosbags.highlevel import AnyReader
+    from tal_planner.thesis_cases import thesis_state
+    bag = tmp_path / "cmd.mcap"
+    t_fail = thesis_state(50)["t0"]
+    start = round(t_fail - 30.0, 1)
+    sim = Proc(tmp_path, "tal-sim-vehicle", [
+        "--ros-args", "-p", "wait_for_subscribers:=1", "-p", "match_settle_s:=0.5", "-p", "linger_s:=1.0",
+        "-p", "failure_pct:=50.0", "-p", f"start_time_s:={start}", "-p", "rate:=0.0", "-p", "state_period_s:=0.5",
+        "-p", "decision_timeout_s:=1.0", "-p", "replan_at_s:=[]", "-p", "entry_replan_period_s:=0.0"], ros.domain)
+    time.sleep(3.0)  # the vehicle is up (and would be flying already without the wait)
+    rec = Proc(tmp_path, "tal-record", ["-o", str(bag), T.CLOCK, T.VEHICLE_STATE, T.NAVSAT,
+                                        "--ros-args", "-p", "use_sim_time:=true"], ros.domain)
+    try:
+        sim_rc = sim.p.wait(120)
+        time.sleep(1.0)
+        rec_rc = rec.stop(signal.SIGINT)
+    finally:
+        sim.kill()
+        rec.kill()
+    assert sim_rc == 0, sim.text()[-3000:]
+    assert rec_rc == 0, rec.text()[-3000:]
+    assert_clean(sim.text())
+    assert_clean(rec.text())
+    assert "finished" in rec.text()
+    with AnyReader([bag]) as r:
+        rows = [(c.topic, ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages()]
+    states = [(ts, m) for tp, ts, m in rows if tp == T.VEHICLE_STATE]
+    clocks = [(ts, m) for tp, ts, m in rows if tp == T.CLOCK]
+    assert states and clocks
+    # nothing lost before the recorder matched: the first state is the vehicle's first
+    assert math.isclose(states[0][1].t_s, start, abs_tol=1e-6), states[0][1].t_s
+    # log times are sim time, following the recorded /clock: each /clock message logged at its
+    # own time, each state within one sample period of its stamp (the order in which the
+    # recorder's subscriptions are served), even with the vehicle at rate 0
+    for ts, m in clocks:
+        assert ts == m.clock.sec * 10**9 + m.clock.nanosec
+    dev = [ts - (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) for ts, m in states]
+    assert max(abs(d) for d in dev) <= 0.5e9, sorted(dev)[:3] + sorted(dev)[-3:]
+    assert max(ts for _, ts, _ in rows) < 1e13  # sim time (~200 s), not ~1.8e18 ns of wall clock
+    from mcap.reader import make_reader
+    with open(bag, "rb") as fh:
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    assert meta["rosbag2"]["ros_distro"] == "jazzy"
