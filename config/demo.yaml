@@ -1,6 +1,9 @@
-# Parameters of the tal-demo nodes (standard ROS 2 parameter-file layout).
+# Parameters of the tal-demo nodes (standard ROS 2 parameter-file layout; also for the
+# separate processes: tal-planner-node --ros-args --params-file config/demo.yaml, ...).
+# use_sim_time: every node but the vehicle, which owns /clock.
 tal_planner:
   ros__parameters:
+    use_sim_time: true
     sites: [senegal, spain]
     weights: [1.0, 1.0, 1.0]
     readiness_enabled: true
@@ -10,11 +13,16 @@ tal_planner:
     worker_start_timeout_s: 180.0
 tal_decision:
   ros__parameters:
+    use_sim_time: true
     sites: [senegal, spain]
     deadline_s: 90.0
     readiness_fallback: true
+tal_recorder:
+  ros__parameters:
+    use_sim_time: true            # the bag's log times follow /clock
 sim_vehicle:
   ros__parameters:
+    use_sim_time: false           # publishes /clock
     failure_pct: 50.0
     failed_engine: 1
     failure_id: 1

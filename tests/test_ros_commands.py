@@ -264,3 +264,23 @@ def test_sim_vehicle_and_recorder_commands_sim_time_bag(ros, tmp_path):
     with open(bag, "rb") as fh:
         meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
     assert meta["rosbag2"]["ros_distro"] == "jazzy"
+
+
+def test_demo_yaml_as_params_file_sets_sim_time(ros, tmp_path):
+    """config/demo.yaml works as a --params-file for the separate processes and puts the
+    decision node and the recorder on sim time."""
+    cfg = str(REPO / "config" / "demo.yaml")
+    dec = Proc(tmp_path, "tal-decision-node", ["--ros-args", "--params-file", cfg], ros.domain)
+    rec = Proc(tmp_path, "tal-record", ["-o", str(tmp_path / "b.mcap"), "--tal", "--ros-args", "--params-file", cfg],
+               ros.domain)
+    try:
+        for fqn in ("/tal_decision", "/tal_recorder"):
+            v = get_param(ros, fqn, "use_sim_time")
+            assert v.type == ParameterType.PARAMETER_BOOL and v.bool_value, (fqn, dec.text(), rec.text())
+        assert get_param(ros, "/tal_decision", "deadline_s").double_value == 90.0
+        rcs = [dec.stop(signal.SIGTERM), rec.stop(signal.SIGTERM)]
+    finally:
+        dec.kill()
+        rec.kill()
+    assert rcs == [0, 0], (dec.text()[-2000:], rec.text()[-2000:])
+    assert "log times: sim time" in rec.text()

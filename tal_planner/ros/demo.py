@@ -220,7 +220,9 @@ def run(argv=None) -> dict:
     bag = Path(a.out) / (datetime.now().strftime("%Y%m%d-%H%M%S") + ".mcap")
     # the recorder spins on its own single-threaded executor: rclpy's multi-threaded one costs
     # more per message and is shared with the planner (benchmarks/recorder_flood.py)
-    rec_node = rclpy.create_node("tal_recorder", context=ctx)
+    # on sim time: the bag's log times follow /clock (config/demo.yaml says so too)
+    rec_node = rclpy.create_node("tal_recorder", context=ctx,
+                                 parameter_overrides=[Parameter("use_sim_time", value=True)])
     rec_spin = _spin_alone(rec_node, ctx)
     rec = BagRecorder(str(bag), rec_node, topics=record_topics())
     time.sleep(0.5)  # let the recorder's subscriptions match
