@@ -284,3 +284,37 @@ def test_demo_yaml_as_params_file_sets_sim_time(ros, tmp_path):
         rec.kill()
     assert rcs == [0, 0], (dec.text()[-2000:], rec.text()[-2000:])
     assert "log times: sim time" in rec.text()
+
+
+def test_replay_waits_for_subscribers(ros, tmp_path):
+    """tal-replay --wait-for-subscribers started before any reader exists: nothing is published
+    until the reader has matched, so the reader gets every recorded state (volatile QoS)."""
+    from tal_msgs.msg import VehicleState
+    from rosgraph_msgs.msg import Clock
+    from tal_planner.ros.recorder import write_bag
+    bag = tmp_path / "states.mcap"
+    msgs = []
+    for i in range(20):
+        t = 100.0 + 0.5 * i
+        c = Clock()
+        c.clock = T.seconds_to_time(t)
+        s = VehicleState()
+        s.t_s = t
+        s.header.stamp = c.clock
+        msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, s, int(t * 1e9))]
+    write_bag(bag, msgs)
+    rep = Proc(tmp_path, "tal-replay", [str(bag), "--fast", "--topics", T.VEHICLE_STATE,
+                                        "--wait-for-subscribers"], ros.domain)
+    got = []
+    try:
+        time.sleep(3.0)  # the replayer is up (without the wait it would be done by now)
+        assert rep.p.poll() is None, rep.text()
+        sub = ros.create_subscription(VehicleState, T.VEHICLE_STATE, got.append, T.qos_for_topic(T.VEHICLE_STATE))
+        rc = rep.p.wait(30)
+        assert wait_for(lambda: len(got) >= 20, 5)
+        ros.destroy_subscription(sub)
+    finally:
+        rep.kill()
+    assert rc == 0, rep.text()
+    assert [m.t_s for m in got] == [100.0 + 0.5 * i for i in range(20)]
+    assert "republished 20 messages" in rep.text()

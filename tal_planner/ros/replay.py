@@ -115,13 +115,15 @@ class BagReplayer:
         topics: only these topics (default all).
         publish_clock: synthesise /clock from log times when the bag has none.
         wait_for_subscribers_s: before playing, wait up to this long until every
-            publisher has at least one matched subscription.
+            publisher has at least ``min_subscribers`` matched subscriptions (then
+            ``settle_s`` more, for the readers' side of the discovery).
         depth: minimum publisher history depth.
     """
 
     def __init__(self, path, node, rate=1.0, *, topics: Sequence[str] | None = None,
                  publish_clock: bool = True, wait_for_subscribers_s: float = 0.0,
-                 depth: int = 1000, deserialize: bool = True):
+                 depth: int = 1000, deserialize: bool = True, min_subscribers: int = 1,
+                 settle_s: float = 0.0):
         self.path = Path(path)
         self.node = node
         if rate in (None, AS_FAST_AS_POSSIBLE) or (isinstance(rate, float) and math.isinf(rate)):
@@ -132,6 +134,9 @@ class BagReplayer:
                 raise ValueError("rate must be > 0 (or None / 'as_fast_as_possible')")
         self.topics = set(topics) if topics is not None else None
         self.wait_for_subscribers_s = float(wait_for_subscribers_s)
+        self.min_subscribers = int(min_subscribers)
+        self.settle_s = float(settle_s)
+        self.matched: bool | None = None  # after the wait: every publisher had its subscribers
         self.deserialize = deserialize
         self.counts: dict[str, int] = {}
         self._stop = threading.Event()
@@ -170,8 +175,11 @@ class BagReplayer:
         if self.wait_for_subscribers_s <= 0:
             return
         deadline = time.monotonic() + self.wait_for_subscribers_s
+        self.matched = False
         while time.monotonic() < deadline and not self._stop.is_set():
-            if all(p.get_subscription_count() > 0 for p in self._pubs.values()):
+            if all(p.get_subscription_count() >= self.min_subscribers for p in self._pubs.values()):
+                self.matched = True
+                self._stop.wait(self.settle_s)
                 return
             time.sleep(0.01)
 
@@ -250,18 +258,28 @@ class BagReplayer:
 
 
 def main(argv=None) -> int:
-    """`tal-replay BAG [--rate R | --fast] [--topics a,b]`: republish a recorded bag (on sim
-    time: /clock from the recording) into the live ROS graph, e.g. to drive a planner node
-    from a recorded ascent. Exit 2 on a bad argument or a missing bag."""
+    """`tal-replay BAG [--rate R | --fast] [--topics a,b] [--wait-for-subscribers [N]]
+    [--ros-args ...]`: republish a recorded bag (on sim time: /clock from the recording) into
+    the live ROS graph, e.g. to drive a planner node from a recorded ascent. Exit 2 on a bad
+    argument or a missing bag; 0 when played (or stopped by SIGINT/SIGTERM)."""
     import argparse
     import sys
 
+    from .runner import StopFlag, init_rclpy
+
+    argv = list(sys.argv if argv is None else ["tal-replay", *argv])
+    from rclpy.utilities import remove_ros_args
     ap = argparse.ArgumentParser(prog="tal-replay", description=main.__doc__.split("\n")[0])
     ap.add_argument("bag", help="MCAP file or rosbag2 directory")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     ap.add_argument("--fast", action="store_true", help="as fast as possible")
     ap.add_argument("--topics", help="comma-separated topics to replay (default: all)")
-    args = ap.parse_args(argv)
+    ap.add_argument("--wait-for-subscribers", nargs="?", type=int, const=1, default=0, metavar="N",
+                    help="before playing, wait until every replayed topic has at least N subscribers "
+                         "(default 1): volatile samples published before a reader matched are lost to it")
+    ap.add_argument("--wait-timeout", type=float, default=60.0,
+                    help="with --wait-for-subscribers: play anyway after this many wall seconds (default 60)")
+    args = ap.parse_args(remove_ros_args(args=argv)[1:])
     if not bag_files(args.bag):
         sys.stderr.write(f"tal-replay: error: no MCAP bag at {args.bag!r}\n")
         return 2
@@ -279,21 +297,39 @@ def main(argv=None) -> int:
     if not args.fast and not (args.rate > 0 and math.isfinite(args.rate)):
         sys.stderr.write(f"tal-replay: error: --rate must be a positive number, got {args.rate}\n")
         return 2
+    if args.wait_for_subscribers < 0:
+        sys.stderr.write("tal-replay: error: --wait-for-subscribers must be >= 0\n")
+        return 2
     import rclpy
-    rclpy.init()
+    stop = StopFlag().install()
+    init_rclpy(argv)
     node = rclpy.create_node("tal_replay")
     topics = [t.strip() for t in args.topics.split(",")] if args.topics else None
-    rep = BagReplayer(args.bag, node, None if args.fast else args.rate, topics=topics)
+    n = args.wait_for_subscribers
+    rep = BagReplayer(args.bag, node, None if args.fast else args.rate, topics=topics,
+                      wait_for_subscribers_s=args.wait_timeout if n > 0 else 0.0, min_subscribers=max(n, 1),
+                      settle_s=0.5)
     try:
-        counts = rep.play()
-        print(f"tal-replay: republished {sum(counts.values())} messages from {args.bag}: "
-              + ", ".join(f"{t} {c}" for t, c in sorted(counts.items())))
-    except KeyboardInterrupt:
+        if n > 0:
+            print(f"tal-replay: waiting for {n} subscriber(s) on each of {len(rep.publishers)} topics", flush=True)
+        rep.start()
+        while not rep.done.wait(0.1):
+            if stop.is_set():
+                break
         rep.stop()
+        if rep.matched is False:
+            print(f"tal-replay: warning: not every topic had {n} subscriber(s) after {args.wait_timeout:g} s; "
+                  "played anyway", flush=True)
+        counts = dict(rep.counts)
+        print(f"tal-replay: {stop.name + ': stopped; ' if stop.name else ''}republished "
+              f"{sum(counts.values())} messages from {args.bag}: "
+              + ", ".join(f"{t} {c}" for t, c in sorted(counts.items())), flush=True)
+        rep.wait_for_acked(2.0)
     finally:
         rep.destroy()
         node.destroy_node()
         rclpy.try_shutdown()
+        stop.uninstall()
     return 0
 
 

@@ -43,10 +43,18 @@ class StopFlag:
             self.name = signal.Signals(signum).name
             self.event.set()
 
+        self._old = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, handler)
+                self._old[sig] = signal.signal(sig, handler)
         return self
+
+    def uninstall(self) -> None:
+        """Put back the handlers ``install`` replaced (for callers that run in-process)."""
+        import signal
+        for sig, old in getattr(self, "_old", {}).items():
+            signal.signal(sig, old)
+        self._old = {}
 
     def is_set(self) -> bool:
         return self.event.is_set()
