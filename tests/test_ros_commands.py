@@ -231,7 +231,7 @@ def test_sim_vehicle_and_recorder_commands_sim_time_bag(ros, tmp_path):
         "-p", "failure_pct:=50.0", "-p", f"start_time_s:={start}", "-p", "rate:=0.0", "-p", "state_period_s:=0.5",
         "-p", "decision_timeout_s:=1.0", "-p", "replan_at_s:=[]", "-p", "entry_replan_period_s:=0.0"], ros.domain)
     time.sleep(3.0)  # the vehicle is up (and would be flying already without the wait)
-    rec = Proc(tmp_path, "tal-record", ["-o", str(bag), T.CLOCK, T.VEHICLE_STATE, T.NAVSAT,
+    rec = Proc(tmp_path, "tal-record", ["-o", str(bag), T.VEHICLE_STATE, T.NAVSAT, T.CLOCK,
                                         "--ros-args", "-p", "use_sim_time:=true"], ros.domain)
     try:
         sim_rc = sim.p.wait(120)
@@ -318,3 +318,42 @@ def test_replay_waits_for_subscribers(ros, tmp_path):
     assert rc == 0, rep.text()
     assert [m.t_s for m in got] == [100.0 + 0.5 * i for i in range(20)]
     assert "republished 20 messages" in rep.text()
+
+
+def test_recorder_sim_time_state_logged_at_its_own_clock(ros, tmp_path):
+    """A /clock and the state published right after it (what the vehicle does) are logged at
+    the same sim time, also when /clock comes last on the command line (the recorder
+    subscribes /clock first: the executor serves ready subscriptions in creation order)."""
+    from rosbags.highlevel import AnyReader
+    from rosgraph_msgs.msg import Clock
+    from tal_msgs.msg import VehicleState
+    bag = tmp_path / "pairs.mcap"
+    rec = Proc(tmp_path, "tal-record", ["-o", str(bag), T.VEHICLE_STATE, T.CLOCK,
+                                        "--ros-args", "-p", "use_sim_time:=true"], ros.domain)
+    pc = ros.create_publisher(Clock, T.CLOCK, T.qos_for_topic(T.CLOCK))
+    ps = ros.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
+    try:
+        # the recorder's two subscriptions (+ its time source on /clock)
+        assert wait_for(lambda: pc.get_subscription_count() >= 2 and ps.get_subscription_count() >= 1, 30), rec.text()
+        time.sleep(1.0)
+        for i in range(40):
+            t = 500.0 + 5.0 * i
+            c = Clock()
+            c.clock = T.seconds_to_time(t)
+            s = VehicleState()
+            s.t_s, s.header.stamp = t, c.clock
+            pc.publish(c)
+            ps.publish(s)
+            time.sleep(0.05)
+        time.sleep(1.0)
+        rc = rec.stop(signal.SIGINT)
+    finally:
+        rec.kill()
+        ros.destroy_publisher(pc)
+        ros.destroy_publisher(ps)
+    assert rc == 0, rec.text()
+    with AnyReader([bag]) as r:
+        states = [(ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages() if c.topic == T.VEHICLE_STATE]
+    assert len(states) == 40
+    late = [(ts / 1e9, m.t_s) for ts, m in states if ts != round(m.t_s * 1e9)]
+    assert not late, late

@@ -466,7 +466,10 @@ class BagRecorder:
         self.all_topics = topics is None
         if topics is not None:
             from tal_msgs_py import TOPIC_TYPES
-            for item in topics:
+            # /clock subscribed first: the executor serves ready subscriptions in creation order,
+            # so a /clock and the state published after it in the same wake-up are taken in that
+            # order (sim-time log times: the state is logged at its own /clock, not the one before)
+            for item in sorted(topics, key=lambda it: (it if isinstance(it, str) else it[0]) != "/clock"):
                 topic, typ = (item, TOPIC_TYPES.get(item)) if isinstance(item, str) else item
                 if typ is not None:
                     self._subscribe(topic, typ)
@@ -547,7 +550,7 @@ class BagRecorder:
     def _discover(self) -> None:
         if self._closed:
             return
-        for topic, types in self.node.get_topic_names_and_types():
+        for topic, types in sorted(self.node.get_topic_names_and_types(), key=lambda tt: tt[0] != "/clock"):
             if not types:
                 continue
             if self.all_topics:
