@@ -357,3 +357,31 @@ def test_recorder_sim_time_state_logged_at_its_own_clock(ros, tmp_path):
     assert len(states) == 40
     late = [(ts / 1e9, m.t_s) for ts, m in states if ts != round(m.t_s * 1e9)]
     assert not late, late
+
+
+@pytest.mark.parametrize("when", ["waiting", "flying"])
+def test_sim_vehicle_exits_0_on_sigint(ros, tmp_path, when):
+    """SIGINT while the vehicle waits for its subscribers, or in the middle of its (real-time)
+    nominal ascent: exit 0 at once, cleanly."""
+    from tal_msgs.msg import VehicleState
+    n = 9 if when == "waiting" else 0
+    sim = Proc(tmp_path, "tal-sim-vehicle", ["--ros-args", "-r", f"__node:=sim_{when}", "-p", f"wait_for_subscribers:={n}",
+                                             "-p", "match_settle_s:=0.0", "-p", "rate:=1.0", "-p", "start_time_s:=103.0"],
+               ros.domain)
+    got = []
+    sub = ros.create_subscription(VehicleState, T.VEHICLE_STATE, got.append, T.qos_for_topic(T.VEHICLE_STATE))
+    try:
+        if when == "flying":
+            assert wait_for(lambda: len(got) >= 2, 30), sim.text()
+        else:
+            time.sleep(4.0)
+            assert not got and sim.p.poll() is None, sim.text()
+        t0 = time.monotonic()
+        rc = sim.stop(signal.SIGINT)
+        dt = time.monotonic() - t0
+    finally:
+        sim.kill()
+        ros.destroy_subscription(sub)
+    assert rc == 0, sim.text()[-3000:]
+    assert dt < 5.0, dt
+    assert_clean(sim.text())
