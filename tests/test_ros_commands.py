@@ -385,3 +385,15 @@ def test_sim_vehicle_exits_0_on_sigint(ros, tmp_path, when):
     assert rc == 0, sim.text()[-3000:]
     assert dt < 5.0, dt
     assert_clean(sim.text())
+
+
+def test_installed_ros_is_jazzy():
+    """The ros extra installs the Jazzy line (rclpy 7.1, rcl 9.2), nothing of Kilted (rclpy 9,
+    rcl 10, Fast DDS 3), and the recorder says so."""
+    from importlib import metadata
+    from tal_planner.ros.recorder import installed_ros_distro
+    assert metadata.version("ros-rclpy").startswith("7.1.")
+    assert metadata.version("ros-rcl").startswith("9.2.")
+    assert metadata.version("ros-fastrtps").startswith("2.14.")
+    assert metadata.version("ros-jazzy-rclpy")
+    assert installed_ros_distro() == "jazzy"
