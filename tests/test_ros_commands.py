@@ -397,3 +397,51 @@ def test_installed_ros_is_jazzy():
     assert metadata.version("ros-fastrtps").startswith("2.14.")
     assert metadata.version("ros-jazzy-rclpy")
     assert installed_ros_distro() == "jazzy"
+
+
+def test_closed_loop_every_node_its_own_process(ros, tmp_path):
+    """The whole system as four processes on the module's private domain (config/demo.yaml,
+    one site): the recorder and the two lifecycle nodes start, the vehicle waits for its three
+    subscribers, the loop closes (decision, plan flown into the TAEM interface), the vehicle
+    exits 0 by itself and the others exit 0 on SIGINT; the bag has every state from the first
+    one, with sim-time log times. Measured 96 s wall (2 loaded cores); bounded at 420 s."""
+    import json
+    from rosbags.highlevel import AnyReader
+    cfg = str(REPO / "config" / "demo.yaml")
+    bag = tmp_path / "loop.mcap"
+    site = ["-p", "sites:=[senegal]"]
+    procs = {
+        "rec": Proc(tmp_path, "tal-record", ["-o", str(bag), "--tal", "--ros-args", "--params-file", cfg], ros.domain),
+        "plan": Proc(tmp_path, "tal-planner-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
+        "dec": Proc(tmp_path, "tal-decision-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
+    }
+    sim = procs["sim"] = Proc(tmp_path, "tal-sim-vehicle", ["--ros-args", "--params-file", cfg,
+                                                            "-p", "wait_for_subscribers:=3"], ros.domain)
+    rcs = {}
+    try:
+        rcs["sim"] = sim.p.wait(420)
+        for k in ("plan", "dec", "rec"):
+            rcs[k] = procs[k].stop(signal.SIGINT, timeout=30)
+    finally:
+        for p in procs.values():
+            p.kill()
+    logs = {k: p.text() for k, p in procs.items()}
+    assert rcs == {"sim": 0, "plan": 0, "dec": 0, "rec": 0}, {k: v[-1500:] for k, v in logs.items()}
+    for text in logs.values():
+        assert_clean(text)
+    assert "TAEM: INSIDE" in logs["sim"], logs["sim"][-2000:]
+    with AnyReader([bag]) as r:
+        rows = [(c.topic, ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages()]
+    by = {}
+    for tp, ts, m in rows:
+        by.setdefault(tp, []).append((ts, m))
+    dec = [m for _, m in by[T.ABORT_DECISION]]
+    assert len(dec) == 1 and dec[0].feasible and dec[0].chosen_site_id == "senegal", dec
+    rep = json.loads(by["/vehicle/taem_report"][-1][1].data)
+    assert rep["inside"], rep
+    states = by[T.VEHICLE_STATE]
+    assert states[0][1].t_s == 103.0 and len(by[T.CLOCK]) == len(states)
+    assert by[T.ABORT_READINESS], "no readiness round before the failure"
+    # sim-time log times: the bag spans the flight (~1500 s of sim time)
+    span = (max(ts for _, ts, _ in rows) - min(ts for _, ts, _ in rows)) / 1e9
+    assert 1000.0 < span < 3000.0 and max(ts for _, ts, _ in rows) < 1e13, span
