@@ -4,6 +4,7 @@ polling for something the executor threads deliver."""
 from __future__ import annotations
 
 import functools
+import sys
 import time
 import traceback
 
@@ -141,7 +142,6 @@ def init_rclpy(args=None):
     """rclpy.init with the process's ``--ros-args`` and without rclpy's signal handlers (the
     caller's StopFlag handles SIGINT/SIGTERM, so the context stays valid until the node has
     finished). Returns the argv left after the ROS arguments."""
-    import sys
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
@@ -177,7 +177,7 @@ def run_node(make_node, args=None, *, lifecycle: bool = True, multi_threaded: bo
         try:
             node = make_node()
         except Exception as exc:  # noqa: BLE001 - e.g. a refused parameter value
-            print(f"error: cannot create the node: {exc}", file=__import__("sys").stderr, flush=True)
+            print(f"error: cannot create the node: {exc}", file=sys.stderr, flush=True)
             return 1
         ex = MultiThreadedExecutor() if multi_threaded else SingleThreadedExecutor()
         ex.add_node(node)
