@@ -1,4 +1,5 @@
-"""The five planted bugs of issue 11, each as an exact text substitution in one file.
+"""The planted bugs of issue 11 (the first five) and issue 12, each as an exact text
+substitution in one file.
 
 A substitution (not a diff) survives unrelated edits of the file; when its old text is no longer
 found exactly once the runner reports the mutation "stale" (fix the entry), never "caught".
@@ -49,5 +50,30 @@ MUTATIONS = [
         "old": "s = 1.0 + d / 100.0",
         "new": "s = 1.0 + d / 1000.0",
         "tests": ["tests/test_study.py", "-k", "perturbation_record"],
+    },
+    # issue 12: the nodes as separate processes (console scripts driven over the standard services)
+    {
+        "name": "lifecycle-autostart-ignored",
+        "what": "the standalone lifecycle node configures and activates itself with autostart:=false",
+        "file": "tal_planner/ros/runner.py",
+        "old": 'if lifecycle and bool(node.get_parameter("autostart").value):',
+        "new": "if lifecycle:",
+        "tests": ["tests/test_ros_commands.py", "-k", "decision_node_lifecycle"],
+    },
+    {
+        "name": "executor-thread-not-joined",
+        "what": "the executor thread is not joined before the node is destroyed (SIGABRT at exit)",
+        "file": "tal_planner/ros/runner.py",
+        "old": "        if spinner is not None:\n            spinner.stop()",
+        "new": "        pass",
+        "tests": ["tests/test_ros_commands.py", "-k", "autostart_default"],
+    },
+    {
+        "name": "recorder-clock-not-subscribed-first",
+        "what": "the recorder subscribes in the given order: a state is logged at the /clock before its own",
+        "file": "tal_planner/ros/recorder.py",
+        "old": 'for item in sorted(topics, key=lambda it: (it if isinstance(it, str) else it[0]) != "/clock"):',
+        "new": "for item in topics:",
+        "tests": ["tests/test_ros_commands.py", "-k", "own_clock"],
     },
 ]
