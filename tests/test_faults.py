@@ -450,6 +450,22 @@ def planner(ctx):
     n.destroy_node()
 
 
+def test_planner_parameters_apply_live(planner):
+    """Set on an active planner: used at once (an integer for a double too), not at the next
+    activate; the read-only sites refused with the reason."""
+    before = {k: planner.get_parameter(k).value for k in ("readiness_period_s", "solve_timeout_s")}
+    try:
+        assert planner.set_parameters([Parameter("readiness_period_s", value=33)])[0].successful
+        assert planner.p["readiness_period_s"] == 33.0
+        assert planner.set_parameters([Parameter("solve_timeout_s", value=7.0)])[0].successful
+        assert planner.p["solve_timeout_s"] == 7.0 and planner.pool.solve_timeout_s == 7.0
+        r = planner.set_parameters([Parameter("sites", value=["senegal"])])[0]
+        assert not r.successful and "read-only" in r.reason and "sites" in r.reason
+    finally:
+        planner.set_parameters([Parameter(k, value=v) for k, v in before.items()])
+    assert planner.pool.solve_timeout_s == before["solve_timeout_s"]
+
+
 def new_flight(n):
     n.trigger_deactivate()
     n.trigger_activate()
