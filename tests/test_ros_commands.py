@@ -445,3 +445,12 @@ def test_closed_loop_every_node_its_own_process(ros, tmp_path):
     # sim-time log times: the bag spans the flight (~1500 s of sim time)
     span = (max(ts for _, ts, _ in rows) - min(ts for _, ts, _ in rows)) / 1e9
     assert 1000.0 < span < 3000.0 and max(ts for _, ts, _ in rows) < 1e13, span
+
+
+def test_demo_domain_id_follows_ros_domain_id():
+    from tal_planner.ros.demo import demo_domain_id
+    assert demo_domain_id(7, {"ROS_DOMAIN_ID": "42"}) == 7
+    assert demo_domain_id(None, {"ROS_DOMAIN_ID": "42"}) == 42
+    assert demo_domain_id(None, {}, pid=123) == 73
+    with pytest.raises(SystemExit, match="not an integer"):
+        demo_domain_id(None, {"ROS_DOMAIN_ID": "x"})

@@ -177,7 +177,8 @@ def run(argv=None) -> dict:
     ap.add_argument("--cd-scale", type=float, default=None)
     ap.add_argument("--entry-replan-period", type=float, default=None,
                     help="sim s between entry-only re-plans in the glide (0 = off; default: config)")
-    ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--domain-id", type=int, default=None,
+                    help="DDS domain id (default: ROS_DOMAIN_ID, else 50 + pid %% 50)")
     ap.add_argument("--no-figure", action="store_true", help="do not write the flight's figure beside the bag")
     a = ap.parse_args(argv)
 
@@ -189,7 +190,7 @@ def run(argv=None) -> dict:
 
     from rclpy.signals import SignalHandlerOptions
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=a.domain_id if a.domain_id is not None else 50 + os.getpid() % 50,
+    rclpy.init(context=ctx, domain_id=demo_domain_id(a.domain_id),
                signal_handler_options=SignalHandlerOptions.NO)
     stop = _stop_on_signals()
     site_over = []
@@ -259,6 +260,25 @@ def run(argv=None) -> dict:
     rec_node.destroy_node()
     rclpy.shutdown(context=ctx)
     return out
+
+
+def demo_domain_id(arg=None, environ=None, pid=None) -> int:
+    """The demo's DDS domain: --domain-id, else ROS_DOMAIN_ID (the standard variable, as every
+    ROS node reads it), else 50 + pid % 50. Domains are host-wide: concurrent runs on one host
+    need different ids."""
+    environ = os.environ if environ is None else environ
+    if arg is not None:
+        return int(arg)
+    env = environ.get("ROS_DOMAIN_ID", "").strip()
+    if env:
+        try:
+            d = int(env)
+        except ValueError:
+            raise SystemExit(f"tal-demo: ROS_DOMAIN_ID={env!r} is not an integer") from None
+        if not 0 <= d <= 232:
+            raise SystemExit(f"tal-demo: ROS_DOMAIN_ID={d} outside 0..232")
+        return d
+    return 50 + (os.getpid() if pid is None else pid) % 50
 
 
 def _spin_alone(node, ctx):
