@@ -171,7 +171,7 @@ def run_node(make_node, args=None, *, lifecycle: bool = True, multi_threaded: bo
     stop = StopFlag().install()
     init_rclpy(args)
     node = None
-    spinner = None
+    ex = spinner = None
     status = 0
     try:
         try:
@@ -201,6 +201,11 @@ def run_node(make_node, args=None, *, lifecycle: bool = True, multi_threaded: bo
             finish_lifecycle(node)
         if spinner is not None:
             spinner.stop()
+        if ex is not None:
+            try:  # a multi-threaded executor's pool threads: joined here, not at interpreter exit
+                ex.shutdown(timeout_sec=5.0)
+            except Exception:  # noqa: BLE001
+                pass
         if node is not None:
             try:
                 node.destroy_node()
