@@ -309,9 +309,13 @@ def test_replay_waits_for_subscribers(ros, tmp_path):
     try:
         time.sleep(3.0)  # the replayer is up (without the wait it would be done by now)
         assert rep.p.poll() is None, rep.text()
-        sub = ros.create_subscription(VehicleState, T.VEHICLE_STATE, got.append, T.qos_for_topic(T.VEHICLE_STATE))
+        # a deep reader history: --fast publishes the 20 in a burst, faster than this executor
+        # takes them (with the state profile's depth 10, 17-19 of 20 arrived)
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        sub = ros.create_subscription(VehicleState, T.VEHICLE_STATE, got.append, qos)
         rc = rep.p.wait(30)
-        assert wait_for(lambda: len(got) >= 20, 5)
+        assert wait_for(lambda: len(got) >= 20, 5), (len(got), rep.text())
         ros.destroy_subscription(sub)
     finally:
         rep.kill()
