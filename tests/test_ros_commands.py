@@ -458,3 +458,51 @@ def test_demo_domain_id_follows_ros_domain_id():
     assert demo_domain_id(None, {}, pid=123) == 73
     with pytest.raises(SystemExit, match="not an integer"):
         demo_domain_id(None, {"ROS_DOMAIN_ID": "x"})
+
+
+def test_replay_window_and_injected_failure(ros, tmp_path):
+    """tal-replay --start/--end replays a window of a failure-free ascent and --inject-failure
+    T:ENGINE publishes the EngineFailure at T (right before the first state past T)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from tal_msgs.msg import VehicleState
+    from rosgraph_msgs.msg import Clock
+    from tal_planner.ros.recorder import write_bag
+    bag = tmp_path / "ascent.mcap"
+    msgs = []
+    for i in range(21):
+        t = 100.0 + 0.5 * i
+        c = Clock()
+        c.clock = T.seconds_to_time(t)
+        s = VehicleState()
+        s.t_s, s.header.stamp = t, c.clock
+        msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, s, int(t * 1e9))]
+    write_bag(bag, msgs)
+    states, fails, order = [], [], []
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    s1 = ros.create_subscription(VehicleState, T.VEHICLE_STATE, lambda m: (states.append(m), order.append(m.t_s)), qos)
+    s2 = ros.create_subscription(EngineFailure, T.ENGINE_FAILURE, fails.append, T.qos_for_topic(T.ENGINE_FAILURE))
+    rep = Proc(tmp_path, "tal-replay", [str(bag), "--rate", "4", "--start", "102", "--end", "108", "--topics", T.VEHICLE_STATE,
+                                        "--inject-failure", "105.2:2", "--failure-id", "9",
+                                        "--wait-for-subscribers"], ros.domain)
+    try:
+        rc = rep.p.wait(60)
+        assert wait_for(lambda: len(states) >= 13 and fails, 5), (len(states), fails, rep.text())
+    finally:
+        rep.kill()
+        ros.destroy_subscription(s1)
+        ros.destroy_subscription(s2)
+    assert rc == 0, rep.text()
+    assert [m.t_s for m in states] == [102.0 + 0.5 * i for i in range(13)]
+    assert len(fails) == 1
+    f = fails[0]
+    assert (f.t_failure_s, f.engine, f.failure_id) == (105.2, 2, 9)
+    assert f.header.stamp.sec == 105 and f.header.stamp.nanosec == 500_000_000  # the next state's time
+
+
+def test_replay_rejects_a_bad_injection(tmp_path, capsys):
+    from tal_planner.ros.replay import main as replay_main
+    bag = REPO / "bags" / "nominal_ascent.mcap"
+    for bad in ("x", "100:4", "100:0"):
+        assert replay_main([str(bag), "--inject-failure", bad]) == 2
+        assert "--inject-failure" in capsys.readouterr().err
+    assert replay_main([str(bag), "--start", "10", "--end", "5"]) == 2

@@ -118,12 +118,19 @@ class BagReplayer:
             publisher has at least ``min_subscribers`` matched subscriptions (then
             ``settle_s`` more, for the readers' side of the discovery).
         depth: minimum publisher history depth.
+        start_s, end_s: replay only messages with log times in [start_s, end_s] (seconds on the
+            bag's time axis: sim time for bags recorded on sim time).
+        inject_failure: ``(t_failure_s, engine, failure_id)``: publish an EngineFailure on
+            /vehicle/engine_failure right before the first replayed /vehicle/state whose t_s
+            is past t_failure_s (the vehicle's order: its state at the failure, then the event);
+            ``injected`` is then True.
     """
 
     def __init__(self, path, node, rate=1.0, *, topics: Sequence[str] | None = None,
                  publish_clock: bool = True, wait_for_subscribers_s: float = 0.0,
                  depth: int = 1000, deserialize: bool = True, min_subscribers: int = 1,
-                 settle_s: float = 0.0):
+                 settle_s: float = 0.0, start_s: float | None = None, end_s: float | None = None,
+                 inject_failure: tuple | None = None):
         self.path = Path(path)
         self.node = node
         if rate in (None, AS_FAST_AS_POSSIBLE) or (isinstance(rate, float) and math.isinf(rate)):
@@ -137,6 +144,10 @@ class BagReplayer:
         self.min_subscribers = int(min_subscribers)
         self.settle_s = float(settle_s)
         self.matched: bool | None = None  # after the wait: every publisher had its subscribers
+        self.start_ns = None if start_s is None else int(round(start_s * 1e9))
+        self.end_ns = None if end_s is None else int(round(end_s * 1e9))
+        self.inject_failure = tuple(inject_failure) if inject_failure else None
+        self.injected = False
         self.deserialize = deserialize
         self.counts: dict[str, int] = {}
         self._stop = threading.Event()
@@ -159,6 +170,13 @@ class BagReplayer:
         self._classes = {t: get_message_class(typ) for t, (typ, _) in self._channels.items()}
         self._pubs = {t: node.create_publisher(self._classes[t], t, _qos_from_metadata(q, depth))
                       for t, (typ, q) in self._channels.items()}
+        self._fail_pub = None
+        if self.inject_failure:
+            import tal_msgs_py as T
+            from tal_msgs.msg import EngineFailure
+            self._fail_cls = EngineFailure
+            self._fail_pub = self._pubs.get(T.ENGINE_FAILURE) or node.create_publisher(
+                EngineFailure, T.ENGINE_FAILURE, T.qos_for_topic(T.ENGINE_FAILURE))
         self.synthesise_clock = publish_clock and CLOCK_TOPIC not in self._channels
         self._clock_pub = None
         if self.synthesise_clock:
@@ -202,6 +220,10 @@ class BagReplayer:
                 topic = channel.topic
                 if topic not in self._pubs:
                     continue
+                if self.start_ns is not None and message.log_time < self.start_ns:
+                    continue
+                if self.end_ns is not None and message.log_time > self.end_ns:
+                    break
                 if t0_bag is None:
                     t0_bag = message.log_time
                 if math.isfinite(self.rate):
@@ -216,11 +238,24 @@ class BagReplayer:
                     last_clock = message.log_time
                 data = message.data
                 msg = deserialize_message(data, self._classes[topic]) if self.deserialize else data
+                if self.inject_failure and not self.injected and topic == "/vehicle/state":
+                    st = msg if self.deserialize else deserialize_message(data, self._classes[topic])
+                    if st.t_s > self.inject_failure[0] + 1e-9:
+                        self._inject(message.log_time)
                 self._pubs[topic].publish(msg)
                 self.counts[topic] = self.counts.get(topic, 0) + 1
         finally:
             self.done.set()
         return dict(self.counts)
+
+    def _inject(self, log_time_ns: int) -> None:
+        t, engine, fid = self.inject_failure
+        m = self._fail_cls()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(log_time_ns), 1_000_000_000)
+        m.t_failure_s, m.engine, m.failure_id = float(t), int(engine), int(fid)
+        self._fail_pub.publish(m)
+        self.injected = True
+        self.counts["/vehicle/engine_failure"] = self.counts.get("/vehicle/engine_failure", 0) + 1
 
     def start(self) -> "BagReplayer":
         """Replay in a background thread."""
@@ -251,7 +286,8 @@ class BagReplayer:
     def destroy(self) -> None:
         """Remove the publishers from the node."""
         self.stop()
-        for p in list(self._pubs.values()) + ([self._clock_pub] if self._clock_pub else []):
+        extra = [p for p in (self._clock_pub, self._fail_pub) if p is not None and p not in self._pubs.values()]
+        for p in list(self._pubs.values()) + extra:
             self.node.destroy_publisher(p)
         self._pubs.clear()
         self._clock_pub = None
@@ -259,7 +295,7 @@ class BagReplayer:
 
 def main(argv=None) -> int:
     """`tal-replay BAG [--rate R | --fast] [--topics a,b] [--wait-for-subscribers [N]]
-    [--ros-args ...]`: republish a recorded bag (on sim time: /clock from the recording) into
+    [--start S] [--end S] [--inject-failure T[:ENGINE]] [--ros-args ...]`: republish a recorded bag (on sim time: /clock from the recording) into
     the live ROS graph, e.g. to drive a planner node from a recorded ascent. Exit 2 on a bad
     argument or a missing bag; 0 when played (or stopped by SIGINT/SIGTERM)."""
     import argparse
@@ -277,6 +313,13 @@ def main(argv=None) -> int:
     ap.add_argument("--wait-for-subscribers", nargs="?", type=int, const=1, default=0, metavar="N",
                     help="before playing, wait until every replayed topic has at least N subscribers "
                          "(default 1): volatile samples published before a reader matched are lost to it")
+    ap.add_argument("--start", type=float, default=None, metavar="S",
+                    help="replay from this log time [s] (the bag's time axis: sim time)")
+    ap.add_argument("--end", type=float, default=None, metavar="S", help="replay up to this log time [s]")
+    ap.add_argument("--inject-failure", default=None, metavar="T[:ENGINE]",
+                    help="publish an EngineFailure (engine ENGINE, default 1) at flight time T [s]: right "
+                         "before the first replayed /vehicle/state with t_s > T")
+    ap.add_argument("--failure-id", type=int, default=1, help="failure_id of the injected failure (default 1)")
     ap.add_argument("--wait-timeout", type=float, default=60.0,
                     help="with --wait-for-subscribers: play anyway after this many wall seconds (default 60)")
     args = ap.parse_args(remove_ros_args(args=argv)[1:])
@@ -297,6 +340,20 @@ def main(argv=None) -> int:
     if not args.fast and not (args.rate > 0 and math.isfinite(args.rate)):
         sys.stderr.write(f"tal-replay: error: --rate must be a positive number, got {args.rate}\n")
         return 2
+    inject = None
+    if args.inject_failure:
+        try:
+            t_s, _, eng = args.inject_failure.partition(":")
+            inject = (float(t_s), int(eng or 1), int(args.failure_id))
+        except ValueError:
+            inject = None
+        if inject is None or not math.isfinite(inject[0]) or not 1 <= inject[1] <= 3 or inject[2] < 1:
+            sys.stderr.write(f"tal-replay: error: --inject-failure T[:ENGINE] (engine 1..3, --failure-id >= 1), "
+                             f"got {args.inject_failure!r}\n")
+            return 2
+    if args.start is not None and args.end is not None and args.end < args.start:
+        sys.stderr.write("tal-replay: error: --end before --start\n")
+        return 2
     if args.wait_for_subscribers < 0:
         sys.stderr.write("tal-replay: error: --wait-for-subscribers must be >= 0\n")
         return 2
@@ -308,7 +365,7 @@ def main(argv=None) -> int:
     n = args.wait_for_subscribers
     rep = BagReplayer(args.bag, node, None if args.fast else args.rate, topics=topics,
                       wait_for_subscribers_s=args.wait_timeout if n > 0 else 0.0, min_subscribers=max(n, 1),
-                      settle_s=0.5)
+                      settle_s=0.5, start_s=args.start, end_s=args.end, inject_failure=inject)
     try:
         if n > 0:
             print(f"tal-replay: waiting for {n} subscriber(s) on each of {len(rep.publishers)} topics", flush=True)
@@ -320,6 +377,9 @@ def main(argv=None) -> int:
         if rep.matched is False:
             print(f"tal-replay: warning: not every topic had {n} subscriber(s) after {args.wait_timeout:g} s; "
                   "played anyway", flush=True)
+        if inject is not None and not rep.injected:
+            print(f"tal-replay: warning: no replayed /vehicle/state after t = {inject[0]:g} s: "
+                  "the failure was not injected", flush=True)
         counts = dict(rep.counts)
         print(f"tal-replay: {stop.name + ': stopped; ' if stop.name else ''}republished "
               f"{sum(counts.values())} messages from {args.bag}: "
