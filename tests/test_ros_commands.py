@@ -506,3 +506,14 @@ def test_replay_rejects_a_bad_injection(tmp_path, capsys):
         assert replay_main([str(bag), "--inject-failure", bad]) == 2
         assert "--inject-failure" in capsys.readouterr().err
     assert replay_main([str(bag), "--start", "10", "--end", "5"]) == 2
+
+
+def test_demo_failure_time_and_nominal_bag_reach_the_vehicle():
+    from tal_planner.ros.demo import parser, sim_overrides
+    a = parser().parse_args(["--failure-time", "250", "--nominal-bag", "bags/nominal_ascent.mcap", "--lead", "40"])
+    t_fail, over = sim_overrides(a)
+    p = {q.name: q.value for q in over}
+    assert t_fail == 250.0 and p["failure_time_s"] == 250.0 and p["start_time_s"] == 210.0
+    assert p["nominal_bag"] == str((Path.cwd() / "bags" / "nominal_ascent.mcap").resolve())
+    t50, over = sim_overrides(parser().parse_args([]))
+    assert "failure_time_s" not in {q.name for q in over} and 190 < t50 < 200  # 50 % (193.5 s)

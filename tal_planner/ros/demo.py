@@ -8,7 +8,7 @@ entry-only re-plans during the glide, records every topic incl. /clock to bags/<
 
     tal-demo [--failure-pct 50] [--out bags/] [--rate 5] [--sites senegal,spain]
              [--config config/demo.yaml] [--cl-scale 1] [--cd-scale 1] [--lead 60]
-             [--entry-replan-period 150]
+             [--entry-replan-period 150] [--failure-time T] [--nominal-bag BAG] [--domain-id D]
 """
 from __future__ import annotations
 
@@ -164,7 +164,34 @@ def format_summary(sys_: System, sim, rec_counts=None, bag=None, fid=1) -> str:
     return "\n".join(lines)
 
 
-def run(argv=None) -> dict:
+def sim_overrides(a) -> tuple[float, list]:
+    """(failure time, the vehicle's parameter overrides) from tal-demo's arguments."""
+    import numpy as np
+    from rclpy.parameter import Parameter
+    from tal_planner.thesis_cases import THESIS_PCTS, thesis_state
+    t_fail = float(np.interp(a.failure_pct, THESIS_PCTS, [thesis_state(q)["t0"] for q in THESIS_PCTS]))
+    sim_over = [Parameter("failure_pct", value=float(a.failure_pct))]
+    if a.failure_time is not None:
+        t_fail = float(a.failure_time)
+        sim_over.append(Parameter("failure_time_s", value=t_fail))
+    if a.nominal_bag:
+        sim_over.append(Parameter("nominal_bag", value=str(Path(a.nominal_bag).resolve())))
+    if a.rate is not None:
+        sim_over.append(Parameter("rate", value=float(a.rate)))
+    if a.abort_rate is not None:
+        sim_over.append(Parameter("abort_rate", value=float(a.abort_rate)))
+    if a.cl_scale is not None:
+        sim_over.append(Parameter("cl_scale", value=float(a.cl_scale)))
+    if a.cd_scale is not None:
+        sim_over.append(Parameter("cd_scale", value=float(a.cd_scale)))
+    if a.entry_replan_period is not None:
+        sim_over.append(Parameter("entry_replan_period_s", value=float(a.entry_replan_period)))
+    if a.lead is not None:
+        sim_over.append(Parameter("start_time_s", value=max(0.0, t_fail - a.lead)))
+    return t_fail, sim_over
+
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="tal-demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--failure-pct", type=float, default=50.0)
     ap.add_argument("--out", default=str(REPO / "bags"), help="directory for <timestamp>.mcap")
@@ -173,6 +200,10 @@ def run(argv=None) -> dict:
     ap.add_argument("--sites", default=None, help="comma-separated site ids (default: config / senegal,spain)")
     ap.add_argument("--config", default=str(DEFAULT_CONFIG) if DEFAULT_CONFIG.exists() else None)
     ap.add_argument("--lead", type=float, default=None, help="start the ascent replay this many sim s before the failure")
+    ap.add_argument("--failure-time", type=float, default=None, metavar="T",
+                    help="engine failure at this flight time [s] (instead of --failure-pct)")
+    ap.add_argument("--nominal-bag", default=None, metavar="BAG",
+                    help="replay the nominal ascent's /vehicle/state from this bag (e.g. bags/nominal_ascent.mcap)")
     ap.add_argument("--cl-scale", type=float, default=None)
     ap.add_argument("--cd-scale", type=float, default=None)
     ap.add_argument("--entry-replan-period", type=float, default=None,
@@ -180,13 +211,15 @@ def run(argv=None) -> dict:
     ap.add_argument("--domain-id", type=int, default=None,
                     help="DDS domain id (default: ROS_DOMAIN_ID, else 50 + pid %% 50)")
     ap.add_argument("--no-figure", action="store_true", help="do not write the flight's figure beside the bag")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def run(argv=None) -> dict:
+    a = parser().parse_args(argv)
 
     import rclpy
     from rclpy.parameter import Parameter
     from tal_planner.ros.recorder import BagRecorder
-    from tal_planner.thesis_cases import THESIS_PCTS, thesis_state
-    import numpy as np
 
     from rclpy.signals import SignalHandlerOptions
     ctx = rclpy.Context()
@@ -202,20 +235,7 @@ def run(argv=None) -> dict:
     print("configuring (building one NLP per site in worker processes) ...", flush=True)
     print(f"configured in {sysm.configure():.1f} s", flush=True)
     sysm.activate()
-    t_fail = float(np.interp(a.failure_pct, THESIS_PCTS, [thesis_state(q)["t0"] for q in THESIS_PCTS]))
-    sim_over = [Parameter("failure_pct", value=float(a.failure_pct))]
-    if a.rate is not None:
-        sim_over.append(Parameter("rate", value=float(a.rate)))
-    if a.abort_rate is not None:
-        sim_over.append(Parameter("abort_rate", value=float(a.abort_rate)))
-    if a.cl_scale is not None:
-        sim_over.append(Parameter("cl_scale", value=float(a.cl_scale)))
-    if a.cd_scale is not None:
-        sim_over.append(Parameter("cd_scale", value=float(a.cd_scale)))
-    if a.entry_replan_period is not None:
-        sim_over.append(Parameter("entry_replan_period_s", value=float(a.entry_replan_period)))
-    if a.lead is not None:
-        sim_over.append(Parameter("start_time_s", value=max(0.0, t_fail - a.lead)))
+    t_fail, sim_over = sim_overrides(a)
     sim = sysm.make_sim(sim_over)
     Path(a.out).mkdir(parents=True, exist_ok=True)
     bag = Path(a.out) / (datetime.now().strftime("%Y%m%d-%H%M%S") + ".mcap")
@@ -242,7 +262,9 @@ def run(argv=None) -> dict:
         from tal_planner.flight_figure import flight_figure
         try:
             fig = flight_figure(sim.veh, sim.flight, bag.with_suffix(".png"),
-                                title=f"tal-demo: failure at {a.failure_pct:g} %, entry CL x{sim.report.get('cl_scale', 1)}, "
+                                title=(f"tal-demo: failure at {a.failure_pct:g} %" if a.failure_time is None
+                                       else f"tal-demo: failure at t = {a.failure_time:g} s")
+                                      + f", entry CL x{sim.report.get('cl_scale', 1)}, "
                                       f"CD x{sim.report.get('cd_scale', 1)}")
         except Exception as exc:  # noqa: BLE001 - the figure never costs the flight its summary
             print(f"tal-demo: figure not written: {exc!r}", file=sys.stderr)
