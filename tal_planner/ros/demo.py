@@ -8,7 +8,7 @@ entry-only re-plans during the glide, records every topic incl. /clock to bags/<
 
     tal-demo [--failure-pct 50] [--out bags/] [--rate 5] [--sites senegal,spain]
              [--config config/demo.yaml] [--cl-scale 1] [--cd-scale 1] [--lead 60]
-             [--entry-replan-period 150]
+             [--entry-replan-period 150] [--failure-time T] [--nominal-bag BAG] [--domain-id D]
 """
 from __future__ import annotations
 
@@ -164,45 +164,18 @@ def format_summary(sys_: System, sim, rec_counts=None, bag=None, fid=1) -> str:
     return "\n".join(lines)
 
 
-def run(argv=None) -> dict:
-    ap = argparse.ArgumentParser(prog="tal-demo", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--failure-pct", type=float, default=50.0)
-    ap.add_argument("--out", default=str(REPO / "bags"), help="directory for <timestamp>.mcap")
-    ap.add_argument("--rate", type=float, default=None, help="sim/wall factor before the failure (0 = AFAP)")
-    ap.add_argument("--abort-rate", type=float, default=None, help="sim/wall factor of the abort flight (0 = AFAP)")
-    ap.add_argument("--sites", default=None, help="comma-separated site ids (default: config / senegal,spain)")
-    ap.add_argument("--config", default=str(DEFAULT_CONFIG) if DEFAULT_CONFIG.exists() else None)
-    ap.add_argument("--lead", type=float, default=None, help="start the ascent replay this many sim s before the failure")
-    ap.add_argument("--cl-scale", type=float, default=None)
-    ap.add_argument("--cd-scale", type=float, default=None)
-    ap.add_argument("--entry-replan-period", type=float, default=None,
-                    help="sim s between entry-only re-plans in the glide (0 = off; default: config)")
-    ap.add_argument("--domain-id", type=int, default=None)
-    ap.add_argument("--no-figure", action="store_true", help="do not write the flight's figure beside the bag")
-    a = ap.parse_args(argv)
-
-    import rclpy
-    from rclpy.parameter import Parameter
-    from tal_planner.ros.recorder import BagRecorder
-    from tal_planner.thesis_cases import THESIS_PCTS, thesis_state
+def sim_overrides(a) -> tuple[float, list]:
+    """(failure time, the vehicle's parameter overrides) from tal-demo's arguments."""
     import numpy as np
-
-    from rclpy.signals import SignalHandlerOptions
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=a.domain_id if a.domain_id is not None else 50 + os.getpid() % 50,
-               signal_handler_options=SignalHandlerOptions.NO)
-    stop = _stop_on_signals()
-    site_over = []
-    if a.sites:
-        ids = [s.strip() for s in a.sites.split(",") if s.strip()]
-        site_over = [Parameter("sites", value=ids)]
-    sysm = System(ctx, planner_overrides=site_over, decision_overrides=site_over, config=a.config)
-    t_wall0 = time.perf_counter()
-    print("configuring (building one NLP per site in worker processes) ...", flush=True)
-    print(f"configured in {sysm.configure():.1f} s", flush=True)
-    sysm.activate()
+    from rclpy.parameter import Parameter
+    from tal_planner.thesis_cases import THESIS_PCTS, thesis_state
     t_fail = float(np.interp(a.failure_pct, THESIS_PCTS, [thesis_state(q)["t0"] for q in THESIS_PCTS]))
     sim_over = [Parameter("failure_pct", value=float(a.failure_pct))]
+    if a.failure_time is not None:
+        t_fail = float(a.failure_time)
+        sim_over.append(Parameter("failure_time_s", value=t_fail))
+    if a.nominal_bag:
+        sim_over.append(Parameter("nominal_bag", value=str(Path(a.nominal_bag).resolve())))
     if a.rate is not None:
         sim_over.append(Parameter("rate", value=float(a.rate)))
     if a.abort_rate is not None:
@@ -215,12 +188,62 @@ def run(argv=None) -> dict:
         sim_over.append(Parameter("entry_replan_period_s", value=float(a.entry_replan_period)))
     if a.lead is not None:
         sim_over.append(Parameter("start_time_s", value=max(0.0, t_fail - a.lead)))
+    return t_fail, sim_over
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="tal-demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--failure-pct", type=float, default=50.0)
+    ap.add_argument("--out", default=str(REPO / "bags"), help="directory for <timestamp>.mcap")
+    ap.add_argument("--rate", type=float, default=None, help="sim/wall factor before the failure (0 = AFAP)")
+    ap.add_argument("--abort-rate", type=float, default=None, help="sim/wall factor of the abort flight (0 = AFAP)")
+    ap.add_argument("--sites", default=None, help="comma-separated site ids (default: config / senegal,spain)")
+    ap.add_argument("--config", default=str(DEFAULT_CONFIG) if DEFAULT_CONFIG.exists() else None)
+    ap.add_argument("--lead", type=float, default=None, help="start the ascent replay this many sim s before the failure")
+    ap.add_argument("--failure-time", type=float, default=None, metavar="T",
+                    help="engine failure at this flight time [s] (instead of --failure-pct)")
+    ap.add_argument("--nominal-bag", default=None, metavar="BAG",
+                    help="replay the nominal ascent's /vehicle/state from this bag (e.g. bags/nominal_ascent.mcap)")
+    ap.add_argument("--cl-scale", type=float, default=None)
+    ap.add_argument("--cd-scale", type=float, default=None)
+    ap.add_argument("--entry-replan-period", type=float, default=None,
+                    help="sim s between entry-only re-plans in the glide (0 = off; default: config)")
+    ap.add_argument("--domain-id", type=int, default=None,
+                    help="DDS domain id (default: ROS_DOMAIN_ID, else 50 + pid %% 50)")
+    ap.add_argument("--no-figure", action="store_true", help="do not write the flight's figure beside the bag")
+    return ap
+
+
+def run(argv=None) -> dict:
+    a = parser().parse_args(argv)
+
+    import rclpy
+    from rclpy.parameter import Parameter
+    from tal_planner.ros.recorder import BagRecorder
+
+    from rclpy.signals import SignalHandlerOptions
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=demo_domain_id(a.domain_id),
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = _stop_on_signals()
+    site_over = []
+    if a.sites:
+        ids = [s.strip() for s in a.sites.split(",") if s.strip()]
+        site_over = [Parameter("sites", value=ids)]
+    sysm = System(ctx, planner_overrides=site_over, decision_overrides=site_over, config=a.config)
+    t_wall0 = time.perf_counter()
+    print("configuring (building one NLP per site in worker processes) ...", flush=True)
+    print(f"configured in {sysm.configure():.1f} s", flush=True)
+    sysm.activate()
+    t_fail, sim_over = sim_overrides(a)
     sim = sysm.make_sim(sim_over)
     Path(a.out).mkdir(parents=True, exist_ok=True)
     bag = Path(a.out) / (datetime.now().strftime("%Y%m%d-%H%M%S") + ".mcap")
     # the recorder spins on its own single-threaded executor: rclpy's multi-threaded one costs
     # more per message and is shared with the planner (benchmarks/recorder_flood.py)
-    rec_node = rclpy.create_node("tal_recorder", context=ctx)
+    # on sim time: the bag's log times follow /clock (config/demo.yaml says so too)
+    rec_node = rclpy.create_node("tal_recorder", context=ctx,
+                                 parameter_overrides=[Parameter("use_sim_time", value=True)])
     rec_spin = _spin_alone(rec_node, ctx)
     rec = BagRecorder(str(bag), rec_node, topics=record_topics())
     time.sleep(0.5)  # let the recorder's subscriptions match
@@ -239,7 +262,9 @@ def run(argv=None) -> dict:
         from tal_planner.flight_figure import flight_figure
         try:
             fig = flight_figure(sim.veh, sim.flight, bag.with_suffix(".png"),
-                                title=f"tal-demo: failure at {a.failure_pct:g} %, entry CL x{sim.report.get('cl_scale', 1)}, "
+                                title=(f"tal-demo: failure at {a.failure_pct:g} %" if a.failure_time is None
+                                       else f"tal-demo: failure at t = {a.failure_time:g} s")
+                                      + f", entry CL x{sim.report.get('cl_scale', 1)}, "
                                       f"CD x{sim.report.get('cd_scale', 1)}")
         except Exception as exc:  # noqa: BLE001 - the figure never costs the flight its summary
             print(f"tal-demo: figure not written: {exc!r}", file=sys.stderr)
@@ -257,6 +282,25 @@ def run(argv=None) -> dict:
     rec_node.destroy_node()
     rclpy.shutdown(context=ctx)
     return out
+
+
+def demo_domain_id(arg=None, environ=None, pid=None) -> int:
+    """The demo's DDS domain: --domain-id, else ROS_DOMAIN_ID (the standard variable, as every
+    ROS node reads it), else 50 + pid % 50. Domains are host-wide: concurrent runs on one host
+    need different ids."""
+    environ = os.environ if environ is None else environ
+    if arg is not None:
+        return int(arg)
+    env = environ.get("ROS_DOMAIN_ID", "").strip()
+    if env:
+        try:
+            d = int(env)
+        except ValueError:
+            raise SystemExit(f"tal-demo: ROS_DOMAIN_ID={env!r} is not an integer") from None
+        if not 0 <= d <= 232:
+            raise SystemExit(f"tal-demo: ROS_DOMAIN_ID={d} outside 0..232")
+        return d
+    return 50 + (os.getpid() if pid is None else pid) % 50
 
 
 def _spin_alone(node, ctx):

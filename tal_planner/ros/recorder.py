@@ -51,7 +51,28 @@ __all__ = [
 ]
 
 SEPARATOR = "=" * 80
-ROS_DISTRO = os.environ.get("ROS_DISTRO", "kilted")
+
+
+def installed_ros_distro() -> str:
+    """The ROS 2 distribution of the installed rclpy: the ``ros-<distro>-rclpy`` metapackage if
+    one is installed, else rclpy's major version (7 Jazzy, 9 Kilted); ``ROS_DISTRO`` from the
+    environment only if neither tells (bags record it as ``ros_distro``)."""
+    from importlib import metadata
+    for distro in ("jazzy", "kilted", "rolling", "humble"):
+        try:
+            metadata.version(f"ros-{distro}-rclpy")
+            return distro
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        major = int(metadata.version("ros-rclpy").split(".")[0])
+        return {7: "jazzy", 9: "kilted"}[major]
+    except (metadata.PackageNotFoundError, ValueError, KeyError):
+        pass
+    return os.environ.get("ROS_DISTRO", "") or "unknown"
+
+
+ROS_DISTRO = installed_ros_distro()
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
     "int32", "uint32", "int64", "uint64", "string", "wstring",
@@ -415,7 +436,9 @@ class BagRecorder:
     rosbag2): reliable unless a publisher is best-effort, transient_local when every
     publisher is (so latched plans and decisions published before the recorder started
     are recorded too). log_time is the node's clock at reception (sim time when the
-    node has ``use_sim_time``), publish_time the publisher's source timestamp.
+    node has ``use_sim_time``; with /clock recorded, the time of the latest /clock recorded,
+    so a /clock message is logged at its own time), publish_time the publisher's source
+    timestamp.
 
     The node must be spun by an executor (in any thread). ``close()`` stops recording,
     flushes and returns the counts per topic.
@@ -428,6 +451,7 @@ class BagRecorder:
         self.flush_period_s = float(flush_period_s)
         self._queue: collections.deque = collections.deque()   # before any subscription exists
         self._received: dict[str, int] = {}
+        self._last_clock_ns = 0                # sim time of the latest /clock recorded
         self._count_lock = threading.Lock()
         self.depth = int(depth)
         self.exclude = set(exclude)
@@ -442,7 +466,10 @@ class BagRecorder:
         self.all_topics = topics is None
         if topics is not None:
             from tal_msgs_py import TOPIC_TYPES
-            for item in topics:
+            # /clock subscribed first: the executor serves ready subscriptions in creation order,
+            # so a /clock and the state published after it in the same wake-up are taken in that
+            # order (sim-time log times: the state is logged at its own /clock, not the one before)
+            for item in sorted(topics, key=lambda it: (it if isinstance(it, str) else it[0]) != "/clock"):
                 topic, typ = (item, TOPIC_TYPES.get(item)) if isinstance(item, str) else item
                 if typ is not None:
                     self._subscribe(topic, typ)
@@ -523,7 +550,7 @@ class BagRecorder:
     def _discover(self) -> None:
         if self._closed:
             return
-        for topic, types in self.node.get_topic_names_and_types():
+        for topic, types in sorted(self.node.get_topic_names_and_types(), key=lambda tt: tt[0] != "/clock"):
             if not types:
                 continue
             if self.all_topics:
@@ -538,9 +565,20 @@ class BagRecorder:
 
     def _on_message(self, topic: str, data: bytes, info) -> None:
         # log time = the node's clock at reception; without sim time that is the system clock,
-        # read directly (25 us less per message than rclpy's clock call)
+        # read directly (25 us less per message than rclpy's clock call). With sim time and /clock
+        # recorded, the log times follow the recorded /clock: a /clock message is logged at its
+        # own time and any other message at the latest /clock recorded. (The node's own clock
+        # comes from rclpy's keep-last /clock subscription, which runs ahead of a backlog of
+        # recorded messages: seen 6 s of sim time ahead with the vehicle at rate 0.)
         clock = self.node.get_clock()
-        log_ns = clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
+        if clock.ros_time_is_active:
+            if topic == "/clock":
+                c = self._clock_ns(data)
+                if c is not None:
+                    self._last_clock_ns = c
+            log_ns = self._last_clock_ns or clock.now().nanoseconds
+        else:
+            log_ns = time.time_ns()
         pub_ns = None
         if isinstance(info, dict):
             pub_ns = info.get("source_timestamp") or None
@@ -549,6 +587,16 @@ class BagRecorder:
         self._queue.append((topic, data, log_ns, pub_ns))
         with self._count_lock:
             self._received[topic] = self._received.get(topic, 0) + 1
+
+    @staticmethod
+    def _clock_ns(data: bytes) -> int | None:
+        from rclpy.serialization import deserialize_message
+        from rosgraph_msgs.msg import Clock
+        try:
+            c = deserialize_message(data, Clock).clock
+        except Exception:  # noqa: BLE001 - not a Clock after all: the node clock then
+            return None
+        return int(c.sec) * 1_000_000_000 + int(c.nanosec)
 
     # -- reporting / closing
     @property

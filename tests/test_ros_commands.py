@@ -1,0 +1,519 @@
+"""The console scripts run as a ROS user runs nodes (issue 12): each node in its own process on a
+private domain, started with ``--ros-args``, driven from this process through the standard
+lifecycle_msgs / rcl_interfaces services only, and stopped with SIGINT / SIGTERM (exit 0, no
+traceback, no "terminate called without an active exception"). Cheap: the planner runs with
+an unknown site only (no worker process, no NLP), the vehicle flies no abort (no planner
+answers: no plan after decision_timeout_s)."""
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import rclpy
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
+
+import tal_msgs_py as T
+from tal_msgs.msg import AbortDecision, EngineFailure
+from tal_planner.ros.runner import Spinner, wait_for
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def ros(domain_id):
+    """A client context on the module's private domain: ``ros.node``, ``ros.domain``."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node("cmd_test_client", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    sp = Spinner(ex, name="cmd-test-executor", period_s=0.05)
+    node.domain = domain_id
+    yield node
+    sp.stop()
+    node.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+class Proc:
+    """A console script in its own process (own session), output to a file."""
+
+    def __init__(self, tmp_path, name, args, domain):
+        self.log = tmp_path / f"{name}.log"
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+        self.fh = open(self.log, "w")
+        self.p = subprocess.Popen([str(BIN / name), *args], cwd=tmp_path, env=env, stdout=self.fh,
+                                  stderr=subprocess.STDOUT, start_new_session=True)
+
+    def text(self) -> str:
+        if not self.fh.closed:
+            self.fh.flush()
+        return self.log.read_text()
+
+    def stop(self, sig=signal.SIGINT, timeout=20) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            return self.p.wait(timeout)
+        finally:
+            self.kill()
+
+    def kill(self):
+        if self.p.poll() is None:
+            os.killpg(self.p.pid, signal.SIGKILL)
+            self.p.wait()
+        if not self.fh.closed:
+            self.fh.close()
+
+
+def assert_clean(text: str):
+    for bad in ("Traceback", "terminate called", "ExternalShutdownException", "Aborted"):
+        assert bad not in text, text[-3000:]
+
+
+def call(node, srv_type, name, request, timeout=30.0):
+    cli = node.create_client(srv_type, name)
+    try:
+        assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+        fut = cli.call_async(request)
+        assert wait_for(fut.done, timeout), f"no answer from {name}"
+        return fut.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def get_state(node, fqn) -> int:
+    return call(node, GetState, f"{fqn}/get_state", GetState.Request()).current_state.id
+
+
+def change_state(node, fqn, transition_id) -> bool:
+    req = ChangeState.Request()
+    req.transition.id = transition_id
+    return call(node, ChangeState, f"{fqn}/change_state", req, timeout=120).success
+
+
+def pval(value) -> ParameterValue:
+    v = ParameterValue()
+    if isinstance(value, bool):
+        v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, list):
+        v.type, v.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, value
+    else:
+        v.type, v.string_value = ParameterType.PARAMETER_STRING, value
+    return v
+
+
+def set_param(node, fqn, name, value):
+    req = SetParameters.Request()
+    req.parameters = [ParameterMsg(name=name, value=pval(value))]
+    return call(node, SetParameters, f"{fqn}/set_parameters", req).results[0]
+
+
+def get_param(node, fqn, name) -> ParameterValue:
+    req = GetParameters.Request()
+    req.names = [name]
+    return call(node, GetParameters, f"{fqn}/get_parameters", req).values[0]
+
+
+def test_decision_node_lifecycle_by_services_live_params_and_sigint(ros, tmp_path):
+    """autostart:=false: unconfigured until configure/activate over lifecycle_msgs; a YAML
+    integer for a double in --params-file is accepted; deadline_s set live (as an integer) over
+    the parameter service applies to the next failure at once; SIGINT exits 0, cleanly."""
+    params = tmp_path / "p.yaml"
+    params.write_text("/t12/dec_cmd:\n  ros__parameters:\n    deadline_s: 60\n    sites: [senegal]\n")
+    proc = Proc(tmp_path, "tal-decision-node", ["--ros-args", "-r", "__node:=dec_cmd", "-r", "__ns:=/t12",
+                                                "--params-file", str(params), "-p", "autostart:=false"], ros.domain)
+    fqn = "/t12/dec_cmd"
+    try:
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_UNCONFIGURED, proc.text()
+        v = get_param(ros, fqn, "deadline_s")
+        assert v.type == ParameterType.PARAMETER_DOUBLE and v.double_value == 60.0
+        assert change_state(ros, fqn, Transition.TRANSITION_CONFIGURE)
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_INACTIVE
+        assert change_state(ros, fqn, Transition.TRANSITION_ACTIVATE)
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_ACTIVE
+        # refused with the reason (range); an integer for the double is taken as a double
+        r = set_param(ros, fqn, "deadline_s", 5000.0)
+        assert not r.successful and "deadline_s" in r.reason
+        r = set_param(ros, fqn, "deadline_s", 1)
+        assert r.successful, r.reason
+        v = get_param(ros, fqn, "deadline_s")
+        assert v.type == ParameterType.PARAMETER_DOUBLE and v.double_value == 1.0
+        # live: a failure now is decided at the new 1 s deadline (no candidates: no feasible site),
+        # not at the 60 s of the parameter file
+        got = []
+        sub = ros.create_subscription(AbortDecision, "/abort/decision", got.append, T.qos_for_topic(T.ABORT_DECISION))
+        pub = ros.create_publisher(EngineFailure, T.ENGINE_FAILURE, T.qos_for_topic(T.ENGINE_FAILURE))
+        assert wait_for(lambda: pub.get_subscription_count() > 0, 20)
+        m = EngineFailure()
+        m.t_failure_s, m.engine, m.failure_id = 190.0, 1, 77
+        t0 = time.monotonic()
+        pub.publish(m)
+        assert wait_for(lambda: any(d.failure_id == 77 for d in got), 15), proc.text()
+        assert time.monotonic() - t0 < 15
+        d = next(d for d in got if d.failure_id == 77)
+        assert not d.feasible and 0.9 <= d.decision_latency_s < 10, d
+        ros.destroy_subscription(sub)
+        ros.destroy_publisher(pub)
+        rc = proc.stop(signal.SIGINT)
+    finally:
+        proc.kill()
+    text = proc.text()
+    assert rc == 0, text[-3000:]
+    assert_clean(text)
+    assert "SIGINT: shutting down" in text
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_planner_node_lifecycle_read_only_sites_and_signal(ros, tmp_path, sig):
+    """The planner (an unknown site: no worker) waits unconfigured, is configured and activated
+    over the services, refuses a live change of the read-only sites with the reason, and exits
+    0 on SIGTERM / SIGINT."""
+    name = f"plan_cmd_{sig.name.lower()}"
+    proc = Proc(tmp_path, "tal-planner-node", ["--ros-args", "-r", f"__node:={name}", "-p", "sites:=[atlantis]",
+                                               "-p", "autostart:=false", "-p", "readiness_period_s:=30"], ros.domain)
+    fqn = f"/{name}"
+    try:
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_UNCONFIGURED, proc.text()
+        assert change_state(ros, fqn, Transition.TRANSITION_CONFIGURE)
+        assert change_state(ros, fqn, Transition.TRANSITION_ACTIVATE)
+        assert get_state(ros, fqn) == State.PRIMARY_STATE_ACTIVE
+        r = set_param(ros, fqn, "sites", ["senegal"])
+        assert not r.successful and "sites" in r.reason and "read-only" in r.reason
+        assert set_param(ros, fqn, "readiness_period_s", 45).successful  # an int for a double
+        assert get_param(ros, fqn, "readiness_period_s").double_value == 45.0
+        rc = proc.stop(sig)
+    finally:
+        proc.kill()
+    text = proc.text()
+    assert rc == 0, text[-3000:]
+    assert_clean(text)
+
+
+def test_autostart_default_comes_up_active(ros, tmp_path):
+    proc = Proc(tmp_path, "tal-decision-node", ["--ros-args", "-r", "__node:=dec_auto"], ros.domain)
+    try:
+        assert wait_for(lambda: get_state(ros, "/dec_auto") == State.PRIMARY_STATE_ACTIVE, 30), proc.text()
+        rc = proc.stop(signal.SIGTERM)
+    finally:
+        proc.kill()
+    assert rc == 0 and "autostart: active" in proc.text()
+    assert_clean(proc.text())
+
+
+def test_sim_vehicle_and_recorder_commands_sim_time_bag(ros, tmp_path):
+    """tal-sim-vehicle and, 3 s later, tal-record (use_sim_time) as two processes: the vehicle
+    waits for the recorder's subscriptions, so the bag has every state from the first one on; the bag's
+    log times are sim time (they follow /clock), its ros_distro is the installed one (jazzy);
+    the vehicle exits 0 by itself after its flight (no planner: no plan), the recorder exits 0
+    on SIGINT with a finished bag."""
+    from rosbags.highlevel import AnyReader
+    from tal_planner.thesis_cases import thesis_state
+    bag = tmp_path / "cmd.mcap"
+    t_fail = thesis_state(50)["t0"]
+    start = round(t_fail - 30.0, 1)
+    sim = Proc(tmp_path, "tal-sim-vehicle", [
+        "--ros-args", "-p", "wait_for_subscribers:=1", "-p", "match_settle_s:=0.5", "-p", "linger_s:=1.0",
+        "-p", "failure_pct:=50.0", "-p", f"start_time_s:={start}", "-p", "rate:=0.0", "-p", "state_period_s:=0.5",
+        "-p", "decision_timeout_s:=1.0", "-p", "replan_at_s:=[]", "-p", "entry_replan_period_s:=0.0"], ros.domain)
+    time.sleep(3.0)  # the vehicle is up (and would be flying already without the wait)
+    rec = Proc(tmp_path, "tal-record", ["-o", str(bag), T.VEHICLE_STATE, T.NAVSAT, T.CLOCK,
+                                        "--ros-args", "-p", "use_sim_time:=true"], ros.domain)
+    try:
+        sim_rc = sim.p.wait(120)
+        time.sleep(1.0)
+        rec_rc = rec.stop(signal.SIGINT)
+    finally:
+        sim.kill()
+        rec.kill()
+    assert sim_rc == 0, sim.text()[-3000:]
+    assert rec_rc == 0, rec.text()[-3000:]
+    assert_clean(sim.text())
+    assert_clean(rec.text())
+    assert "finished" in rec.text()
+    with AnyReader([bag]) as r:
+        rows = [(c.topic, ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages()]
+    states = [(ts, m) for tp, ts, m in rows if tp == T.VEHICLE_STATE]
+    clocks = [(ts, m) for tp, ts, m in rows if tp == T.CLOCK]
+    assert states and clocks
+    # nothing lost before the recorder matched: the first state is the vehicle's first
+    assert math.isclose(states[0][1].t_s, start, abs_tol=1e-6), states[0][1].t_s
+    # log times are sim time, following the recorded /clock: each /clock message logged at its
+    # own time, each state within one sample period of its stamp (the order in which the
+    # recorder's subscriptions are served), even with the vehicle at rate 0
+    for ts, m in clocks:
+        assert ts == m.clock.sec * 10**9 + m.clock.nanosec
+    dev = [ts - (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) for ts, m in states]
+    assert max(abs(d) for d in dev) <= 0.5e9, sorted(dev)[:3] + sorted(dev)[-3:]
+    assert max(ts for _, ts, _ in rows) < 1e13  # sim time (~200 s), not ~1.8e18 ns of wall clock
+    from mcap.reader import make_reader
+    with open(bag, "rb") as fh:
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    assert meta["rosbag2"]["ros_distro"] == "jazzy"
+
+
+def test_demo_yaml_as_params_file_sets_sim_time(ros, tmp_path):
+    """config/demo.yaml works as a --params-file for the separate processes and puts the
+    decision node and the recorder on sim time."""
+    cfg = str(REPO / "config" / "demo.yaml")
+    dec = Proc(tmp_path, "tal-decision-node", ["--ros-args", "--params-file", cfg], ros.domain)
+    rec = Proc(tmp_path, "tal-record", ["-o", str(tmp_path / "b.mcap"), "--tal", "--ros-args", "--params-file", cfg],
+               ros.domain)
+    try:
+        for fqn in ("/tal_decision", "/tal_recorder"):
+            v = get_param(ros, fqn, "use_sim_time")
+            assert v.type == ParameterType.PARAMETER_BOOL and v.bool_value, (fqn, dec.text(), rec.text())
+        assert get_param(ros, "/tal_decision", "deadline_s").double_value == 90.0
+        rcs = [dec.stop(signal.SIGTERM), rec.stop(signal.SIGTERM)]
+    finally:
+        dec.kill()
+        rec.kill()
+    assert rcs == [0, 0], (dec.text()[-2000:], rec.text()[-2000:])
+    assert "log times: sim time" in rec.text()
+
+
+def test_replay_waits_for_subscribers(ros, tmp_path):
+    """tal-replay --wait-for-subscribers started before any reader exists: nothing is published
+    until the reader has matched, so the reader gets every recorded state (volatile QoS)."""
+    from tal_msgs.msg import VehicleState
+    from rosgraph_msgs.msg import Clock
+    from tal_planner.ros.recorder import write_bag
+    bag = tmp_path / "states.mcap"
+    msgs = []
+    for i in range(20):
+        t = 100.0 + 0.5 * i
+        c = Clock()
+        c.clock = T.seconds_to_time(t)
+        s = VehicleState()
+        s.t_s = t
+        s.header.stamp = c.clock
+        msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, s, int(t * 1e9))]
+    write_bag(bag, msgs)
+    rep = Proc(tmp_path, "tal-replay", [str(bag), "--fast", "--topics", T.VEHICLE_STATE,
+                                        "--wait-for-subscribers"], ros.domain)
+    got = []
+    try:
+        time.sleep(3.0)  # the replayer is up (without the wait it would be done by now)
+        assert rep.p.poll() is None, rep.text()
+        # a deep reader history: --fast publishes the 20 in a burst, faster than this executor
+        # takes them (with the state profile's depth 10, 17-19 of 20 arrived)
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        sub = ros.create_subscription(VehicleState, T.VEHICLE_STATE, got.append, qos)
+        rc = rep.p.wait(30)
+        assert wait_for(lambda: len(got) >= 20, 5), (len(got), rep.text())
+        ros.destroy_subscription(sub)
+    finally:
+        rep.kill()
+    assert rc == 0, rep.text()
+    assert [m.t_s for m in got] == [100.0 + 0.5 * i for i in range(20)]
+    assert "republished 20 messages" in rep.text()
+
+
+def test_recorder_sim_time_state_logged_at_its_own_clock(ros, tmp_path):
+    """A /clock and the state published right after it (what the vehicle does) are logged at
+    the same sim time, also when /clock comes last on the command line (the recorder
+    subscribes /clock first: the executor serves ready subscriptions in creation order)."""
+    from rosbags.highlevel import AnyReader
+    from rosgraph_msgs.msg import Clock
+    from tal_msgs.msg import VehicleState
+    bag = tmp_path / "pairs.mcap"
+    rec = Proc(tmp_path, "tal-record", ["-o", str(bag), T.VEHICLE_STATE, T.CLOCK,
+                                        "--ros-args", "-p", "use_sim_time:=true"], ros.domain)
+    pc = ros.create_publisher(Clock, T.CLOCK, T.qos_for_topic(T.CLOCK))
+    ps = ros.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
+    try:
+        # the recorder's two subscriptions (+ its time source on /clock)
+        assert wait_for(lambda: pc.get_subscription_count() >= 2 and ps.get_subscription_count() >= 1, 30), rec.text()
+        time.sleep(1.0)
+        for i in range(40):
+            t = 500.0 + 5.0 * i
+            c = Clock()
+            c.clock = T.seconds_to_time(t)
+            s = VehicleState()
+            s.t_s, s.header.stamp = t, c.clock
+            pc.publish(c)
+            ps.publish(s)
+            time.sleep(0.05)
+        time.sleep(1.0)
+        rc = rec.stop(signal.SIGINT)
+    finally:
+        rec.kill()
+        ros.destroy_publisher(pc)
+        ros.destroy_publisher(ps)
+    assert rc == 0, rec.text()
+    with AnyReader([bag]) as r:
+        states = [(ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages() if c.topic == T.VEHICLE_STATE]
+    assert len(states) == 40
+    late = [(ts / 1e9, m.t_s) for ts, m in states if ts != round(m.t_s * 1e9)]
+    assert not late, late
+
+
+@pytest.mark.parametrize("when", ["waiting", "flying"])
+def test_sim_vehicle_exits_0_on_sigint(ros, tmp_path, when):
+    """SIGINT while the vehicle waits for its subscribers, or in the middle of its (real-time)
+    nominal ascent: exit 0 at once, cleanly."""
+    from tal_msgs.msg import VehicleState
+    n = 9 if when == "waiting" else 0
+    sim = Proc(tmp_path, "tal-sim-vehicle", ["--ros-args", "-r", f"__node:=sim_{when}", "-p", f"wait_for_subscribers:={n}",
+                                             "-p", "match_settle_s:=0.0", "-p", "rate:=1.0", "-p", "start_time_s:=103.0"],
+               ros.domain)
+    got = []
+    sub = ros.create_subscription(VehicleState, T.VEHICLE_STATE, got.append, T.qos_for_topic(T.VEHICLE_STATE))
+    try:
+        if when == "flying":
+            assert wait_for(lambda: len(got) >= 2, 30), sim.text()
+        else:
+            time.sleep(4.0)
+            assert not got and sim.p.poll() is None, sim.text()
+        t0 = time.monotonic()
+        rc = sim.stop(signal.SIGINT)
+        dt = time.monotonic() - t0
+    finally:
+        sim.kill()
+        ros.destroy_subscription(sub)
+    assert rc == 0, sim.text()[-3000:]
+    assert dt < 5.0, dt
+    assert_clean(sim.text())
+
+
+def test_installed_ros_is_jazzy():
+    """The ros extra installs the Jazzy line (rclpy 7.1, rcl 9.2), nothing of Kilted (rclpy 9,
+    rcl 10, Fast DDS 3), and the recorder says so."""
+    from importlib import metadata
+    from tal_planner.ros.recorder import installed_ros_distro
+    assert metadata.version("ros-rclpy").startswith("7.1.")
+    assert metadata.version("ros-rcl").startswith("9.2.")
+    assert metadata.version("ros-fastrtps").startswith("2.14.")
+    assert metadata.version("ros-jazzy-rclpy")
+    assert installed_ros_distro() == "jazzy"
+
+
+def test_closed_loop_every_node_its_own_process(ros, tmp_path):
+    """The whole system as four processes on the module's private domain (config/demo.yaml,
+    one site): the recorder and the two lifecycle nodes start, the vehicle waits for its three
+    subscribers, the loop closes (decision, plan flown into the TAEM interface), the vehicle
+    exits 0 by itself and the others exit 0 on SIGINT; the bag has every state from the first
+    one, with sim-time log times. Measured 96 s wall (2 loaded cores); bounded at 420 s."""
+    import json
+    from rosbags.highlevel import AnyReader
+    cfg = str(REPO / "config" / "demo.yaml")
+    bag = tmp_path / "loop.mcap"
+    site = ["-p", "sites:=[senegal]"]
+    procs = {
+        "rec": Proc(tmp_path, "tal-record", ["-o", str(bag), "--tal", "--ros-args", "--params-file", cfg], ros.domain),
+        "plan": Proc(tmp_path, "tal-planner-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
+        "dec": Proc(tmp_path, "tal-decision-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
+    }
+    sim = procs["sim"] = Proc(tmp_path, "tal-sim-vehicle", ["--ros-args", "--params-file", cfg,
+                                                            "-p", "wait_for_subscribers:=3"], ros.domain)
+    rcs = {}
+    try:
+        rcs["sim"] = sim.p.wait(420)
+        for k in ("plan", "dec", "rec"):
+            rcs[k] = procs[k].stop(signal.SIGINT, timeout=30)
+    finally:
+        for p in procs.values():
+            p.kill()
+    logs = {k: p.text() for k, p in procs.items()}
+    assert rcs == {"sim": 0, "plan": 0, "dec": 0, "rec": 0}, {k: v[-1500:] for k, v in logs.items()}
+    for text in logs.values():
+        assert_clean(text)
+    assert "TAEM: INSIDE" in logs["sim"], logs["sim"][-2000:]
+    with AnyReader([bag]) as r:
+        rows = [(c.topic, ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages()]
+    by = {}
+    for tp, ts, m in rows:
+        by.setdefault(tp, []).append((ts, m))
+    dec = [m for _, m in by[T.ABORT_DECISION]]
+    assert len(dec) == 1 and dec[0].feasible and dec[0].chosen_site_id == "senegal", dec
+    rep = json.loads(by["/vehicle/taem_report"][-1][1].data)
+    assert rep["inside"], rep
+    states = by[T.VEHICLE_STATE]
+    assert states[0][1].t_s == 103.0 and len(by[T.CLOCK]) == len(states)
+    assert by[T.ABORT_READINESS], "no readiness round before the failure"
+    # sim-time log times: the bag spans the flight (~1500 s of sim time)
+    span = (max(ts for _, ts, _ in rows) - min(ts for _, ts, _ in rows)) / 1e9
+    assert 1000.0 < span < 3000.0 and max(ts for _, ts, _ in rows) < 1e13, span
+
+
+def test_demo_domain_id_follows_ros_domain_id():
+    from tal_planner.ros.demo import demo_domain_id
+    assert demo_domain_id(7, {"ROS_DOMAIN_ID": "42"}) == 7
+    assert demo_domain_id(None, {"ROS_DOMAIN_ID": "42"}) == 42
+    assert demo_domain_id(None, {}, pid=123) == 73
+    with pytest.raises(SystemExit, match="not an integer"):
+        demo_domain_id(None, {"ROS_DOMAIN_ID": "x"})
+
+
+def test_replay_window_and_injected_failure(ros, tmp_path):
+    """tal-replay --start/--end replays a window of a failure-free ascent and --inject-failure
+    T:ENGINE publishes the EngineFailure at T (right before the first state past T)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from tal_msgs.msg import VehicleState
+    from rosgraph_msgs.msg import Clock
+    from tal_planner.ros.recorder import write_bag
+    bag = tmp_path / "ascent.mcap"
+    msgs = []
+    for i in range(21):
+        t = 100.0 + 0.5 * i
+        c = Clock()
+        c.clock = T.seconds_to_time(t)
+        s = VehicleState()
+        s.t_s, s.header.stamp = t, c.clock
+        msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, s, int(t * 1e9))]
+    write_bag(bag, msgs)
+    states, fails, order = [], [], []
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    s1 = ros.create_subscription(VehicleState, T.VEHICLE_STATE, lambda m: (states.append(m), order.append(m.t_s)), qos)
+    s2 = ros.create_subscription(EngineFailure, T.ENGINE_FAILURE, fails.append, T.qos_for_topic(T.ENGINE_FAILURE))
+    rep = Proc(tmp_path, "tal-replay", [str(bag), "--rate", "4", "--start", "102", "--end", "108", "--topics", T.VEHICLE_STATE,
+                                        "--inject-failure", "105.2:2", "--failure-id", "9",
+                                        "--wait-for-subscribers"], ros.domain)
+    try:
+        rc = rep.p.wait(60)
+        assert wait_for(lambda: len(states) >= 13 and fails, 5), (len(states), fails, rep.text())
+    finally:
+        rep.kill()
+        ros.destroy_subscription(s1)
+        ros.destroy_subscription(s2)
+    assert rc == 0, rep.text()
+    assert [m.t_s for m in states] == [102.0 + 0.5 * i for i in range(13)]
+    assert len(fails) == 1
+    f = fails[0]
+    assert (f.t_failure_s, f.engine, f.failure_id) == (105.2, 2, 9)
+    assert f.header.stamp.sec == 105 and f.header.stamp.nanosec == 500_000_000  # the next state's time
+
+
+def test_replay_rejects_a_bad_injection(tmp_path, capsys):
+    from tal_planner.ros.replay import main as replay_main
+    bag = REPO / "bags" / "nominal_ascent.mcap"
+    for bad in ("x", "100:4", "100:0"):
+        assert replay_main([str(bag), "--inject-failure", bad]) == 2
+        assert "--inject-failure" in capsys.readouterr().err
+    assert replay_main([str(bag), "--start", "10", "--end", "5"]) == 2
+
+
+def test_demo_failure_time_and_nominal_bag_reach_the_vehicle():
+    from tal_planner.ros.demo import parser, sim_overrides
+    a = parser().parse_args(["--failure-time", "250", "--nominal-bag", "bags/nominal_ascent.mcap", "--lead", "40"])
+    t_fail, over = sim_overrides(a)
+    p = {q.name: q.value for q in over}
+    assert t_fail == 250.0 and p["failure_time_s"] == 250.0 and p["start_time_s"] == 210.0
+    assert p["nominal_bag"] == str((Path.cwd() / "bags" / "nominal_ascent.mcap").resolve())
+    t50, over = sim_overrides(parser().parse_args([]))
+    assert "failure_time_s" not in {q.name for q in over} and 190 < t50 < 200  # 50 % (193.5 s)
