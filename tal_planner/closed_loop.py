@@ -240,14 +240,16 @@ class ClosedLoop:
     plan_lead_s: the failure plan is asked for the state predicted this far ahead on the bridge
       (the vehicle's own nominal model; before depletion), so a plan that takes less is adopted
       on time at its own start. 0: planned from the failure state (the ROS planner node's way,
-      which plans from its state stream; it answers from warm readiness plans in ~1 s)."""
+      which plans from its state stream; it answers from warm readiness plans in ~1 s).
+    bridge_cutoff: the bridge stops the main engines at the nominal ascent's cut-off energy
+      (False: only at depletion)."""
 
     def __init__(self, veh, planner: PlannerPort, disp: Dispersion | None = None, *, latency="measured",
                  replan_at_s=(), replan_period_s: float = 150.0, replan_min_left_s: float = 60.0,
                  step_s: float = 1.0, ascent_step_s: float = 5.0, gcfg: GuidanceConfig | None = None,
                  nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None,
                  catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0,
-                 plan_lead_s: float = 0.0):
+                 plan_lead_s: float = 0.0, bridge_cutoff: bool = True):
         self.veh, self.planner = veh, planner
         self.disp = disp or Dispersion()
         self.rng = np.random.default_rng(self.disp.seed)
@@ -264,10 +266,7 @@ class ClosedLoop:
             from .propagate import nominal as _nom
             nominal = _nom()
         self.nominal = nominal
-        xf = nominal.state_at(float(nominal.law.t_nodes[-1]))
-        # the bridge never burns past the nominal ascent's cut-off energy (beyond it the vehicle
-        # heads for orbit, and no plan from the failure state expected that energy)
-        self.e_cutoff = 0.5 * xf["v"] ** 2 - veh.mu / xf["r"]
+        self.bridge_cutoff = bridge_cutoff
         self.on_state = on_state or (lambda t, x, phase, arc=None: None)
         self.should_stop = should_stop or (lambda: False)
         self.arcs: list[Arc] = []
@@ -351,6 +350,12 @@ class ClosedLoop:
         self.events.append({"what": "failure", "t_s": t})
         self.on_state(t, x, "failure", None)
         law = self._bridge_law(float(x[4]))
+        self.e_cutoff = None
+        if self.bridge_cutoff:
+            # the bridge never burns past the nominal ascent's cut-off energy (beyond it the vehicle
+            # heads for orbit, and no plan from the failure state expected that energy)
+            xf = self.nominal.state_at(float(self.nominal.law.t_nodes[-1]))
+            self.e_cutoff = 0.5 * xf["v"] ** 2 - self.veh.mu / xf["r"]
         x_plan, t_plan = self._predicted_state(t, x, law)
         self._ask("abort", t, x_plan, t_state=t_plan)
         # the vehicle flies on while the plan is computed: two engines on the nominal steering,

@@ -89,10 +89,8 @@ def test_the_bridge_cuts_off_and_the_orbiter_coasts(veh, energy_cutoff):
     m/s: beyond orbital speed); with depletion only, 10 s of two-engine burn left Senegal
     unreachable from the state a plan could be asked for (83 s, no feasible plan)."""
     seen = []
-    loop = ClosedLoop(veh, _Scripted(20.0), latency="measured", nominal=nominal(),
+    loop = ClosedLoop(veh, _Scripted(20.0), latency="measured", nominal=nominal(), bridge_cutoff=energy_cutoff,
                       on_state=lambda t, x, ph, arc: seen.append((t, ph, np.array(x))), ascent_step_s=5.0)
-    if not energy_cutoff:
-        loop.e_cutoff = None
     t0 = thesis_state(100)["t0"]
     res = loop.run(t0)
     cut = [e for e in res.events if e["what"] in ("depletion", "cutoff")]

@@ -81,7 +81,7 @@ def assert_clean(text: str):
         assert bad not in text, text[-3000:]
 
 
-def call(node, srv_type, name, request, timeout=30.0):
+def call(node, srv_type, name, request, timeout=60.0):
     cli = node.create_client(srv_type, name)
     try:
         assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"

@@ -132,7 +132,10 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     assert ready, "no readiness before the failure"
     assert list(ready[0][1].site_ids) == SITES and ready[0][1].reachable[0]
     # one candidate per configured site; the unknown one FAILED with a reason
-    cands = {m.site_id: m for m in probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 1)}
+    # (the failure plan's: the first per site; in-flight re-plans of the chosen site follow on the topic)
+    cands = {}
+    for m in probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 1):
+        cands.setdefault(m.site_id, m)
     assert set(cands) == set(SITES)
     assert cands["atlantis"].status == AbortPlan.FAILED and "unknown landing site" in cands["atlantis"].reason
     solved = {k: m for k, m in cands.items() if m.status == AbortPlan.SOLVED}
