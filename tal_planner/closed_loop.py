@@ -248,7 +248,7 @@ class ClosedLoop:
                  replan_at_s=(), replan_period_s: float = 150.0, replan_min_left_s: float = 60.0,
                  step_s: float = 1.0, ascent_step_s: float = 5.0, gcfg: GuidanceConfig | None = None,
                  nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None,
-                 catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 5.0,
+                 catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0,
                  plan_lead_s: float = 0.0, bridge_cutoff: bool = True):
         self.veh, self.planner = veh, planner
         self.disp = disp or Dispersion()
