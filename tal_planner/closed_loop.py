@@ -392,6 +392,7 @@ class ClosedLoop:
             return self._result({"inside": False, "inside_box": False, "reached": False,
                                  "miss": f"flight failed: {exc}", "error": str(exc)})
 
+    LATE_ENTRY_REPLAN_S = 10.0  # glide time of the first entry re-plan after a late plan
     SKIP_AFTER_S, SKIP_ABOVE_M = 1200.0, 90e3  # a glide still this high this long after the OMS phase is not entering
     BRIDGE_GAIN = 25.0  # rad of thrust angle per rad of flight-path-angle error
 
@@ -525,7 +526,10 @@ class ClosedLoop:
         t_entry = t
         next_replan = t_entry + self.replan_period_s if self.replan_period_s > 0 else math.inf
         if self.replan_period_s > 0 and getattr(self, "_plan_lag", 0.0) > self.catchup_s:
-            next_replan = t_entry  # the plan was adopted late and not caught up in the ascent: re-plan the glide at once
+            # the plan was adopted late and not caught up in the ascent: re-plan the glide soon
+            # (not at the phase switch itself: the planner node may still hold the OMS state
+            # of that instant and refuses an entry re-plan from it, measured in tal-demo)
+            next_replan = t_entry + self.LATE_ENTRY_REPLAN_S
         pieces = [Arc("entry", np.array([t]), x[None, :], np.zeros((1, 2)))]
         self.on_state(t, x, "entry", pieces[0])
         cross = None
