@@ -194,7 +194,7 @@ def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) 
             lines += ["## Misses", "", "| flight | t_fail [s] | CL | CD | rho | site | cause | detail |",
                       "|---|---|---|---|---|---|---|---|"]
             lines += [f"| {r['key']} | {r['t_fail']:.1f} | {r['cl_scale']:.3f} | {r['cd_scale']:.3f} | "
-                      f"{r['rho_scale']:.3f} | {r['site_id']} | {r['cause']} | {r['miss']} |" for r in bad]
+                      f"{r['rho_scale']:.3f} | {r['site_id']} | {r['cause']} | {str(r['miss']).replace('|', chr(92) + '|')} |" for r in bad]
             lines.append("")
     if figures and rows:
         lines += _figures(out, recs), ""
