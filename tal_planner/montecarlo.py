@@ -231,8 +231,12 @@ def _figures(out: Path, recs) -> str:
         ax.plot(r["lon_err_half_widths"], r["lat_err_half_widths"], "o" if r["inside"] else "x",
                 color="tab:blue" if r["inside"] else "tab:red", ms=4)
     ax.plot([-1, 1, 1, -1, -1], [-1, -1, 1, 1, -1], "k-")
+    lim = 2.5  # the box and its surroundings; farther misses are counted in the title
+    far = sum(1 for r in ok if max(abs(r["lon_err_half_widths"]), abs(r["lat_err_half_widths"])) > lim)
+    ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim)
     ax.set_xlabel("longitude offset [box half-widths]"), ax.set_ylabel("latitude offset [box half-widths]")
-    ax.set_title("TAEM crossings (x = miss)"), ax.set_aspect("equal"), ax.grid(alpha=0.3)
+    ax.set_title("TAEM crossings (x = miss)" + (f"; {far} beyond {lim} half-widths not shown" if far else ""))
+    ax.set_aspect("equal"), ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(fd / "taem_scatter.png", dpi=90)
     plt.close(fig)
