@@ -242,14 +242,18 @@ class ClosedLoop:
       on time at its own start. 0: planned from the failure state (the ROS planner node's way,
       which plans from its state stream; it answers from warm readiness plans in ~1 s).
     bridge_cutoff: the bridge stops the main engines at the nominal ascent's cut-off energy
-      (False: only at depletion)."""
+      (False: only at depletion).
+    late_entry_replan_s: after a plan adopted late and not caught up in the ascent, the first
+      entry re-plan this far into the glide instead of one period (None: off, the default;
+      through the nodes it was not shown to help and entry re-plans were refused under load)."""
 
     def __init__(self, veh, planner: PlannerPort, disp: Dispersion | None = None, *, latency="measured",
                  replan_at_s=(), replan_period_s: float = 150.0, replan_min_left_s: float = 60.0,
                  step_s: float = 1.0, ascent_step_s: float = 5.0, gcfg: GuidanceConfig | None = None,
                  nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None,
                  catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0,
-                 plan_lead_s: float = 0.0, bridge_cutoff: bool = True):
+                 plan_lead_s: float = 0.0, bridge_cutoff: bool = True,
+                 late_entry_replan_s: float | None = None):
         self.veh, self.planner = veh, planner
         self.disp = disp or Dispersion()
         self.rng = np.random.default_rng(self.disp.seed)
@@ -267,6 +271,7 @@ class ClosedLoop:
             nominal = _nom()
         self.nominal = nominal
         self.bridge_cutoff = bridge_cutoff
+        self.late_entry_replan_s = late_entry_replan_s
         self.on_state = on_state or (lambda t, x, phase, arc=None: None)
         self.should_stop = should_stop or (lambda: False)
         self.arcs: list[Arc] = []
@@ -392,7 +397,6 @@ class ClosedLoop:
             return self._result({"inside": False, "inside_box": False, "reached": False,
                                  "miss": f"flight failed: {exc}", "error": str(exc)})
 
-    LATE_ENTRY_REPLAN_S = 10.0  # glide time of the first entry re-plan after a late plan
     SKIP_AFTER_S, SKIP_ABOVE_M = 1200.0, 90e3  # a glide still this high this long after the OMS phase is not entering
     BRIDGE_GAIN = 25.0  # rad of thrust angle per rad of flight-path-angle error
 
@@ -525,11 +529,12 @@ class ClosedLoop:
         g.set_plan(entry_plan)
         t_entry = t
         next_replan = t_entry + self.replan_period_s if self.replan_period_s > 0 else math.inf
-        if self.replan_period_s > 0 and getattr(self, "_plan_lag", 0.0) > self.catchup_s:
+        if (self.late_entry_replan_s is not None and self.replan_period_s > 0
+                and getattr(self, "_plan_lag", 0.0) > self.catchup_s):
             # the plan was adopted late and not caught up in the ascent: re-plan the glide soon
             # (not at the phase switch itself: the planner node may still hold the OMS state
             # of that instant and refuses an entry re-plan from it, measured in tal-demo)
-            next_replan = t_entry + self.LATE_ENTRY_REPLAN_S
+            next_replan = t_entry + self.late_entry_replan_s
         pieces = [Arc("entry", np.array([t]), x[None, :], np.zeros((1, 2)))]
         self.on_state(t, x, "entry", pieces[0])
         cross = None
