@@ -173,6 +173,7 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     system.remove_node(rec_node)
 
 
+@pytest.mark.slow  # a whole flight through the nodes (~90 s); `make test-all`
 def test_failure_75pct_reaches_taem(system):
     reactivate(system, readiness_enabled=False)
     sim = run_sim(system, failure_id=2, failure_pct=75.0, start_time_s=T75 - 2.0, rate=0.0, replan_at_s=[40.0])
@@ -183,6 +184,7 @@ def test_failure_75pct_reaches_taem(system):
     assert sim.report["inside"], sim.report
 
 
+@pytest.mark.slow  # a whole flight through the nodes (~90 s); `make test-all`
 def test_entry_replans_correct_perturbed_entry_aerodynamics(system):
     """50 % abort flown with entry CL x 0.95: the entry-only re-plans (every 150 s of the glide)
     bring the vehicle strictly closer to the TAEM box than the same plan flown without them
@@ -427,6 +429,7 @@ def test_node_flies_the_ros_free_closed_loop(system):
     assert mine.report["inside"] == r["inside"]
 
 
+@pytest.mark.slow  # a whole flight through the nodes (~90 s); `make test-all`
 def test_time_does_not_stop_for_planning(system):
     """Default (hold_for_plan false), as fast as possible: sim time runs on while the plans are
     computed (each adopted after its request, by at least its wall latency in sim time: at least
