@@ -62,6 +62,18 @@ def _flight(args):
                 **{k: r.get(k, "") for k in keys})
 
 
+def write_rows(rows, out) -> int:
+    """The flights as CSV at `out`, `inside K/N` printed; exit status 0 when all are inside."""
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    k = sum(1 for r in rows if r["inside"])
+    print(f"inside {k}/{len(rows)}")
+    return 0 if k == len(rows) else 1
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
@@ -86,14 +98,7 @@ def main(argv=None):
                   f"{'INSIDE' if row['inside'] else 'miss  '} dv {row['v_err_mps']:+6.1f} m/s dgamma "
                   f"{row['gamma_err_deg']:+5.2f} deg lon/lat {row['lon_err_half_widths']:+.2f}/"
                   f"{row['lat_err_half_widths']:+.2f} ({row['wall_s']} s) {row['miss']}", flush=True)
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(a.out, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    k = sum(1 for r in rows if r["inside"])
-    print(f"inside {k}/{len(rows)}")
-    return 0 if k == len(rows) else 1
+    return write_rows(rows, a.out)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ Prints one line per flight and `inside K/N`; exit 0 when all are inside.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import re
 import subprocess
@@ -24,7 +23,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from guidance_matrix import AERO, CASES  # noqa: E402
+from guidance_matrix import AERO, CASES, write_rows  # noqa: E402
 
 BIN = Path(sys.executable).parent
 TAEM = re.compile(r"^final state \(TAEM\)  : t = ([\d.]+) s, (INSIDE|NOT inside: (.*))$", re.M)
@@ -73,14 +72,7 @@ def main(argv=None):
                       f"dv {row['v_err_mps']} m/s dgamma {row['gamma_err_deg']} deg lon/lat {row['lon_hw']}/"
                       f"{row['lat_hw']} decision {row['decision_s']} s ({row['wall_s']} s wall, rc {row['rc']}) "
                       f"{row['miss']}{row['tail']}", flush=True)
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(a.out, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    k = sum(1 for r in rows if r["inside"])
-    print(f"inside {k}/{len(rows)}")
-    return 0 if k == len(rows) else 1
+    return write_rows(rows, a.out)
 
 
 if __name__ == "__main__":
