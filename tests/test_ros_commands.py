@@ -286,23 +286,28 @@ def test_demo_yaml_as_params_file_sets_sim_time(ros, tmp_path):
     assert "log times: sim time" in rec.text()
 
 
-def test_replay_waits_for_subscribers(ros, tmp_path):
-    """tal-replay --wait-for-subscribers started before any reader exists: nothing is published
-    until the reader has matched, so the reader gets every recorded state (volatile QoS)."""
+def _state_bag(path, n):
+    """A bag of n /clock + /vehicle/state pairs, 0.5 s apart from t = 100 s (log time = stamp)."""
     from tal_msgs.msg import VehicleState
     from rosgraph_msgs.msg import Clock
     from tal_planner.ros.recorder import write_bag
-    bag = tmp_path / "states.mcap"
     msgs = []
-    for i in range(20):
+    for i in range(n):
         t = 100.0 + 0.5 * i
         c = Clock()
         c.clock = T.seconds_to_time(t)
         s = VehicleState()
-        s.t_s = t
-        s.header.stamp = c.clock
+        s.t_s, s.header.stamp = t, c.clock
         msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, s, int(t * 1e9))]
-    write_bag(bag, msgs)
+    write_bag(path, msgs)
+    return path
+
+
+def test_replay_waits_for_subscribers(ros, tmp_path):
+    """tal-replay --wait-for-subscribers started before any reader exists: nothing is published
+    until the reader has matched, so the reader gets every recorded state (volatile QoS)."""
+    from tal_msgs.msg import VehicleState
+    bag = _state_bag(tmp_path / "states.mcap", 20)
     rep = Proc(tmp_path, "tal-replay", [str(bag), "--fast", "--topics", T.VEHICLE_STATE,
                                         "--wait-for-subscribers"], ros.domain)
     got = []
@@ -465,18 +470,7 @@ def test_replay_window_and_injected_failure(ros, tmp_path):
     T:ENGINE publishes the EngineFailure at T (right before the first state past T)."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from tal_msgs.msg import VehicleState
-    from rosgraph_msgs.msg import Clock
-    from tal_planner.ros.recorder import write_bag
-    bag = tmp_path / "ascent.mcap"
-    msgs = []
-    for i in range(21):
-        t = 100.0 + 0.5 * i
-        c = Clock()
-        c.clock = T.seconds_to_time(t)
-        s = VehicleState()
-        s.t_s, s.header.stamp = t, c.clock
-        msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, s, int(t * 1e9))]
-    write_bag(bag, msgs)
+    bag = _state_bag(tmp_path / "ascent.mcap", 21)
     states, fails, order = [], [], []
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     s1 = ros.create_subscription(VehicleState, T.VEHICLE_STATE, lambda m: (states.append(m), order.append(m.t_s)), qos)
