@@ -421,9 +421,10 @@ class _RosPlannerPort:
         rq.t_failure_s, rq.engine, rq.failure_id = float(t), int(self.p["failed_engine"]), int(self.p["failure_id"])
         # the planner plans from its latest state: make it this one
         from tal_planner import dynamics as dyn
-        x = np.array([state[k] for k in (dyn.ASCENT_STATES if kind == "abort" else dyn.ENTRY_STATES)], float)
+        names, code = {"abort": (dyn.ASCENT_STATES, 1), "oms": (dyn.OMS_STATES, 2)}.get(kind, (dyn.ENTRY_STATES, 3))
+        x = np.array([state[k] for k in names], float)
         x_true = self.loop.current_state() if self.loop is not None else None
-        n._publish_abort(t, x if x_true is None else x_true, 1 if kind == "abort" else 3,
+        n._publish_abort(t, x if x_true is None else x_true, code,
                          self.loop.current_arc() if self.loop is not None else None)
         n._last_pub = t
         self._req["stamp"] = T.time_to_ns(rq.header.stamp)

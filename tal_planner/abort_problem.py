@@ -36,7 +36,11 @@ PARAMETERS = ("t0",) + tuple(f"{s}0" for s in INITIAL_STATE) + (
 # Entry-only re-plan (vehicle already gliding): the entry state, attitude included, is fixed.
 ENTRY_INITIAL_STATE = KIN + ("m", "alpha", "sigma")
 ENTRY_PARAMETERS = ("t0",) + tuple(f"{s}0" for s in ENTRY_INITIAL_STATE) + (
-    "site_lon", "site_lat", "k1", "k2", "k3", "slack_weight", "box_fraction")
+    "site_lon", "site_lat", "k1", "k2", "k3", "slack_weight", "box_fraction", "kl", "kd")
+# kl, kd: the re-plan's lift and drag scales, i.e. the products (rho CL)/(rho CL)_model and
+# (rho CD)/(rho CD)_model the vehicle has measured in the glide (guidance.EntryGuidance's
+# estimates; 1 = the nominal model). The entry equations see only these products.
+AERO_SCALE_RANGE = (0.5, 2.0)  # accepted estimates (the Monte Carlo's dispersions span 0.77-1.27)
 ENTRY_MESHES = {"entry": Mesh.uniform(10, 8)}
 ENTRY_MIN_DURATION = 20.0  # s: an entry re-plan this close to TAEM is pointless
 
@@ -186,6 +190,9 @@ def _mated_limits(veh: VehicleConfig) -> list[PathConstraint]:
 def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: bool = False) -> Phase:
     """Phase 3, unpowered glide (Eq. 3.21) with J3 (Eq. 5.17); bank is a rate-limited state.
 
+    For a re-plan (`replan`) the lift and drag are scaled by the parameters kl, kd (the
+    aerodynamics measured in flight); the heating rate and dynamic pressure stay those of the
+    model density (the scales do not separate density from the coefficients).
     gamma <= 0 (the thesis's entry bound) is a state bound; for a re-plan (`replan`) it becomes
     the path constraint gamma <= max(0, gamma0): a perturbed glide may be climbing slightly
     when it re-plans (measured: up to +2e-3 rad), and the fixed initial node must be feasible."""
@@ -196,9 +203,12 @@ def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: 
     entry_kin = dict(kin, gamma=(b["gamma"].lo, b["gamma"].hi if replan else g_max))
     path = [PathConstraint("gamma_max", lambda n: n.x["gamma"] - ca.fmax(n.p["gamma0"], g_max), hi=0.0)] \
         if replan else []
+
+    def aero(n):
+        return (n.p["kl"], n.p["kd"]) if replan else (1.0, 1.0)
     return Phase(
         "entry", list(dyn.ENTRY_STATES), list(dyn.ENTRY_CONTROLS),
-        dynamics=lambda n: dyn.entry_rates(n.x, n.u, veh),
+        dynamics=lambda n: dyn.entry_rates(n.x, n.u, veh, *aero(n)),
         state_bounds={**entry_kin, "m": veh.mass_budget().entry_mass_bounds(),
                       "alpha": tuple(b["alpha_entry"]), "sigma": tuple(b["sigma_entry"])},
         control_bounds=actuators.control_bounds(veh, "entry", plan=True),
@@ -207,7 +217,7 @@ def _entry_phase(veh: VehicleConfig, min_duration: float | None = None, replan: 
         lagrange={
             "heat": lambda n: n.p["k1"] * dyn.entry_loads(n.x, veh)["qdot"] / veh.qdot_max,
             "pressure": lambda n: n.p["k2"] * dyn.entry_loads(n.x, veh)["q"] / veh.q_max,
-            "accel": lambda n: n.p["k3"] * dyn.entry_loads(n.x, veh)["accel_sq"] / a_max2,
+            "accel": lambda n: n.p["k3"] * dyn.entry_loads(n.x, veh, *aero(n))["accel_sq"] / a_max2,
         },
         duration_bounds=dur,
         control_smoothing=SMOOTHING["entry"],
@@ -245,7 +255,7 @@ def build_entry_problem(veh: VehicleConfig | None = None) -> Problem:
               for s in ENTRY_INITIAL_STATE]
     defaults = {name: 0.0 for name in ENTRY_PARAMETERS}
     defaults.update(k1=1.0, k2=1.0, k3=1.0, r0=veh.Re + 6e4, v0=5000.0, m0=veh.orbiter_inert_mass,
-                    box_fraction=1.0)
+                    box_fraction=1.0, kl=1.0, kd=1.0)
     return Problem([_entry_phase(veh, ENTRY_MIN_DURATION, replan=True)], events + _taem_events(veh),
                    mayer={"slack": _slack_penalty}, parameters=defaults,
                    variables={s: StaticVariable(0.0, 50.0) for s in SLACKS},
@@ -255,8 +265,10 @@ def build_entry_problem(veh: VehicleConfig | None = None) -> Problem:
 def entry_parameters(state: dict, site, weights=(1.0, 1.0, 1.0), slack_weight: float = 0.0,
                      box_fraction: float = 1.0) -> dict:
     """NLP parameters of the entry re-plan: state {t0, r, theta, phi, v, gamma, chi, m, alpha,
-    sigma} (SI), site, weights, box_fraction (planned box / TAEM box)."""
+    sigma} (SI) with optional kl, kd (measured lift and drag scales, default 1), site, weights,
+    box_fraction (planned box / TAEM box)."""
     p = {f"{s}0": float(state[s]) for s in ENTRY_INITIAL_STATE}
+    p.update(kl=float(state.get("kl", 1.0)), kd=float(state.get("kd", 1.0)))
     k1, k2, k3 = (float(k) for k in weights)
     p.update(t0=float(state.get("t0", 0.0)), site_lon=site.lon, site_lat=site.lat,
              k1=k1, k2=k2, k3=k3, slack_weight=float(slack_weight), box_fraction=float(box_fraction))

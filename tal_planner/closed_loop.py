@@ -41,7 +41,7 @@ from .guidance import EntryGuidance, GuidanceConfig
 from .integrate import Arc, integrate_phase
 from .solution import PhaseSolution
 
-__all__ = ["Dispersion", "Plant", "InProcessPlanner", "ClosedLoop", "FlightResult", "fly_flight"]
+__all__ = ["Dispersion", "Plant", "InProcessPlanner", "ClosedLoop", "FlightResult", "fly_flight", "oms_replan_state"]
 
 
 @dataclass
@@ -142,21 +142,57 @@ class PlannerPort:
         raise NotImplementedError
 
 
+_READINESS_CACHE: dict = {}
+
+
 class InProcessPlanner(PlannerPort):
     """`AbortPlanner` called in this process: the failure plan to each site (cheapest feasible
     wins), ascent and entry re-plans to the chosen site warm-started from the last plan. The
     call blocks; its wall time is the measured latency (for the failure plan: the slowest
-    site's, as the planner node solves the sites in parallel workers)."""
+    site's, as the planner node solves the sites in parallel workers).
 
-    def __init__(self, sites=("senegal", "spain"), planner=None, veh=None, weights=(1.0, 1.0, 1.0)):
+    readiness_period_s > 0 emulates the planner node's abort readiness: on the nominal ascent
+    it plans to every site every period (from the nominal state at t = k * period), and a
+    failure's plan to a site is warm-started from that site's latest readiness plan finished
+    before the failure, i.e. from t_r = the latest k * period <= t_request - readiness_lag_s
+    (lag: the round's own solve time on board, 0.6-0.8 s measured; 5 s is conservative).
+    Readiness plans are solved cold once per (site, t_r) and kept for the process (the nominal
+    ascent is the same for every flight); their time is not latency (they precede the failure).
+    As in the node, an infeasible readiness plan's elastic solution is the warm start.
+    0: every failure plan cold."""
+
+    def __init__(self, sites=("senegal", "spain"), planner=None, veh=None, weights=(1.0, 1.0, 1.0),
+                 readiness_period_s: float = 0.0, readiness_lag_s: float = 5.0, nominal=None):
         from .planner import AbortPlanner
         from .sites import get_site
         self.planner = planner or AbortPlanner(veh)
         self.sites = [get_site(s) for s in sites]
         self.weights = weights
+        self.readiness_period_s, self.readiness_lag_s = float(readiness_period_s), float(readiness_lag_s)
+        if self.readiness_period_s > 0 and nominal is None:
+            from .propagate import nominal as _nom
+            nominal = _nom()
+        self.nominal = nominal
         self.warm = None
         self._res = None
         self.outcomes: list = []
+        self.readiness_used: dict = {}   # site id -> t_r of the readiness plan warm-starting the failure plan
+
+    def readiness_warm(self, site, t_request: float):
+        """The warm start a failure at t_request gets for `site` from readiness (None: cold)."""
+        if self.readiness_period_s <= 0:
+            return None
+        lo, hi = float(self.nominal.t[0]), float(self.nominal.t[-1])
+        k = math.floor((min(t_request, hi) - self.readiness_lag_s - lo) / self.readiness_period_s + 1e-9)
+        if k < 0:
+            return None  # no readiness round had finished yet
+        t_r = lo + k * self.readiness_period_s
+        key = (id(self.planner), site.id, round(t_r, 6), tuple(self.weights))
+        if key not in _READINESS_CACHE:
+            o = self.planner.plan(self.nominal.state_at(t_r), site, self.weights, spline_score=False)
+            _READINESS_CACHE[key] = o.solution if o.status == "solved" else o.elastic
+        self.readiness_used[site.id] = t_r
+        return _READINESS_CACHE[key]
 
     def request(self, kind, state, t, site_id=None):
         from .sites import get_site
@@ -167,11 +203,20 @@ class InProcessPlanner(PlannerPort):
             self.outcomes.append(best)
             if not best.feasible:
                 best = None
+        elif kind == "oms":
+            # the orbiter after tank separation: the abort problem from a mated state with no
+            # main-engine propellant (its ascent phase has zero length), warm from the plan flown
+            best = self.planner.plan(oms_replan_state(state, self.planner.veh), get_site(site_id), self.weights,
+                                     warm=self.warm, spline_score=False)
+            self.outcomes.append(best)
+            if not best.feasible:
+                best = None
         elif kind == "abort":
             best, walls = None, []
             for s in self.sites:
+                warm = self.readiness_warm(s, t)
                 ws = time.perf_counter()
-                o = self.planner.plan(state, s, self.weights, spline_score=False)
+                o = self.planner.plan(state, s, self.weights, warm=warm, spline_score=False)
                 walls.append(time.perf_counter() - ws)
                 self.outcomes.append(o)
                 if o.feasible and (best is None or o.cost < best.cost):
@@ -236,7 +281,9 @@ class ClosedLoop:
     catchup_s: an ascent plan adopted more than this after its request (the first plan: flown
       from a state the vehicle no longer has, its clock shifted) is followed at once by a re-plan
       of the chosen site from the vehicle's state, at most `catchup_max` times in a row and only
-      while more than `catchup_min_left_s` of the powered ascent is left (0 = never).
+      while more than `catchup_min_left_s` of the powered ascent is left (0 = never); one still
+      late at tank separation is re-planned from the orbiter state in the OMS phase while more
+      than `oms_replan_min_left_s` of it is left (`_fly_oms_entry`).
     plan_lead_s: the failure plan is asked for the state predicted this far ahead on the bridge
       (the vehicle's own nominal model; before depletion), so a plan that takes less is adopted
       on time at its own start. 0: planned from the failure state (the ROS planner node's way,
@@ -245,7 +292,9 @@ class ClosedLoop:
       (False: only at depletion).
     late_entry_replan_s: after a plan adopted late and not caught up in the ascent, the first
       entry re-plan this far into the glide instead of one period (None: off, the default;
-      through the nodes it was not shown to help and entry re-plans were refused under load)."""
+      through the nodes it was not shown to help and entry re-plans were refused under load).
+    replan_aero: an entry re-plan is planned with the guidance's measured lift and drag scales
+      (state kl, kd; False: the nominal model)."""
 
     def __init__(self, veh, planner: PlannerPort, disp: Dispersion | None = None, *, latency="measured",
                  replan_at_s=(), replan_period_s: float = 150.0, replan_min_left_s: float = 60.0,
@@ -253,7 +302,8 @@ class ClosedLoop:
                  nominal=None, on_state=None, plan_timeout_s: float = 600.0, should_stop=None,
                  catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0,
                  plan_lead_s: float = 0.0, bridge_cutoff: bool = True,
-                 late_entry_replan_s: float | None = None):
+                 late_entry_replan_s: float | None = None, oms_replan_min_left_s: float = 30.0,
+                 replan_aero: bool = True):
         self.veh, self.planner = veh, planner
         self.disp = disp or Dispersion()
         self.rng = np.random.default_rng(self.disp.seed)
@@ -272,6 +322,9 @@ class ClosedLoop:
         self.nominal = nominal
         self.bridge_cutoff = bridge_cutoff
         self.late_entry_replan_s = late_entry_replan_s
+        self.oms_replan_min_left_s = float(oms_replan_min_left_s)
+        self.replan_aero = bool(replan_aero)
+        self._plan_lag = 0.0
         self.on_state = on_state or (lambda t, x, phase, arc=None: None)
         self.should_stop = should_stop or (lambda: False)
         self.arcs: list[Arc] = []
@@ -287,7 +340,17 @@ class ClosedLoop:
         predicted state, whose plan is not adopted before t_state)."""
         ts = float(t if t_state is None else t_state)
         x_nav = self.disp.nav_error(self.rng, x_true)
-        st = _ascent_state_dict(ts, x_nav) if kind == "abort" else _clip_attitude(_entry_state_dict(ts, x_nav), self.veh)
+        if kind == "abort":
+            st = _ascent_state_dict(ts, x_nav)
+        elif kind == "oms":
+            st = dict(zip(dyn.OMS_STATES, (float(v) for v in x_nav)), t0=ts)
+        else:
+            st = _clip_attitude(_entry_state_dict(ts, x_nav), self.veh)
+            if self.replan_aero and self.guidance is not None:
+                # plan the rest of the glide with the lift and drag the vehicle has measured
+                from .abort_problem import AERO_SCALE_RANGE
+                lo, hi = AERO_SCALE_RANGE
+                st.update(kl=min(max(float(self.guidance.kl), lo), hi), kd=min(max(float(self.guidance.kd), lo), hi))
         rec = {"kind": kind, "t_request": float(t), "t_state": ts, "site_id": site_id, "adopted": False,
                "t_ready": None}
         self._cur = (float(t), np.array(x_true, float), self.arcs[-1] if self.arcs else None)
@@ -509,12 +572,49 @@ class ClosedLoop:
         return self._fly_oms_entry(ph, t, x, site_id)
 
     def _fly_oms_entry(self, ph, t, x2, site_id) -> FlightResult:
-        """The plan's OMS phase from the orbiter state x2 (OMS_STATES) at t, then the glide."""
-        oms, ent = ph["oms"], ph["entry"]
-        a2 = self.plant.fly_plan_phase(oms, x2, t, max(oms.tf, t))
-        self._emit(a2, skip_first=False)
-        x3 = np.concatenate([a2.final, ent.x[0, 7:9]])
-        return self._glide(x3, float(a2.t[-1]), ent, site_id)
+        """The plan's OMS phase from the orbiter state x2 (OMS_STATES) at t, then the glide.
+
+        A plan adopted more than catchup_s late and not caught up in the ascent (its clock
+        shifted, or the tank gone while it was computed) is re-planned here, from the orbiter
+        state (kind "oms"), while more than oms_replan_min_left_s of the OMS phase is left: the
+        vehicle flies the late plan meanwhile, and a re-plan itself adopted late is followed by
+        another, up to catchup_max in all."""
+        x = np.array(x2, float)
+        oms = ph["oms"]
+        self._emit(Arc("oms", np.array([t]), x[None, :], oms.u[:1].copy()), skip_first=False)
+        replans = 0
+
+        def late():
+            return (self.catchup_s > 0 and self._plan_lag > self.catchup_s and replans < self.catchup_max
+                    and oms.tf - t > self.oms_replan_min_left_s)
+        want = late()
+        while t < oms.tf - 1e-9:
+            if self.should_stop():
+                return self._result({"inside": False, "stopped": True, "miss": "stopped"})
+            got = self._poll(t)
+            if got is not None and got.get("phases") is not None:
+                ph = self._adopt(got, t)
+                site_id, oms = got["site_id"], ph["oms"]
+                self._plan_lag = t - got["t_state"]
+                want = late()
+                continue
+            if self.pending is None and want:
+                want, replans = False, replans + 1
+                self.events.append({"what": "OMS-phase re-plan", "t_s": float(t)})
+                self._ask("oms", t, x, site_id)
+                continue
+            t1 = min(t + self.ascent_step_s, oms.tf)
+            if self.pending is not None and self.pending["t_ready"] is not None:
+                t1 = min(t1, max(self.pending["t_ready"], t + 1e-3))
+            arc = self.plant.fly_plan_phase(oms, x, t, t1)
+            self._emit(arc)
+            x, t = arc.final, float(arc.t[-1])
+        if self.pending is not None:
+            self.pending.update(reason="arrived after the OMS phase")
+            self.pending = None
+        ent = ph["entry"]
+        x3 = np.concatenate([x, ent.x[0, 7:9]])
+        return self._glide(x3, t, ent, site_id)
 
     def glide(self, t: float, x, entry_plan: PhaseSolution, site_id: str) -> FlightResult:
         """Fly only the entry glide from (t, x) (ENTRY_STATES) with `entry_plan` as the first
@@ -588,6 +688,16 @@ class ClosedLoop:
     def _result(self, rep):
         return FlightResult(rep, self.arcs, self.plans, getattr(self, "_guid_log", []), asdict(self.disp),
                             self.events)
+
+
+def oms_replan_state(st: dict, veh) -> dict:
+    """Planner state {t0, r, theta, phi, v, gamma, chi, m1, m2} of the orbiter after tank
+    separation (an OMS_STATES dict with m, or an ascent dict with m1, m2): m1 = 0, so the
+    abort problem's ascent phase has zero length and the plan is OMS phase + glide."""
+    out = {k: float(st[k]) for k in ("t0", "r", "theta", "phi", "v", "gamma", "chi")}
+    m2 = float(st["m"]) - veh.orbiter_inert_mass if "m" in st else float(st["m2"])
+    out.update(m1=0.0, m2=max(0.0, m2))
+    return out
 
 
 def _clip_attitude(st: dict, veh) -> dict:

@@ -41,6 +41,9 @@ SECOND_STAGE_S = (0.0, 387.0)
 # plan_lead_s): above the cold two-site latency measured in-process on the 2-core host
 # (README Performance: 3.9-8.9 s), so most failure plans are adopted on time, unshifted.
 PLAN_LEAD_S = 10.0
+# Abort readiness as the planner node runs it (config/demo.yaml readiness_period_s): the
+# failure plan is warm-started from the latest readiness plan (closed_loop.InProcessPlanner).
+READINESS_PERIOD_S = 20.0
 STATUSES = ("inside", "miss", "error")
 _PLANNER = None
 
@@ -84,7 +87,8 @@ def _planner():
 
 
 def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_period_s: float = 150.0,
-               latency="measured", figure: bool = False, plan_lead_s: float = PLAN_LEAD_S) -> dict:
+               latency="measured", figure: bool = False, plan_lead_s: float = PLAN_LEAD_S,
+               readiness_period_s: float = READINESS_PERIOD_S) -> dict:
     """One Monte Carlo flight (a worker task). Writes OUT/flights/<key>.json (+ .png) unless it
     exists (resume); returns the record."""
     from .closed_loop import ClosedLoop, Dispersion, InProcessPlanner
@@ -101,8 +105,10 @@ def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_peri
     disp = Dispersion(cl_scale=spec["cl_scale"], cd_scale=spec["cd_scale"], rho_scale=spec["rho_scale"],
                       nav_pos_sigma_m=spec["nav_pos_sigma_m"], nav_vel_sigma_mps=spec["nav_vel_sigma_mps"],
                       seed=spec["nav_seed"])
+    port = None
     try:
-        loop = ClosedLoop(pl.veh, InProcessPlanner(sites=sites, planner=pl), disp, latency=latency,
+        port = InProcessPlanner(sites=sites, planner=pl, readiness_period_s=readiness_period_s)
+        loop = ClosedLoop(pl.veh, port, disp, latency=latency,
                           replan_period_s=replan_period_s, plan_lead_s=plan_lead_s)
         res = loop.run(spec["t_fail"])
         rep = dict(res.report)
@@ -112,7 +118,8 @@ def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_peri
     rec = {"spec": spec, "report": rep, "status": "error" if cause == "error" else ("inside" if rep.get("inside") else "miss"),
            "cause": cause, "wall_s": time.perf_counter() - w, "pid": os.getpid(),
            "plans": [{k: v for k, v in p.items() if k != "plan"} for p in (res.plans if res else [])],
-           "track": _track(res) if res else None}
+           "track": _track(res) if res else None,
+           "readiness_t_r": dict(port.readiness_used) if res else {}}
     if figure and res is not None:
         from .flight_figure import flight_figure
         try:
@@ -262,7 +269,8 @@ def _figures(out: Path, recs) -> str:
 def run_montecarlo(out, n: int, seed: int = 1, executor: str = "local", workers: int | None = None,
                    sites=("senegal", "spain"), replan_period_s: float = 150.0, latency="measured",
                    flight_figures: bool = False, figures: bool = True, quiet: bool = False, command: str = "",
-                   flight_fn=None, plan_lead_s: float = PLAN_LEAD_S) -> dict:
+                   flight_fn=None, plan_lead_s: float = PLAN_LEAD_S,
+                   readiness_period_s: float = READINESS_PERIOD_S) -> dict:
     """Run (or resume) N flights and write the outputs; flight_fn (default run_flight, same
     signature, a module-level function) is the per-flight task."""
     from .study.cli import Progress, _code_version
@@ -283,7 +291,7 @@ def run_montecarlo(out, n: int, seed: int = 1, executor: str = "local", workers:
         stream.write(f"tal-montecarlo: {n} flight(s), seed {seed} on {desc}; out {out}\n")
         with Progress(out, [s["key"] for s in specs], stream, subdir="flights", statuses=STATUSES):
             futs = {ex.submit(flight_fn or run_flight, s, str(out.resolve()), tuple(sites), replan_period_s, latency,
-                              flight_figures, plan_lead_s): s for s in todo}
+                              flight_figures, plan_lead_s, readiness_period_s): s for s in todo}
             for f in as_completed(futs):
                 try:
                     rec = f.result()
@@ -323,6 +331,9 @@ def main(argv=None) -> int:
     ap.add_argument("--latency", default="measured", help="measured | held | SECONDS (sim delay of each plan)")
     ap.add_argument("--plan-lead", type=float, default=PLAN_LEAD_S,
                     help="plan the failure from the bridge state this many s ahead (0 = from the failure state)")
+    ap.add_argument("--readiness-period", type=float, default=READINESS_PERIOD_S,
+                    help="warm-start the failure plan from abort readiness every this many s of the "
+                         "nominal ascent, as the planner node does (0 = cold failure plans)")
     ap.add_argument("--flight-figures", action="store_true", help="a figure per flight beside its JSON")
     ap.add_argument("--no-figures", action="store_true")
     a = ap.parse_args(argv)
@@ -332,6 +343,8 @@ def main(argv=None) -> int:
         ap.error(f"--n must be >= 1, got {a.n}")
     if not (0.0 <= a.plan_lead < 60.0):
         ap.error(f"--plan-lead must be in [0, 60) s, got {a.plan_lead}")
+    if not (a.readiness_period == 0.0 or 1.0 <= a.readiness_period <= 387.0):
+        ap.error(f"--readiness-period must be 0 (off) or in [1, 387] s, got {a.readiness_period}")
     try:
         parse_spec(a.executor)
         sites = [get_site(s.strip()).id for s in a.sites.split(",") if s.strip()]
@@ -340,6 +353,7 @@ def main(argv=None) -> int:
         ap.error(str(exc))
     summary = run_montecarlo(a.out, a.n, a.seed, a.executor, a.workers, sites, a.replan_period, latency,
                              a.flight_figures, not a.no_figures, plan_lead_s=a.plan_lead,
+                             readiness_period_s=a.readiness_period,
                              command="tal-montecarlo " + " ".join(argv if argv is not None else sys.argv[1:]))
     for e in summary["errors"]:
         sys.stderr.write(f"tal-montecarlo: flight crashed: {e}\n")

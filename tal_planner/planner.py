@@ -33,7 +33,7 @@ from typing import Callable
 import numpy as np
 
 from .abort_problem import (DEFAULT_MESHES, ENTRY_MESHES, SLACKS, abort_parameters, build_abort_problem,
-                            build_entry_problem, entry_parameters)
+                            build_entry_problem, entry_parameters, AERO_SCALE_RANGE)
 from . import playback
 from .geometry import along_cross_track, central_angle
 from .guess import abort_guess, entry_guess
@@ -247,11 +247,14 @@ class AbortPlanner:
     # -- acceptance --------------------------------------------------------------------------
 
     def _accept(self, sol: Solution) -> tuple[bool, Score | None, str]:
+        """Accept a converged solution by playing it back independently (with the re-plan's
+        measured aero scales kl, kd for an entry re-plan)."""
         if sol.max_violation > ACCEPT_VIOLATION:
             worst = ", ".join(f"{n} ({a:.1e})" for n, a in sol.violations(3))
             return False, None, f"constraint violation {sol.max_violation:.1e}: {worst}"
         try:
-            score = score_plan(self.veh, sol, "plan", rtol=ACCEPT_RTOL, integrator=ACCEPT_INTEGRATOR)
+            score = score_plan(self.veh, sol, "plan", float(sol.params.get("kl", 1.0)),
+                               float(sol.params.get("kd", 1.0)), rtol=ACCEPT_RTOL, integrator=ACCEPT_INTEGRATOR)
         except RuntimeError as exc:
             return False, None, f"integration failed: {exc}"
         worst = max(score.terms[4:])
@@ -474,6 +477,11 @@ def _check_entry_state(state: dict, veh) -> None:
     _check_fields(state, ENTRY_STATE_KEYS)
     if state["m"] <= 0:
         raise ValueError("entry state needs m > 0")
+    lo, hi = AERO_SCALE_RANGE
+    for name in ("kl", "kd"):
+        v = state.get(name, 1.0)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"entry state {name} = {v!r}: measured aero scale must be finite, in [{lo}, {hi}]")
     for name in ("alpha", "sigma"):
         b = veh.bounds[f"{name}_entry"]
         if not b.lo - ATTITUDE_SLACK <= state[name] <= b.hi + ATTITUDE_SLACK:

@@ -195,3 +195,69 @@ def test_the_failure_plan_is_asked_for_the_state_predicted_at_its_adoption(veh, 
         assert port.requests[1][0] == "abort" and port.requests[1][1] == pytest.approx(t0 + wall)
     else:  # the orbiter alone: no ascent left to re-plan
         assert len(port.requests) == 1
+
+
+class _Timed(_Canned):
+    """_Canned with one wall time per request (the last repeats); OMS re-plans get a plan whose
+    OMS phase starts at their own state's time."""
+
+    def __init__(self, walls, oms_s=300.0):
+        super().__init__(None, walls[0])
+        self.walls, self.oms_s = list(walls), oms_s
+
+    def request(self, kind, state, t, site_id=None):
+        self.wall = self.walls[min(len(self.requests), len(self.walls) - 1)]
+        self.requests.append((kind, float(t), site_id))
+        self.states.append(dict(state))
+        t0 = state["t0"]
+        ph = _fake_plan(t0, 0.0)
+        ph["oms"] = _fake_plan(t0, self.oms_s)["ascent"].__class__.from_arrays(
+            "oms", np.linspace(t0, t0 + self.oms_s, 5), np.zeros((5, 7)), np.zeros((5, 3)),
+            list(dyn.OMS_STATES), list(dyn.OMS_CONTROLS), [0])
+        self.res = {"phases": ph, "site_id": "senegal", "wall_s": self.wall, "reason": "canned"}
+
+
+@pytest.mark.parametrize("walls, n_oms", [((20.0, 1.0), 1), ((20.0, 5.0, 5.0), 2), ((1.0,), 0)])
+def test_a_plan_still_late_at_tank_separation_is_re_planned_from_the_orbiter(veh, walls, n_oms, monkeypatch):
+    """A failure at the nominal cut-off (100 %): the bridge cuts off at once and the orbiter
+    coasts. A failure plan that arrives 20 s later was made for a state the vehicle left long
+    ago, and there is no powered ascent left to catch it up: the loop re-plans from the orbiter
+    state in the OMS phase (kind "oms", OMS_STATES), adopts the answer when it arrives and flies
+    its OMS phase; a re-plan itself late is followed by another (catchup_max 2 in all). On time
+    (1 s, inside catchup_s): none. Measured before (Monte Carlo seed 1, flight 53, failure at
+    384 s, 14-16 s failure plan): flown shifted, 2.7 half-widths long at TAEM."""
+    t0 = thesis_state(100)["t0"]
+    port = _Timed(walls)
+    glide = {}
+
+    def stub_glide(self, x, t, ent, site):
+        glide.update(t=t, x=np.array(x))
+        return self._result({"stub": True})
+    monkeypatch.setattr(ClosedLoop, "_glide", stub_glide)
+    seen = []
+    loop = ClosedLoop(veh, port, latency="measured", nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0,
+                      on_state=lambda t, x, ph, arc: seen.append((t, ph, np.array(x))))
+    res = loop.run(t0)
+    kinds = [k for k, _, _ in port.requests]
+    assert kinds == ["abort"] + ["oms"] * n_oms, port.requests
+    t_ask = t0 + walls[0]
+    for k in range(n_oms):  # each from the orbiter state at the previous adoption, for the chosen site
+        kind, t, site = port.requests[1 + k]
+        assert site == "senegal" and t == pytest.approx(t_ask)
+        st = port.states[1 + k]
+        assert set(dyn.OMS_STATES) <= set(st) and "m1" not in st and st["t0"] == pytest.approx(t_ask)
+        x_then = [x for tt, ph, x in seen if tt == pytest.approx(t_ask) and len(x) == len(dyn.OMS_STATES)][-1]
+        assert st["m"] == pytest.approx(x_then[6])
+        t_ask += walls[min(1 + k, len(walls) - 1)]
+    adopted = [p for p in res.plans if p["adopted"]]
+    assert len(adopted) == 1 + n_oms
+    # the flight reaches the glide at the end of the last adopted plan's OMS phase
+    assert glide["t"] == pytest.approx(adopted[-1]["plan"]["oms"].tf)
+
+
+def test_oms_replan_state_is_the_orbiter_with_no_main_engine_propellant(veh):
+    from tal_planner.closed_loop import oms_replan_state
+    st = dict(zip(dyn.OMS_STATES, [6.48e6, -1.1, 0.47, 7700.0, 0.01, -0.14, veh.orbiter_inert_mass + 9000.0]), t0=400.0)
+    out = oms_replan_state(st, veh)
+    assert out["m1"] == 0.0 and out["m2"] == pytest.approx(9000.0) and out["t0"] == 400.0
+    assert dyn.ascent_mass(out, veh) - veh.et_dry_mass == pytest.approx(st["m"])  # the orbiter's mass

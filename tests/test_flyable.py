@@ -299,3 +299,68 @@ def test_path_excess_sees_a_flown_trajectory_that_breaks_the_phase_2_floor(veh, 
         low.x[len(low.t) // 2, 0] = RE + 59e3
         bad = path_excess(veh, [arcs[0], low, arcs[2]], out.solution.phases)
         assert bad["oms.h_min_m"] == pytest.approx(1000.0, abs=1.0)
+
+
+# ---- re-plans that know what the vehicle measured ----------------------------------------------
+
+def _fly_attitude_schedule(veh, ps, x0, t0, kl, kd):
+    """The independent glide (`_entry_rhs_sd`) flying the plan's alpha(t), sigma(t) from (t0, x0)
+    to the h_TAEM crossing; the crossing state [r, theta, phi, v, gamma, chi]."""
+    def att(t):
+        x, _ = ps.interpolate(min(max(t, ps.t0), ps.tf))
+        return float(x[0, 7]), float(x[0, 8])
+    ev = lambda t, z: z[0] - RE - veh.taem_h  # noqa: E731
+    ev.terminal, ev.direction = True, -1
+    sol = solve_ivp(_entry_rhs_sd(kl, kd, float(x0[6]), att), (t0, t0 + 3000.0), x0[:6], method="DOP853",
+                    rtol=1e-10, atol=1e-6, events=ev, max_step=2.0)
+    assert sol.t_events[0].size == 1
+    return sol.y_events[0][0]
+
+
+def test_an_entry_re_plan_plans_with_the_measured_lift_and_drag(veh, planner, plans):
+    """An entry re-plan from a glide flown with rho*CL x 1.12 and rho*CD x 0.95 (L/D + 18 %),
+    given those measured scales (state kl, kd), is planned with them: flown by an independent
+    glide (Eq. 3.21 written from SPEC) under the same aerodynamics, its attitude schedule
+    crosses h_TAEM where the plan ends and inside the box; the nominal re-plan (kl = kd = 1) flown
+    the same way misses its own end by far more. Planted: the NLP ignoring kl, kd."""
+    sol, site = plans[(50, "senegal")].solution, get_site("senegal")
+    kl, kd, e = 1.12, 0.95, veh.taem_box_half_width
+    flown = fly_plan(veh, sol, cl_scale=kl, cd_scale=kd)[-1]
+    tk = sol.phases["entry"].t0 + 200.0
+    xk = np.array([np.interp(tk, flown.t, flown.x[:, j]) for j in range(flown.x.shape[1])])
+    st = dict(zip(dyn.ENTRY_STATES, xk), t0=tk, phase="entry")
+    ends = {}
+    for k in ((kl, kd), (1.0, 1.0)):
+        out = planner.plan(dict(st, kl=k[0], kd=k[1]), site, warm=sol, spline_score=False)
+        assert out.status == "solved", out.reason
+        assert out.solution.params["kl"] == k[0] and out.solution.params["kd"] == k[1]
+        ps = out.solution.phases["entry"]
+        z = _fly_attitude_schedule(veh, ps, xk, tk, kl, kd)
+        ends[k] = max(abs(z[1] - ps.x[-1, 1]), abs(z[2] - ps.x[-1, 2])) / e, z
+    off, z = ends[(kl, kd)]
+    assert off < 0.05, off
+    assert max(abs(z[1] - site.lon), abs(z[2] - site.lat)) / e < 1.0
+    assert abs(z[3] - veh.taem_v) < 15.0
+    assert ends[(1.0, 1.0)][0] > 0.3 and ends[(1.0, 1.0)][0] > 10 * off, ends[(1.0, 1.0)][0]
+    for bad in (0.3, 2.5, float("nan")):
+        with pytest.raises(ValueError, match="kl"):
+            planner.plan(dict(st, kl=bad), site)
+
+
+def test_a_plan_from_the_orbiter_has_no_ascent_and_flies_to_the_box(veh, planner, plans):
+    """An OMS-phase re-plan (the orbiter after tank separation: the abort problem with m1 = 0)
+    from the 75 % plan's OMS phase, 60 s in: its ascent phase has zero length, it starts from
+    that state and its independent playback lands inside the box."""
+    from tal_planner.closed_loop import oms_replan_state
+    sol, site = plans[(75, "senegal")].solution, get_site("senegal")
+    oms = sol.phases["oms"]
+    tk = oms.t0 + min(60.0, 0.5 * oms.duration)
+    x, _ = oms.interpolate(tk)
+    st = oms_replan_state(dict(zip(dyn.OMS_STATES, x[0]), t0=tk), veh)
+    out = planner.plan(st, site, warm=sol, spline_score=False)
+    assert out.status == "solved", out.reason
+    ph = out.solution.phases
+    assert ph["ascent"].duration <= VANISHED_S and ph["oms"].t0 == pytest.approx(tk, abs=1e-3)
+    np.testing.assert_allclose(ph["oms"].x[0, :6], x[0, :6], rtol=1e-7, atol=1e-7)
+    assert ph["oms"].x[0, 6] == pytest.approx(x[0, 6], rel=1e-7)
+    assert out.score.taem["inside"]

@@ -16,7 +16,7 @@ import pytest
 from tal_planner import montecarlo as MC
 
 
-def fake_flight(spec, out_dir, sites, replan_period_s, latency, figure, plan_lead_s):
+def fake_flight(spec, out_dir, sites, replan_period_s, latency, figure, plan_lead_s, readiness_period_s):
     """Stand-in for run_flight: inside when CL x CD > 1; appends its key to calls.txt."""
     from tal_planner.study.sweep import write_json
     fdir = Path(out_dir) / "flights"

@@ -405,18 +405,24 @@ class PlannerNode(LifecycleNode):
 
     def _replan_state(self):
         """(planner state, '') for a re-plan from the latest state, or (None, reason): a full abort
-        re-plan in the abort ascent (tank attached), an entry-only re-plan in the entry glide."""
+        re-plan in the abort ascent (tank attached) or in the OMS phase (from the orbiter, m1 = 0),
+        an entry-only re-plan in the entry glide."""
         msg = self.latest_msg
         if self.latest_state is None:
             return None, f"no valid vehicle state for the re-plan: {self.latest_invalid or 'none received'}"
         if msg.flight_phase == msg.ABORT_ASCENT and msg.tank_attached:
             return self.latest_state, ""
+        if msg.flight_phase == msg.OMS and not msg.tank_attached:
+            # the orbiter after tank separation: the abort problem with no main-engine propellant
+            # left, whose ascent phase has zero length (docs/guidance.md, "OMS-phase re-plan")
+            return dict(self.latest_state, m1=0.0), ""
         if msg.flight_phase == msg.ENTRY:
             try:
                 return C.entry_state_from_msg(msg), ""
             except ValueError as exc:
                 return None, f"invalid entry state for the re-plan: {exc}"
-        return None, ("re-plans start in the abort ascent (tank attached) or in the entry glide; vehicle is in "
+        return None, ("re-plans start in the abort ascent (tank attached), the OMS phase or the entry glide; "
+                      "vehicle is in "
                       f"{T.FLIGHT_PHASE_NAMES.get(msg.flight_phase)}"
                       + ("" if msg.flight_phase != msg.ABORT_ASCENT else " without the tank"))
 
