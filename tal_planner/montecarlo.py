@@ -12,7 +12,7 @@ same flight whatever N, the executor or the order they run in):
   navigation error on the state handed to the planner, N(0, 100 m) per position axis and
   N(0, 1 m/s) per velocity axis.
 Each flight plans to the sites (`--sites`, cheapest feasible wins), flies with entry re-plans
-every `--replan-period` s, and is judged where it crosses h_TAEM (`taem.judge`).
+every `--replan-period` s (60), and is judged where it crosses h_TAEM (`taem.judge`).
 
 Every finished flight is written at once to OUT/flights/<key>.json (the done marker: a resumed
 run skips those) and, with --figures, OUT/flights/<key>.png. Then OUT/results.csv (one row per
@@ -44,6 +44,11 @@ PLAN_LEAD_S = 10.0
 # Abort readiness as the planner node runs it (config/demo.yaml readiness_period_s): the
 # failure plan is warm-started from the latest readiness plan (closed_loop.InProcessPlanner).
 READINESS_PERIOD_S = 20.0
+# Entry re-plans (with the measured lift and drag scales) every this many s of the glide: the
+# first at 60 s, once the estimates have settled; at 150 s the late high-L/D flights were past
+# saving (seed 1 flight 53: L/D + 14 %, re-plan at 150 s infeasible, 0.32 half-widths long;
+# every 60 s: inside by 0.41).
+REPLAN_PERIOD_S = 60.0
 STATUSES = ("inside", "miss", "error")
 _PLANNER = None
 
@@ -86,7 +91,7 @@ def _planner():
     return _PLANNER
 
 
-def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_period_s: float = 150.0,
+def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_period_s: float = REPLAN_PERIOD_S,
                latency="measured", figure: bool = False, plan_lead_s: float = PLAN_LEAD_S,
                readiness_period_s: float = READINESS_PERIOD_S) -> dict:
     """One Monte Carlo flight (a worker task). Writes OUT/flights/<key>.json (+ .png) unless it
@@ -267,7 +272,7 @@ def _figures(out: Path, recs) -> str:
 
 
 def run_montecarlo(out, n: int, seed: int = 1, executor: str = "local", workers: int | None = None,
-                   sites=("senegal", "spain"), replan_period_s: float = 150.0, latency="measured",
+                   sites=("senegal", "spain"), replan_period_s: float = REPLAN_PERIOD_S, latency="measured",
                    flight_figures: bool = False, figures: bool = True, quiet: bool = False, command: str = "",
                    flight_fn=None, plan_lead_s: float = PLAN_LEAD_S,
                    readiness_period_s: float = READINESS_PERIOD_S) -> dict:
@@ -327,7 +332,7 @@ def main(argv=None) -> int:
     ap.add_argument("--executor", default="local", help="local | dask://HOST:PORT")
     ap.add_argument("--workers", type=int, default=None, help="local pool size (default: cores, at most 10)")
     ap.add_argument("--sites", default="senegal,spain")
-    ap.add_argument("--replan-period", type=float, default=150.0, help="entry re-plan period [s] (0 = none)")
+    ap.add_argument("--replan-period", type=float, default=REPLAN_PERIOD_S, help="entry re-plan period [s] (0 = none)")
     ap.add_argument("--latency", default="measured", help="measured | held | SECONDS (sim delay of each plan)")
     ap.add_argument("--plan-lead", type=float, default=PLAN_LEAD_S,
                     help="plan the failure from the bridge state this many s ahead (0 = from the failure state)")
