@@ -34,7 +34,7 @@ sim_vehicle:
     cl_scale: 1.0
     cd_scale: 1.0
     replan_at_s: [60.0]           # one in-flight re-plan, 60 s after the failure
-    entry_replan_period_s: 150.0  # entry-only re-plans every 150 s of the glide (0 = off)
+    entry_replan_period_s: 60.0   # entry-only re-plans (with the measured lift and drag) every 60 s of the glide (0 = off)
     hold_for_plan: false          # the vehicle flies on while plans are computed (true: held clock)
     decision_timeout_s: 300.0
     replan_timeout_s: 120.0

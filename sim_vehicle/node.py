@@ -139,16 +139,16 @@ class SimVehicleNode(Node):
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import NavSatFix
         from std_msgs.msg import String
-        from tal_msgs.msg import AbortDecision, AbortPlan, EngineFailure, VehicleState
+        from tal_msgs.msg import AbortDecision, AbortPlan, EngineFailure, ReplanRequest, VehicleState
         from tal_planner.vehicle.config import load_vehicle
-        self._cls = {"state": VehicleState, "fix": NavSatFix, "clock": Clock, "fail": EngineFailure,
+        self._cls = {"state": VehicleState, "fix": NavSatFix, "clock": Clock, "fail": EngineFailure, "replan": ReplanRequest,
                      "str": String}
         self.veh = load_vehicle()
         self.pub_clock = self.create_publisher(Clock, T.CLOCK, T.qos_for_topic(T.CLOCK))
         self.pub_state = self.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
         self.pub_fix = self.create_publisher(NavSatFix, T.NAVSAT, T.qos_for_topic(T.NAVSAT))
         self.pub_fail = self.create_publisher(EngineFailure, T.ENGINE_FAILURE, T.qos_for_topic(T.ENGINE_FAILURE))
-        self.pub_replan = self.create_publisher(EngineFailure, C.REPLAN_REQUEST, T.qos_profile("events"))
+        self.pub_replan = self.create_publisher(ReplanRequest, C.REPLAN_REQUEST, T.qos_profile("events"))
         self.pub_report = self.create_publisher(String, C.TAEM_REPORT, T.qos_profile("decisions"))
         self.create_subscription(AbortPlan, T.ABORT_PLAN, self._on_plan, T.qos_for_topic(T.ABORT_PLAN))
         self.create_subscription(AbortPlan, T.ABORT_CANDIDATES, self._on_candidate, T.qos_for_topic(T.ABORT_CANDIDATES))
@@ -416,9 +416,10 @@ class _RosPlannerPort:
                          "first": first}
         if first:
             return
-        rq = n._cls["fail"]()
+        rq = n._cls["replan"]()
         rq.header.stamp = n._stamp(t)
-        rq.t_failure_s, rq.engine, rq.failure_id = float(t), int(self.p["failed_engine"]), int(self.p["failure_id"])
+        rq.t_request_s, rq.failure_id = float(t), int(self.p["failure_id"])
+        rq.lift_scale, rq.drag_scale = float(state.get("kl", 0.0)), float(state.get("kd", 0.0))
         # the planner plans from its latest state: make it this one
         from tal_planner import dynamics as dyn
         names, code = {"abort": (dyn.ASCENT_STATES, 1), "oms": (dyn.OMS_STATES, 2)}.get(kind, (dyn.ENTRY_STATES, 3))

@@ -58,6 +58,7 @@ endforeach()
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/VehicleState.msg"
   "msg/EngineFailure.msg"
+  "msg/ReplanRequest.msg"
   "msg/PhaseTrajectory.msg"
   "msg/AbortPlan.msg"
   "msg/AbortCandidate.msg"

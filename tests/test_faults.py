@@ -79,6 +79,14 @@ def failure_msg(fid, t=T50, engine=1):
     return m
 
 
+def replan_msg(fid, t, lift_scale=0.0, drag_scale=0.0):
+    from tal_msgs.msg import ReplanRequest
+    m = ReplanRequest()
+    m.header.stamp = T.seconds_to_time(3000.0 + next(_stamps))
+    m.t_request_s, m.failure_id, m.lift_scale, m.drag_scale = float(t), int(fid), float(lift_scale), float(drag_scale)
+    return m
+
+
 def state_msg(st=None, t=None, phase=0, **over):
     st = dict(st or S50, **over)
     return C.fill_state_msg(VehicleState(), st["t0"] if t is None else t, st, phase=phase, engines=3,
@@ -657,7 +665,7 @@ def test_replan_while_busy_is_queued_not_dropped(planner):
     planner._on_decision(d)
     send_state(planner, T50 + 60.0, phase=1, sleep_s=0.5)
     assert planner.pool.busy("senegal")
-    req = failure_msg(170, T50 + 60.0)
+    req = replan_msg(170, T50 + 60.0)
     planner._on_replan_request(req)
     assert wait_for(lambda: [r for r in results(planner, 170, "senegal") if r["kind"] == "replan"], 10)
 
@@ -921,3 +929,50 @@ def test_demo_finishes_the_bag_and_exits_0_on_a_signal(tmp_path, sig):
     assert len(bags) == 1
     with AnyReader(bags) as r:
         assert sum(1 for _ in r.messages()) > 0
+
+
+def _gliding_msg(t, phase):
+    """An orbiter state at t in `phase` (2 OMS, 3 entry), tank gone."""
+    st = dict(S50, m1=0.0, m2=8000.0, alpha=math.radians(40.0))
+    return C.fill_state_msg(VehicleState(), t, st, phase=phase, engines=0, tank=False, mass_total=1.0e5,
+                            sigma=math.radians(30.0))
+
+
+@pytest.mark.parametrize("phase, scales, want", [
+    (2, (0.0, 0.0), {"m1": 0.0, "m2": 8000.0}),                    # OMS phase: the orbiter, no ME propellant
+    (3, (1.196, 1.049), {"phase": "entry", "kl": 1.196, "kd": 1.049}),  # glide: the measured aero
+    (3, (0.0, 0.0), {"phase": "entry"}),                          # not measured: the model's
+    (3, (5.0, 1.0), None),                                        # implausible: refused with the reason
+])
+def test_replan_request_states_by_phase_and_measured_aero(planner, monkeypatch, phase, scales, want):
+    """The planner node re-plans from its latest state: from the orbiter in the OMS phase (m1 = 0:
+    the abort problem whose ascent has zero length) and in the glide with the lift and drag scales
+    the vehicle measured (ReplanRequest lift_scale, drag_scale; 0 = nominal model); implausible
+    scales are refused with the reason, never planned with."""
+    from tal_msgs.msg import AbortDecision
+    new_flight(planner)
+    send_state(planner)
+    planner._on_failure(failure_msg(180 + phase * 10 + int(scales[0])))
+    fid = planner.active_failure
+    d = AbortDecision()
+    d.failure_id, d.feasible, d.chosen_site_id = fid, True, "senegal"
+    planner._on_decision(d)
+    assert wait_for(lambda: not planner.pool.busy("senegal"), 10)
+    sent = []
+    real = planner.pool.submit
+    monkeypatch.setattr(planner.pool, "submit",
+                        lambda s, kind, st=None, **k: (sent.append((s, kind, dict(st or {}))), real(s, kind, st, **k))[1])
+    t = T50 + 400.0
+    planner._on_state(_gliding_msg(t, phase))
+    planner._on_replan_request(replan_msg(fid, t, *scales))
+    if want is None:
+        bad = wait_for(lambda: [r for r in results(planner, fid, "senegal") if r["kind"] == "replan"], 10)
+        assert bad and bad[-1]["status"] == "failed" and "lift scale" in bad[-1]["reason"], bad
+        assert not [s for s in sent if s[1] == "replan"]
+        return
+    (site, kind, st), = [s for s in sent if s[1] == "replan"]
+    assert site == "senegal" and st["t0"] == pytest.approx(t)
+    for k, v in want.items():
+        assert st[k] == pytest.approx(v) if isinstance(v, float) else st[k] == v, (k, st)
+    if "kl" not in want:
+        assert "kl" not in st and "kd" not in st

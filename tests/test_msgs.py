@@ -12,7 +12,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 
 import tal_msgs_py as T  # noqa: E402
 from tal_msgs.msg import (  # noqa: E402
-    AbortCandidate, AbortDecision, AbortPlan, EngineFailure, PhaseTrajectory,
+    AbortCandidate, AbortDecision, AbortPlan, EngineFailure, PhaseTrajectory, ReplanRequest,
     SiteReachability, VehicleState,
 )
 from tal_planner.ros.runner import wait_for  # noqa: E402
@@ -133,6 +133,7 @@ def test_field_types():
 @pytest.mark.parametrize("make", [
     sample_plan, sample_state, sample_decision,
     lambda: EngineFailure(t_failure_s=212.5, engine=2, failure_id=99),
+    lambda: ReplanRequest(t_request_s=1034.7, failure_id=99, lift_scale=1.196, drag_scale=1.049),
     lambda: SiteReachability(t_s=5.0, site_ids=["A", "B"], reachable=[True, False],
                              cost=[1.0, float("inf")], reason=["", "range"]),
     lambda: sample_phase(),

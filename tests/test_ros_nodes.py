@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
 
 import tal_msgs_py as T  # noqa: E402
-from tal_msgs.msg import AbortPlan, EngineFailure, VehicleState  # noqa: E402
+from tal_msgs.msg import AbortPlan, EngineFailure, ReplanRequest, VehicleState  # noqa: E402
 from tal_planner.ros import convert as C  # noqa: E402
 from tal_planner.ros.demo import System, record_topics  # noqa: E402
 from tal_planner.ros.probe import TopicProbe  # noqa: E402
@@ -35,7 +35,7 @@ class Probe(TopicProbe):
     def __init__(self, system, ctx):
         super().__init__(system, ctx, "probe")
         self.pub_fail = self.node.create_publisher(EngineFailure, T.ENGINE_FAILURE, T.qos_for_topic(T.ENGINE_FAILURE))
-        self.pub_replan = self.node.create_publisher(EngineFailure, C.REPLAN_REQUEST, T.qos_profile("events"))
+        self.pub_replan = self.node.create_publisher(ReplanRequest, C.REPLAN_REQUEST, T.qos_profile("events"))
 
     def decision(self, fid, timeout=120):
         return wait_for(lambda: (self.get(T.ABORT_DECISION, lambda m: m.failure_id == fid) or [None])[0], timeout)
@@ -50,10 +50,11 @@ class Probe(TopicProbe):
                              mass_total=1.0e5, sigma=sigma)
         self.pub_state.publish(m)
 
-    def publish_replan_request(self, fid, t):
-        m = EngineFailure()
+    def publish_replan_request(self, fid, t, lift_scale=0.0, drag_scale=0.0):
+        m = ReplanRequest()
         m.header.stamp = T.seconds_to_time(t)
-        m.t_failure_s, m.engine, m.failure_id = float(t), 1, int(fid)
+        m.t_request_s, m.failure_id = float(t), int(fid)
+        m.lift_scale, m.drag_scale = float(lift_scale), float(drag_scale)
         self.pub_replan.publish(m)
 
     def publish_failure(self, fid, t):

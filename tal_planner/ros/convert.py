@@ -19,8 +19,9 @@ import numpy as np
 
 from tal_msgs_py import pack_phase, unpack_phase
 
-# topic of the simulated vehicle's re-plan requests (tal_msgs/msg/EngineFailure: same
-# failure_id, header.stamp = sim time of the request) and of its final TAEM report
+# topic of the simulated vehicle's re-plan requests (tal_msgs/msg/ReplanRequest: the active
+# failure_id, the sim time of the state to re-plan from, the measured lift and drag scales)
+# and of its final TAEM report
 REPLAN_REQUEST = "/abort/replan_request"
 TAEM_REPORT = "/vehicle/taem_report"
 
@@ -79,10 +80,11 @@ def state_from_msg(msg) -> dict:
             "m1": msg.me_propellant_kg, "m2": msg.oms_propellant_kg, "alpha": msg.alpha_rad}
 
 
-def entry_state_from_msg(msg) -> dict:
+def entry_state_from_msg(msg, lift_scale: float = 0.0, drag_scale: float = 0.0) -> dict:
     """Entry re-plan state {t0, r, theta, phi, v, gamma, chi, m, alpha, sigma, phase="entry"} from a
     gliding VehicleState (m = mass_total_kg; alpha, sigma = the current attitude, initial conditions
-    of the re-plan); ValueError if unusable."""
+    of the re-plan), with kl, kd = the measured lift and drag scales of a ReplanRequest when given
+    (> 0; 0 = not measured: the nominal model); ValueError if unusable."""
     why = check_state_msg(msg)
     for f in ("sigma_rad", "mass_total_kg"):
         v = getattr(msg, f)
@@ -92,9 +94,19 @@ def entry_state_from_msg(msg) -> dict:
         why = f"state field mass_total_kg = {msg.mass_total_kg:.6g} outside (0, 2e+06]"
     if why:
         raise ValueError(why)
-    return {"t0": float(msg.t_s), "r": msg.r_m, "theta": msg.theta_rad, "phi": msg.phi_rad,
-            "v": msg.v_mps, "gamma": msg.gamma_rad, "chi": msg.chi_rad, "m": msg.mass_total_kg,
-            "alpha": msg.alpha_rad, "sigma": msg.sigma_rad, "phase": "entry"}
+    st = {"t0": float(msg.t_s), "r": msg.r_m, "theta": msg.theta_rad, "phi": msg.phi_rad,
+          "v": msg.v_mps, "gamma": msg.gamma_rad, "chi": msg.chi_rad, "m": msg.mass_total_kg,
+          "alpha": msg.alpha_rad, "sigma": msg.sigma_rad, "phase": "entry"}
+    from ..abort_problem import AERO_SCALE_RANGE
+    lo, hi = AERO_SCALE_RANGE
+    for key, v in (("kl", lift_scale), ("kd", drag_scale)):
+        v = float(v)
+        if v == 0.0:
+            continue
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"measured {'lift' if key == 'kl' else 'drag'} scale {v!r} outside [{lo}, {hi}]")
+        st[key] = v
+    return st
 
 
 def fill_state_msg(msg, t_s: float, x: dict, *, phase: int, engines: int, tank: bool,

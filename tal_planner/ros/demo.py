@@ -8,7 +8,7 @@ entry-only re-plans during the glide, records every topic incl. /clock to bags/<
 
     tal-demo [--failure-pct 50] [--out bags/] [--rate 5] [--sites senegal,spain]
              [--config config/demo.yaml] [--cl-scale 1] [--cd-scale 1] [--lead 60]
-             [--entry-replan-period 150] [--failure-time T] [--nominal-bag BAG] [--domain-id D]
+             [--entry-replan-period 60] [--failure-time T] [--nominal-bag BAG] [--domain-id D]
 """
 from __future__ import annotations
 
@@ -115,7 +115,7 @@ def record_topics():
     import tal_msgs_py as T
     from tal_planner.ros import convert as C
     topics = [(t, T.TOPIC_TYPES[t]) for t in T.TOPICS.values()]
-    return topics + [(C.REPLAN_REQUEST, "tal_msgs/msg/EngineFailure"), (C.TAEM_REPORT, "std_msgs/msg/String")]
+    return topics + [(C.REPLAN_REQUEST, "tal_msgs/msg/ReplanRequest"), (C.TAEM_REPORT, "std_msgs/msg/String")]
 
 
 def format_summary(sys_: System, sim, rec_counts=None, bag=None, fid=1) -> str:

@@ -99,9 +99,10 @@ SIM_PARAMS = [
     Param("cd_scale", 1.0, "entry drag-coefficient scale (perturbed aerodynamics)", 0.5, 1.5),
     Param("replan_at_s", [60.0], "plan-relative sim times [s] (during the abort ascent) at which the "
           "vehicle requests a re-plan; [] = none", item_lo=0.0, item_hi=1.0e4),
-    Param("entry_replan_period_s", 150.0, "sim-time period [s] of entry-only re-plan requests during the "
-          "entry glide (first one this long after entry interface; none in the last 60 s of the "
-          "planned glide); the vehicle flies the entry-only plan that comes back; 0 = off", 0.0, 3600.0),
+    Param("entry_replan_period_s", 60.0, "sim-time period [s] of entry-only re-plan requests during the "
+          "entry glide (first one this long after entry interface, once the lift and drag estimates "
+          "have settled; none in the last 60 s of the predicted glide), each with the measured lift and "
+          "drag scales; guidance adopts the answer if it predicts a smaller miss; 0 = off", 0.0, 3600.0),
     Param("hold_for_plan", False, "hold sim time while waiting for the decision / a re-plan (planning "
           "takes zero sim time: deterministic tests only). Default false: the vehicle flies on while a "
           "plan is computed (sim time at least at real time while one is pending) and adopts it on arrival"),

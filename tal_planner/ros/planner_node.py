@@ -55,6 +55,7 @@ class PlannerNode(LifecycleNode):
         self.latest_invalid = ""         # why the last state was rejected
         self.latest_nominal = None       # (msg, state) of the last valid nominal-ascent state
         self.failures: dict[int, dict] = {}
+        self.replan_aero = (0.0, 0.0)  # (lift, drag) scales of the latest re-plan request
         self.replan_requests: set[tuple] = set()  # (failure_id, stamp ns) handled: latched re-deliveries ignored
         self.active_failure: int | None = None
         self.chosen_site: str | None = None
@@ -122,14 +123,14 @@ class PlannerNode(LifecycleNode):
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def on_activate(self, state) -> TransitionCallbackReturn:
-        from tal_msgs.msg import AbortDecision, EngineFailure, VehicleState
+        from tal_msgs.msg import AbortDecision, EngineFailure, ReplanRequest, VehicleState
         self._subs = [
             self.create_subscription(VehicleState, T.VEHICLE_STATE, self._on_state, T.qos_for_topic(T.VEHICLE_STATE)),
             self.create_subscription(EngineFailure, T.ENGINE_FAILURE, self._on_failure,
                                      T.qos_for_topic(T.ENGINE_FAILURE)),
             self.create_subscription(AbortDecision, T.ABORT_DECISION, self._on_decision,
                                      T.qos_for_topic(T.ABORT_DECISION)),
-            self.create_subscription(EngineFailure, C.REPLAN_REQUEST, self._on_replan_request,
+            self.create_subscription(ReplanRequest, C.REPLAN_REQUEST, self._on_replan_request,
                                      T.qos_profile("events")),
         ]
         # a new activation is a new flight: forget the abort in progress (handled failure ids are
@@ -392,11 +393,13 @@ class PlannerNode(LifecycleNode):
     @guarded
     def _on_replan_request(self, msg) -> None:
         with self._lock:
-            key = (int(msg.failure_id), T.time_to_ns(msg.header.stamp), float(msg.t_failure_s))
+            key = (int(msg.failure_id), T.time_to_ns(msg.header.stamp), float(msg.t_request_s))
             if key in self.replan_requests:  # transient_local re-delivery (e.g. after a re-activation)
                 return
             self.replan_requests.add(key)
-            t_req = float(msg.t_failure_s)
+            t_req = float(msg.t_request_s)
+            # measured lift and drag scales for an entry re-plan (0: not measured, the model's)
+            self.replan_aero = (float(msg.lift_scale), float(msg.drag_scale))
             if self.latest_state is not None and self.latest_state["t0"] < t_req - 1e-6:
                 # the state of the request time is still in the executor's queue: plan from it
                 self.pending_replan = (int(msg.failure_id), t_req)
@@ -418,7 +421,7 @@ class PlannerNode(LifecycleNode):
             return dict(self.latest_state, m1=0.0), ""
         if msg.flight_phase == msg.ENTRY:
             try:
-                return C.entry_state_from_msg(msg), ""
+                return C.entry_state_from_msg(msg, *self.replan_aero), ""
             except ValueError as exc:
                 return None, f"invalid entry state for the re-plan: {exc}"
         return None, ("re-plans start in the abort ascent (tank attached), the OMS phase or the entry glide; "
