@@ -4,7 +4,7 @@
 CL x 0.9/1.0/1.1 at CD 1 and CD x 0.9/1.1 at CL 1, each flight judged at its h_TAEM crossing.
 
     .venv/bin/python benchmarks/guidance_matrix.py [--workers 2] [--latency measured|held|SECONDS]
-        [--replan-period 150] [--plan-lead 10] [--out out/guidance_matrix.csv] [--only 50:senegal]
+        [--replan-period 60] [--plan-lead 10] [--readiness-period 20] [--out out/guidance_matrix.csv] [--only 50:senegal]
 
 Prints one line per flight and `inside K/45`.
 
@@ -28,7 +28,7 @@ _PLANNER = None
 _FIRST: dict = {}
 
 
-def _cached_port(site, pct):
+def _cached_port(site, pct, readiness_period_s):
     """InProcessPlanner whose failure plan is solved once per (pct, site) in this worker."""
     from tal_planner.closed_loop import InProcessPlanner
 
@@ -40,19 +40,19 @@ def _cached_port(site, pct):
             super().request(kind, state, t, site_id)
             if kind == "abort" and site_id is None and self._res["phases"] is not None:
                 _FIRST[(pct, site)] = (dict(self._res), self.warm)
-    return Cached(sites=[site], planner=_PLANNER)
+    return Cached(sites=[site], planner=_PLANNER, readiness_period_s=readiness_period_s)
 
 
 def _flight(args):
     global _PLANNER
-    pct, site, cl, cd, latency, period, lead = args
+    pct, site, cl, cd, latency, period, lead, readiness = args
     from tal_planner.closed_loop import ClosedLoop, Dispersion
     from tal_planner.planner import AbortPlanner
     from tal_planner.thesis_cases import thesis_state
     if _PLANNER is None:
         _PLANNER = AbortPlanner()
     w = time.perf_counter()
-    port = _cached_port(site, pct)
+    port = _cached_port(site, pct, readiness)
     loop = ClosedLoop(_PLANNER.veh, port, Dispersion(cl_scale=cl, cd_scale=cd), latency=latency,
                       replan_period_s=period, plan_lead_s=lead)
     r = loop.run(thesis_state(pct)["t0"]).report
@@ -78,7 +78,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--latency", default="measured")
-    ap.add_argument("--replan-period", type=float, default=150.0)
+    ap.add_argument("--replan-period", type=float, default=60.0, help="entry re-plan period [s] (tal-montecarlo's)")
+    ap.add_argument("--readiness-period", type=float, default=20.0,
+                    help="failure plans warm from abort readiness every this many s (0 = cold)")
     ap.add_argument("--plan-lead", type=float, default=10.0,
                     help="plan the failure from the bridge state this many s ahead (tal-montecarlo's default)")
     ap.add_argument("--out", default="out/guidance_matrix.csv")
@@ -89,7 +91,7 @@ def main(argv=None):
     if a.only:
         want = {(int(c.split(":")[0]), c.split(":")[1]) for c in a.only.split(",")}
         cases = [c for c in CASES if c in want]
-    jobs = [(p, s, cl, cd, lat, a.replan_period, a.plan_lead) for p, s in cases for cl, cd in AERO]
+    jobs = [(p, s, cl, cd, lat, a.replan_period, a.plan_lead, a.readiness_period) for p, s in cases for cl, cd in AERO]
     rows = []
     with ProcessPoolExecutor(a.workers) as ex:  # chunks of 5: a case's flights in one worker
         for row in ex.map(_flight, jobs, chunksize=5):
