@@ -145,7 +145,8 @@ def solve_with_refinement(problem, meshes, params=None, guess=None, tol: float =
                           max_passes: int = 5, ipopt_options=None, **transcription_kw):
     """Solve, estimate errors, refine, re-solve from the interpolated previous solution.
 
-    Transcriptions are cached on the problem by mesh structure.
+    Transcriptions are cached on the problem by mesh structure and transcription options
+    (`defects`, `graph`, ...: another option is another NLP).
     Returns (Solution, history) with history entries
     {pass, nodes, max_error, iterations, time, success}.
     """
@@ -156,7 +157,8 @@ def solve_with_refinement(problem, meshes, params=None, guess=None, tol: float =
     history = []
     sol = None
     for k in range(max_passes):
-        key = tuple((name, meshes[name].key()) for name in sorted(meshes))
+        key = (tuple((name, meshes[name].key()) for name in sorted(meshes)),
+               repr(sorted(transcription_kw.items())))
         if key not in cache:
             cache[key] = Transcription(problem, meshes, **transcription_kw)
         tr = cache[key]

@@ -117,7 +117,8 @@ class Boundary:
 
 @dataclass
 class Event:
-    """lo <= fn(boundary) <= hi (physical; `scale` divides the row). Linkage, jumps, end conditions."""
+    """lo <= fn(boundary) <= hi (physical; `scale` divides the row). Linkage, jumps, end conditions.
+    fn may return a vector (lo, hi scalars or one per element): its rows are event.NAME[i]."""
 
     name: str
     fn: Callable[[Boundary], Expr]

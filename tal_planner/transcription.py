@@ -257,8 +257,10 @@ class Transcription:
             vdict[name] = sv.scale * sym
         boundary = Boundary(ends, self._pdict, vdict)
         for ev in problem.events:
-            self._add_rows(ca.vertcat(ev.fn(boundary)) / ev.scale, ev.lo / ev.scale, ev.hi / ev.scale,
-                           [f"event.{ev.name}"])
+            expr = ca.vec(ca.vertcat(ev.fn(boundary))) / ev.scale
+            m = int(expr.numel())  # a vector event: one named row per element, event.NAME[i]
+            self._add_rows(expr, np.asarray(ev.lo, float) / ev.scale, np.asarray(ev.hi, float) / ev.scale,
+                           [f"event.{ev.name}"] if m == 1 else [f"event.{ev.name}[{i}]" for i in range(m)])
         for name, fn in problem.mayer.items():
             self._terms[f"mayer.{name}"] = fn(boundary)
 
@@ -302,6 +304,8 @@ class Transcription:
 
     def _add_rows(self, expr, lo, hi, names: list[str]):
         m = expr.numel()
+        if len(names) != m:  # every row has its own name (violations, name-matched multipliers)
+            raise ValueError(f"{len(names)} row names for {m} rows: {names[:3]}")
         self._g.append(ca.vec(expr))
         self._lbg.append(np.broadcast_to(np.asarray(lo, float).ravel(order="F"), (m,)).copy())
         self._ubg.append(np.broadcast_to(np.asarray(hi, float).ravel(order="F"), (m,)).copy())

@@ -267,3 +267,35 @@ def test_should_stop_interrupts_the_solve():
     assert tr.solve().status == "Solve_Succeeded"
     running = tr.solve(should_stop=lambda: False)
     assert running.status == "Solve_Succeeded"
+
+
+# --- issue 13's two core bugs ---------------------------------------------------------------
+
+def test_refinement_cache_keeps_transcription_options_apart():
+    """solve_with_refinement caches NLPs on the problem: a second call with another `defects`
+    form must build its own NLP, not reuse the first one's (it did, with the first form's
+    structure_key)."""
+    pr = lq_problem(2.0)
+    s_int, _ = solve_with_refinement(pr, {"a": Mesh.uniform(1, 6)}, tol=1e-3, max_passes=1, defects="integral")
+    s_dif, _ = solve_with_refinement(pr, {"a": Mesh.uniform(1, 6)}, tol=1e-3, max_passes=1, defects="differential")
+    assert "integral" in str(s_int.structure_key) and "differential" in str(s_dif.structure_key)
+    assert s_int.structure_key != s_dif.structure_key
+    assert s_dif.objective == pytest.approx(0.5 * math.tanh(2.0), abs=1e-6)
+
+
+def test_a_vector_event_gets_one_row_name_per_element():
+    """An Event whose fn returns a vector has one named row per element, so the rows after it
+    keep their own names in violations() and in name-matched multipliers (with one name for
+    the vector, every later row name was shifted by one)."""
+    import casadi as ca
+    ph = Phase("a", ["x", "y"], ["u", "w"], lambda n: {"x": n.u["u"], "y": n.u["w"]}, duration_bounds=(1.0, 1.0),
+               lagrange={"q": lambda n: n.u["u"] ** 2 + n.u["w"] ** 2})
+    evs = [Event("start", lambda b: ca.vertcat(b.initial("a")["x"], b.initial("a")["y"]), 0.0, 0.0),
+           Event("xf", lambda b: b.final("a")["x"], 1.0, 1.0),
+           Event("yf", lambda b: b.final("a")["y"], 2.0, 2.0)]
+    tr = Transcription(Problem([ph], evs), {"a": Mesh.uniform(1, 4)})
+    ev_rows = [n for n in tr.g_names if n.startswith("event.")]
+    assert ev_rows == ["event.start[0]", "event.start[1]", "event.xf", "event.yf"]
+    assert len(tr.g_names) == tr.n_constraints
+    sol = tr.solve()
+    assert sol.success and sol.phases["a"].state("y")[-1] == pytest.approx(2.0, abs=1e-8)
