@@ -32,11 +32,13 @@ from .vehicle.config import VehicleConfig, load_vehicle
 KIN = ("r", "theta", "phi", "v", "gamma", "chi")
 INITIAL_STATE = KIN + ("m1", "m2")  # fixed at the failure (alpha is left free: decision, docs/model.md)
 PARAMETERS = ("t0",) + tuple(f"{s}0" for s in INITIAL_STATE) + (
-    "site_lon", "site_lat", "k1", "k2", "k3", "e_nom", "slack_weight", "box_fraction")
+    "site_lon", "site_lat", "k1", "k2", "k3", "e_nom", "slack_weight", "box_fraction", "aim_dlon", "aim_dlat")
+# aim_dlon, aim_dlat [rad]: the planned box's centre offset from the site (0; the planner re-aims
+# a plan whose flown crossing drifts from its planned end, AbortPlanner._plan)
 # Entry-only re-plan (vehicle already gliding): the entry state, attitude included, is fixed.
 ENTRY_INITIAL_STATE = KIN + ("m", "alpha", "sigma")
 ENTRY_PARAMETERS = ("t0",) + tuple(f"{s}0" for s in ENTRY_INITIAL_STATE) + (
-    "site_lon", "site_lat", "k1", "k2", "k3", "slack_weight", "box_fraction", "kl", "kd")
+    "site_lon", "site_lat", "k1", "k2", "k3", "slack_weight", "box_fraction", "kl", "kd", "aim_dlon", "aim_dlat")
 # kl, kd: the re-plan's lift and drag scales, i.e. the products (rho CL)/(rho CL)_model and
 # (rho CD)/(rho CD)_model the vehicle has measured in the glide (guidance.EntryGuidance's
 # estimates; 1 = the nominal model). The entry equations see only these products.
@@ -234,9 +236,11 @@ def _taem_events(veh: VehicleConfig) -> list[Event]:
         Event("taem.speed", lambda bd: bd.final("entry")["v"], veh.taem_v, veh.taem_v, scale=100.0),
         Event("taem.gamma", lambda bd: bd.final("entry")["gamma"], veh.taem_gamma, veh.taem_gamma, scale=0.1),
         # box_fraction < 1 plans to a box shrunk by a margin (closed-loop residuals stay inside)
-        Event("taem.box_lon", lambda bd: (bd.final("entry")["theta"] - bd.p["site_lon"]) / (e_box * bd.p["box_fraction"])
+        Event("taem.box_lon", lambda bd: (bd.final("entry")["theta"] - bd.p["site_lon"] - bd.p["aim_dlon"])
+              / (e_box * bd.p["box_fraction"])
               - bd.v["slack_lon_east"] + bd.v["slack_lon_west"], -1.0, 1.0),
-        Event("taem.box_lat", lambda bd: (bd.final("entry")["phi"] - bd.p["site_lat"]) / (e_box * bd.p["box_fraction"])
+        Event("taem.box_lat", lambda bd: (bd.final("entry")["phi"] - bd.p["site_lat"] - bd.p["aim_dlat"])
+              / (e_box * bd.p["box_fraction"])
               - bd.v["slack_lat_north"] + bd.v["slack_lat_south"], -1.0, 1.0),
     ]
 

@@ -58,9 +58,11 @@ BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs
 # (half-widths) — or by the whole shrink when it is smaller. Issue 9 asks for 0.02; at 0.02 the
 # full study lands every solved plan >= 0.029 inside, but 50 % -> Senegal k = (1, 1, 3) reached from
 # k = (1, 1, 2) (the quick sweep) lands 0.003-0.008 inside in all 15 attempts (a systematic drift of
-# ~0.045 half-widths that mesh refinement does not remove) and fails. Until that drift is
-# understood (or the plan re-aimed by its flown miss) the rule is only "inside": 0.0.
-FLOWN_MARGIN = 0.0
+# ~0.045 half-widths that mesh refinement does not remove). Such a plan is re-aimed: its aim
+# point is moved against the flown drift and the plan re-solved warm (`_plan`, REAIM_MAX).
+FLOWN_MARGIN = 0.02
+MARGIN_SHORT = "flown TAEM crossing only"  # the acceptance's verdict when only the margin is short
+REAIM_MAX = 2  # re-aimed warm solves of a plan inside the box but short of FLOWN_MARGIN
 
 
 # Tolerances of the flown trajectory's path constraints (scoring.path_excess, same keys): the
@@ -265,7 +267,7 @@ class AbortPlanner:
             return False, score, f"flown TAEM crossing not inside: {score.taem['miss']}"
         need = min(FLOWN_MARGIN, 1.0 - float(sol.params.get("box_fraction", 1.0)))
         if score.taem["box_margin_half_widths"] < need:
-            return False, score, (f"flown TAEM crossing only {score.taem['box_margin_half_widths']:.3f} half-widths "
+            return False, score, (f"{MARGIN_SHORT} {score.taem['box_margin_half_widths']:.3f} half-widths "
                                   f"inside the box (< {need:.3f})")
         tol = _path_tol(self.veh)
         over = [f"{k} {v:.3g}" for k, v in score.path.items() if v > tol[k]]
@@ -363,8 +365,8 @@ class AbortPlanner:
             say(f"{site.id}: {name}: {why}")
             meshes, cur = self._meshes_of(guess, kind.meshes), sol
             for k in range(self.max_refinements):
-                if ok or cur.max_violation > ACCEPT_VIOLATION:
-                    break
+                if ok or cur.max_violation > ACCEPT_VIOLATION or why.startswith(MARGIN_SHORT):
+                    break  # (a margin drift is not a mesh error: re-aimed below, no refinement)
                 errs = estimate_errors(kind.problem, cur)
                 meshes = {n: refine_mesh(meshes[n], errs[n], 1e-4) for n in meshes}
                 cur, rec = attempt(f"{name}+refine{k + 1}", self.transcription(meshes, kname), Guess.from_solution(cur),
@@ -372,6 +374,24 @@ class AbortPlanner:
                 ok, score, why = self._accept(cur)
                 rec["verdict"] = why
                 say(f"{site.id}: {name}+refine{k + 1}: {why}")
+            for k in range(REAIM_MAX):
+                if ok or score is None or not why.startswith(MARGIN_SHORT):
+                    break
+                # inside the box but short of the flown margin: the flight drifts from the plan's
+                # end by a few hundredths of a half-width (interpolated controls, clipped at their
+                # bounds, are not the collocated ones). Move the aim point against the drift and
+                # re-solve warm, so the flight lands where the plan would (measured: 50 % ->
+                # Senegal k = (1, 1, 3) planned 0.05 inside, flown 0.003-0.008).
+                fl, pe = score.arcs[-1].final, cur.phases["entry"].x[-1]
+                params["aim_dlon"] = params.get("aim_dlon", 0.0) - (fl[1] - pe[1])
+                params["aim_dlat"] = params.get("aim_dlat", 0.0) - (fl[2] - pe[2])
+                cur, rec = attempt(f"{name}+reaim{k + 1}", self.transcription(self._meshes_of(cur, kind.meshes), kname),
+                                   cur, IPOPT_WARM, hard)
+                ok, score, why = self._accept(cur)
+                rec["verdict"] = why
+                say(f"{site.id}: {name}+reaim{k + 1}: {why}")
+            if not ok:
+                params.update(aim_dlon=0.0, aim_dlat=0.0)  # the next attempt aims at the site again
             last.update(sol=cur, why=why)
             return finish("solved", "accepted", cur, score) if ok else None
 

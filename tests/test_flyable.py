@@ -165,7 +165,7 @@ def test_acceptance_wants_the_flown_margin_of_the_shrunk_box(planner, plans, mon
     from tal_planner import planner as P
     sol = plans[(50, "senegal")].solution
     real = P.score_plan
-    monkeypatch.setattr(P, "FLOWN_MARGIN", 0.02)  # the rule issue 9 asks for (default 0: planner.py)
+    assert P.FLOWN_MARGIN == 0.02  # the rule issue 9 asks for
 
     def edge(veh, s, *a, **k):  # the real score, its flight moved to 0.99 of a half-width
         sc = real(veh, s, *a, **k)
@@ -364,3 +364,24 @@ def test_a_plan_from_the_orbiter_has_no_ascent_and_flies_to_the_box(veh, planner
     np.testing.assert_allclose(ph["oms"].x[0, :6], x[0, :6], rtol=1e-7, atol=1e-7)
     assert ph["oms"].x[0, 6] == pytest.approx(x[0, 6], rel=1e-7)
     assert out.score.taem["inside"]
+
+
+def test_a_plan_short_of_the_flown_margin_is_re_aimed(veh, planner):
+    """Finding 4's last case: 50 % -> Senegal k = (1, 1, 3), solved warm from k = (1, 1, 2), is
+    planned 5 % inside but flies to 0.003 half-widths inside (a drift of ~0.045 half-widths that
+    mesh refinement does not remove). The planner moves the aim point against the drift and
+    re-solves warm: accepted, and flown by an integrator the acceptance does not use (scipy
+    DOP853, rtol 1e-10) it lands >= 2 % inside the box of the real site. Planted: no re-aim
+    (REAIM_MAX 0) leaves the plan short of the margin."""
+    site, st = get_site("senegal"), thesis_state(50, veh)
+    k2 = planner.plan(st, site, (1, 1, 2), spline_score=False)
+    assert k2.status == "solved"
+    out = planner.plan(st, site, (1, 1, 3), warm=k2.solution, spline_score=False)
+    assert out.status == "solved", out.reason
+    steps = [a["step"] for a in out.attempts]
+    assert any("reaim" in s for s in steps), steps
+    p = out.solution.params
+    assert (p["aim_dlon"], p["aim_dlat"]) != (0.0, 0.0) and p["site_lon"] == pytest.approx(site.lon)
+    x = score_plan(veh, out.solution, "plan", rtol=1e-10, integrator="scipy").arcs[-1].final
+    margin = 1.0 - max(abs(x[1] - site.lon), abs(x[2] - site.lat)) / veh.taem_box_half_width
+    assert margin >= 0.02, margin

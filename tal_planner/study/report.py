@@ -354,8 +354,8 @@ and `tal_planner/data/vehicle.toml`.
   plan's end with the flight's h_TAEM crossing (not the state at the plan's end time); every plan
   aims at the TAEM box shrunk by 5 % of a half-width and is accepted only if its flight lands
   inside the real box (optimal plans end on the corner of the box they aim at). The sweep in
-  docs/study was run with the acceptance wanting 2 % of a half-width (`planner.FLOWN_MARGIN`,
-  now 0: one warm chain of 50 % → Senegal k3 = 3 cannot meet it). The thesis plans to the full box.
+  docs/study was run with the acceptance wanting 2 % of a half-width (`planner.FLOWN_MARGIN`;
+  a plan short of it is re-aimed against its flown drift). The thesis plans to the full box.
 * **Entry loads are soft, as in the thesis — and 100 % → Senegal shows what that allows.** a_max,
   Qdot_max and q_max appear only as normalisers of J3 and of Eq. 7.1, not as path constraints.
   The integral J3 rewards a short entry: at 100 % the optimum this sweep reaches coasts ~590 s in
