@@ -1,7 +1,8 @@
 """`tal-plan`: plan one abort (or one per site) from a thesis failure point or any state.
 
   tal-plan --failure-pct 50 --site senegal
-  tal-plan --failure-pct 0 --site all --json out.json
+  tal-plan --failure-pct 0 --site thesis --json out.json
+  tal-plan --failure-pct 50 --site all --dry-run
   tal-plan --state 6500000,-75.5,28.3,3760,0.44,-2.4,404000 --time 193.5 --site dakar
 
 --state: r [m], longitude [deg], latitude [deg], v [m/s], flight-path angle [deg],
@@ -74,15 +75,24 @@ def _state_from_args(args, veh) -> dict:
     return thesis_state(int(p), veh)
 
 
-def _sites(text: str):
-    if text.lower() == "all":
-        return [get_site(s) for s in DEFAULT_SITE_IDS]
+def resolve_sites(text: str) -> list:
+    """The sites of a --site argument: comma-separated ids or names, where ``all`` is the whole
+    catalogue (tal_planner/data/sites.csv) and ``thesis`` the thesis's two (senegal, spain);
+    each site once, in the order given. Bad arguments exit 2 naming the problem."""
     out = []
-    for name in text.split(","):
-        try:
-            out.append(get_site(name.strip()))
-        except ValueError:
-            _bad(f"unknown site {name.strip()!r}; known: {', '.join(site_ids())}, or 'all'")
+    for name in (n.strip() for n in text.split(",")):
+        if not name:
+            _bad(f"--site {text!r}: empty site id")
+        if name.lower() == "all":
+            ids = site_ids()
+        elif name.lower() == "thesis":
+            ids = list(DEFAULT_SITE_IDS)
+        else:
+            try:
+                ids = [get_site(name).id]
+            except ValueError:
+                _bad(f"unknown site {name!r}; known: {', '.join(site_ids())}, 'all' or 'thesis'")
+        out += [get_site(i) for i in ids if i not in {s.id for s in out}]
     return out
 
 
@@ -127,18 +137,21 @@ def main(argv=None) -> int:
     ap = _Parser(prog="tal-plan", description=__doc__.split("\n\n")[0],
                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--failure-pct", type=float, help="thesis failure point: 0, 25, 50, 75 or 100")
-    ap.add_argument("--site", required=True, help="site id or name, comma list, or 'all' (the thesis's two)")
+    ap.add_argument("--site", required=True, help="site id or name, comma list; 'all' = the whole catalogue, "
+                    "'thesis' = senegal,spain")
     ap.add_argument("--weights", default="1,1,1", help="k1,k2,k3 of J3 (default 1,1,1)")
     ap.add_argument("--state", help="r[m],lon[deg],lat[deg],v[m/s],gamma[deg],chi[deg],m[kg]")
     ap.add_argument("--time", type=float, default=0.0, help="failure time for --state [s]")
     ap.add_argument("--json", help="write the results as JSON to this file")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    ap.add_argument("--dry-run", action="store_true", help="check the arguments, print the sites and the "
+                    "start state, plan nothing (no NLP is built)")
     args = ap.parse_args(argv)
 
     weights = _floats(args.weights, 3, "--weights")
     if any(k < 0 for k in weights):
         _bad(f"--weights must be non-negative, got {args.weights}")
-    sites = _sites(args.site)
+    sites = resolve_sites(args.site)
 
     if args.json:
         d = os.path.dirname(os.path.abspath(args.json))
@@ -147,6 +160,11 @@ def main(argv=None) -> int:
     from .vehicle import load_vehicle
     veh = load_vehicle()
     state = _state_from_args(args, veh)  # every check before the NLP build
+    if args.dry_run:
+        print(f"sites ({len(sites)}): " + ", ".join(s.id for s in sites))
+        print("state (SI: s, m, rad, m/s, kg): " + ", ".join(f"{k}={state[k]:.6g}" for k in ("t0", "r", "theta", "phi", "v", "gamma", "chi",
+                                                                      "m1", "m2") if k in state))
+        return 0
     from .planner import AbortPlanner  # heavy imports and the NLP build after the argument checks
     planner = AbortPlanner(veh)
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  .. {m}", file=sys.stderr, flush=True))

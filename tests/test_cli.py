@@ -24,12 +24,32 @@ NOMINAL_BAG = REPO / "bags" / "nominal_ascent.mcap"  # absolute: the tests must 
     (["--failure-pct", "50", "--state", "6500000,-75,28,3000,0,0,404000", "--site", "all"], "not both"),
     (["--site", "all"], "give --failure-pct"),
     (["--failure-pct", "50"], "--site"),
+    (["--failure-pct", "50", "--site", "thesis,narnia"], "'all' or 'thesis'"),
+    (["--failure-pct", "50", "--site", "dakar,,spain"], "empty site id"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, needle, tmp_path):
     p = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], p.stderr
+
+
+@pytest.mark.parametrize("arg, want", [
+    ("all", None),                                     # the whole catalogue
+    ("thesis", ["senegal", "spain"]),                  # the thesis's two
+    ("Thesis,dakar,senegal", ["senegal", "spain", "dakar"]),  # mixed, each site once
+])
+def test_site_all_is_the_catalogue_and_thesis_the_two(arg, want, tmp_path):
+    """--site all|thesis resolved with --dry-run: no NLP built, nothing solved."""
+    from tal_planner.sites import load_sites
+    want = list(load_sites()) if want is None else want
+    p = subprocess.run(CLI + ["--failure-pct", "50", "--site", arg, "--dry-run"], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.splitlines()[0] == f"sites ({len(want)}): {', '.join(want)}", p.stdout
+    assert "solve" not in p.stdout + p.stderr
+    if arg == "all":
+        assert len(want) == 8 and {"senegal", "spain", "dakar", "moron", "banjul"} <= set(want)
 
 
 def test_one_case_prints_table_and_writes_json(tmp_path):
