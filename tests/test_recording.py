@@ -16,7 +16,7 @@ from sensor_msgs.msg import NavSatFix  # noqa: E402
 import tal_msgs_py as T  # noqa: E402
 from tal_msgs.msg import AbortDecision, AbortPlan, EngineFailure, VehicleState  # noqa: E402
 from tal_planner.ros.recorder import (  # noqa: E402
-    BagRecorder, McapBagWriter, message_definition, write_bag,
+    BagRecorder, McapBagWriter, SplitBagWriter, message_definition, parse_size, write_bag,
 )
 from tal_planner.ros.replay import BagReplayer, bag_files, read_bag  # noqa: E402
 from tal_planner.ros.runner import wait_for  # noqa: E402
@@ -173,6 +173,68 @@ def test_bag_directory_layout(tmp_path):
     assert counts == {T.ENGINE_FAILURE: 4}
     assert declared == {T.ENGINE_FAILURE: 4, T.ABORT_READINESS: 0}
     assert [m.failure_id for m in got[T.ENGINE_FAILURE]] == [0, 1, 2, 3]
+
+
+def bag_messages(path) -> list[tuple]:
+    """(topic, log_time_ns, message) of every message, sorted by topic and time; the bag is also
+    read (and every message deserialised) by rosbags. Messages are compared deserialised (rclpy
+    types): serialize_message leaves CDR padding bytes undefined."""
+    with AnyReader([path]) as r:
+        n = sum(1 for c, _ts, raw in r.messages() if r.deserialize(raw, c.msgtype) is not None)
+    out = sorted(((tp, ts, m) for tp, _type, m, ts, _pub in read_bag(path)), key=lambda m: m[:2])
+    assert len(out) == n
+    return out
+
+
+@pytest.mark.parametrize("layout", ["dir", "file"])
+@pytest.mark.parametrize("split", [{"max_duration_s": 60.0}, {"max_size_bytes": 150_000}])
+def test_split_bag_files_together_equal_the_unsplit_bag(tmp_path, layout, split):
+    """SplitBagWriter (tal-record -d/-b): several numbered files, each a complete MCAP readable
+    alone with every topic (a silent one too), together the unsplit bag's messages exactly; the
+    directory layout's metadata.yaml lists the files and reads as one bag."""
+    msgs = []
+    for i in range(1500):  # 300 s of a 5 Hz state stream with its /clock (~420 kB)
+        t = 100.0 + 0.2 * i
+        c = Clock()
+        c.clock = T.seconds_to_time(t)
+        msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, sample_state(t), int(t * 1e9))]
+    ref = tmp_path / "ref.mcap"
+    write_bag(ref, msgs, types={T.ABORT_READINESS: "tal_msgs/msg/SiteReachability"})
+    out = tmp_path / ("split" if layout == "dir" else "split.mcap")
+    with SplitBagWriter(out, **split) as w:
+        w.add_topic(T.ABORT_READINESS, "tal_msgs/msg/SiteReachability")  # silent
+        for topic, m, ts in msgs:
+            w.write(topic, m, ts)
+    files = w.paths
+    assert len(files) >= 3, files
+    stem = "split"
+    assert [f.name for f in files] == [f"{stem}_{k}.mcap" for k in range(len(files))]
+    parts = []
+    for f in files:
+        with AnyReader([f]) as r:
+            assert {c.topic for c in r.connections} == {T.CLOCK, T.VEHICLE_STATE, T.ABORT_READINESS}
+        got = bag_messages(f)
+        assert got
+        span = (max(ts for _, ts, _ in got) - min(ts for _, ts, _ in got)) / 1e9
+        if "max_duration_s" in split:
+            assert span < split["max_duration_s"], (f, span)
+        parts += got
+    assert sorted(parts, key=lambda m: m[:2]) == bag_messages(ref)
+    if layout == "dir":
+        meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert meta["relative_file_paths"] == [f.name for f in files]
+        assert meta["message_count"] == len(msgs) == sum(f["message_count"] for f in meta["files"])
+        assert bag_messages(out) == bag_messages(ref)       # rosbags: the directory is one bag
+        assert bag_files(out) == files
+        assert [(tp, ts) for tp, _t, _m, ts, _p in read_bag(out)] == [(tp, ts) for tp, _m, ts in msgs]
+
+
+def test_parse_size():
+    assert parse_size("50000000") == parse_size("50M") == parse_size("50 MB") == 50_000_000
+    assert parse_size("64KiB") == 65536 and parse_size("1.5G") == 1_500_000_000
+    for bad in ("", "x", "5 parsecs", "-1"):
+        with pytest.raises(ValueError):
+            parse_size(bad)
 
 
 # --------------------------------------------------------------------------- recorder

@@ -48,8 +48,8 @@ def ros(domain_id):
 class Proc:
     """A console script in its own process (own session), output to a file."""
 
-    def __init__(self, tmp_path, name, args, domain):
-        self.log = tmp_path / f"{name}.log"
+    def __init__(self, tmp_path, name, args, domain, tag=None):
+        self.log = tmp_path / f"{tag or name}.log"
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
         self.fh = open(self.log, "w")
         self.p = subprocess.Popen([str(BIN / name), *args], cwd=tmp_path, env=env, stdout=self.fh,
@@ -366,6 +366,60 @@ def test_recorder_sim_time_state_logged_at_its_own_clock(ros, tmp_path):
     assert len(states) == 40
     late = [(ts / 1e9, m.t_s) for ts, m in states if ts != round(m.t_s * 1e9)]
     assert not late, late
+
+
+def test_record_split_files_together_equal_an_unsplit_recording(ros, tmp_path):
+    """tal-record -d 50 (sim time) and, beside it, tal-record without a split, both on the same
+    stream (40 /clock + state pairs over 195 s of sim time): the split bag is 4 numbered files of
+    one rosbag2 directory, each a complete MCAP readable alone with every topic; together they hold
+    exactly the messages (bytes and sim-time log times) of the unsplit recording."""
+    from rosbags.highlevel import AnyReader
+    from rosgraph_msgs.msg import Clock
+    from tal_msgs.msg import VehicleState
+    split, whole = tmp_path / "split", tmp_path / "whole.mcap"
+    sim_time = ["--ros-args", "-p", "use_sim_time:=true"]
+    recs = [Proc(tmp_path, "tal-record", ["-o", str(split), "-d", "50", T.VEHICLE_STATE, T.CLOCK, T.NAVSAT, *sim_time],
+                 ros.domain, tag="rec-split"),
+            Proc(tmp_path, "tal-record", ["-o", str(whole), T.VEHICLE_STATE, T.CLOCK, T.NAVSAT, *sim_time], ros.domain,
+                 tag="rec-whole")]
+    pc = ros.create_publisher(Clock, T.CLOCK, T.qos_for_topic(T.CLOCK))
+    ps = ros.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
+    try:  # each recorder: /clock twice (its subscription and its time source), the state once
+        assert wait_for(lambda: pc.get_subscription_count() >= 4 and ps.get_subscription_count() >= 2, 30), \
+            [r.text() for r in recs]
+        time.sleep(1.0)
+        for i in range(40):
+            t = 500.0 + 5.0 * i
+            c = Clock()
+            c.clock = T.seconds_to_time(t)
+            st = VehicleState()
+            st.t_s, st.header.stamp = t, c.clock
+            pc.publish(c)
+            ps.publish(st)
+            time.sleep(0.02)
+        time.sleep(1.0)
+        rcs = [r.stop(signal.SIGINT) for r in recs]
+    finally:
+        for r in recs:
+            r.kill()
+        ros.destroy_publisher(pc)
+        ros.destroy_publisher(ps)
+    assert rcs == [0, 0], [r.text()[-2000:] for r in recs]
+    assert "4 files: split_0.mcap, split_1.mcap, split_2.mcap, split_3.mcap" in recs[0].text(), recs[0].text()
+
+    def raw(path):
+        with AnyReader([path]) as r:
+            assert {c.topic for c in r.connections} == {T.VEHICLE_STATE, T.CLOCK, T.NAVSAT}  # silent navsat too
+            return sorted((c.topic, ts, bytes(data)) for c, ts, data in r.messages())
+    files = sorted(split.glob("*.mcap"))
+    assert [f.name for f in files] == [f"split_{k}.mcap" for k in range(4)]
+    parts = [raw(f) for f in files]
+    for got in parts:  # 50 s of sim time each: 10 pairs
+        assert len(got) == 20 and max(ts for _, ts, _ in got) - min(ts for _, ts, _ in got) < 50e9
+    whole_msgs = raw(whole)
+    assert len(whole_msgs) == 80
+    assert sorted(m for got in parts for m in got) == whole_msgs
+    assert raw(split) == whole_msgs  # the directory reads as one bag (metadata.yaml lists the files)
 
 
 @pytest.mark.parametrize("when", ["waiting", "flying"])

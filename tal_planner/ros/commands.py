@@ -4,7 +4,8 @@
     tal-planner-node  [--ros-args ...]     planner (lifecycle; tal_planner.ros.planner_node.main)
     tal-decision-node [--ros-args ...]     decision (lifecycle; tal_planner.ros.decision_node.main)
     tal-sim-vehicle   [--ros-args ...]     simulated vehicle: flies one flight, then exits
-    tal-record [-o OUT] (-a | --tal | TOPIC ...) [--ros-args ...]   MCAP recorder (rosbag2 layout)
+    tal-record [-o OUT] (-a | --tal | TOPIC ...) [-d S] [-b SIZE] [--ros-args ...]   MCAP recorder (rosbag2
+                                           layout; -d/-b split into numbered files)
 
 SIGINT / SIGTERM end every one of them with exit status 0 (the recorder finishes its bag
 first). See docs/ros.md ("Running the nodes as separate processes").
@@ -96,9 +97,20 @@ def record_main(args=None) -> int:
     ap.add_argument("--exclude", default="", help="with -a: comma-separated topics not to record")
     ap.add_argument("--compression", choices=("none", "zstd", "lz4"), default="none")
     ap.add_argument("--max-duration", type=float, default=0.0, help="stop after this many wall seconds (0: never)")
+    ap.add_argument("-d", "--max-bag-duration", type=float, default=0.0, metavar="S",
+                    help="split: a new numbered file after S seconds of log time (sim time with use_sim_time)")
+    ap.add_argument("-b", "--max-bag-size", default="0", metavar="SIZE",
+                    help="split: a new numbered file once a file holds SIZE (bytes, or 50M, 1G, 64KiB)")
     a = ap.parse_args(argv[1:])
     if not (a.topics or a.all or a.tal):
         ap.error("give topics, -a/--all or --tal")
+    from tal_planner.ros.recorder import parse_size
+    try:
+        max_size = parse_size(a.max_bag_size)
+    except ValueError as exc:
+        ap.error(f"--max-bag-size: {exc}")
+    if not (a.max_bag_duration >= 0 and a.max_bag_duration < float("inf")):
+        ap.error(f"--max-bag-duration must be a finite number >= 0, got {a.max_bag_duration}")
     if a.all:
         topics = None
     else:
@@ -115,10 +127,13 @@ def record_main(args=None) -> int:
     status = 0
     try:
         exclude = tuple(DEFAULT_EXCLUDE) + tuple(t for t in a.exclude.split(",") if t)
-        rec = BagRecorder(str(out), node, topics=topics, exclude=exclude, compression=a.compression)
+        rec = BagRecorder(str(out), node, topics=topics, exclude=exclude, compression=a.compression,
+                          max_bag_duration_s=a.max_bag_duration, max_bag_size_bytes=max_size)
         clock = "sim time (/clock)" if node.get_parameter("use_sim_time").value else "wall time"
+        split = "".join([f", a new file every {a.max_bag_duration:g} s" if a.max_bag_duration > 0 else "",
+                         f", a new file past {max_size} bytes" if max_size > 0 else ""])
         log.info(f"recording to {rec.path} ({'all topics' if topics is None else len(topics)} topics; "
-                 f"log times: {clock})")
+                 f"log times: {clock}{split})")
         t_end = time.monotonic() + a.max_duration if a.max_duration > 0 else None
         while not stop.wait(0.2):
             if t_end is not None and time.monotonic() > t_end:
@@ -136,6 +151,9 @@ def record_main(args=None) -> int:
             counts = rec.close()
             print(f"tal-record: {stop.name + ': ' if stop.name else ''}bag {rec.path} finished, "
                   f"{sum(counts.values())} messages", flush=True)
+            if len(rec.paths) > 1 or rec.paths[0] != Path(rec.path):
+                print(f"  {len(rec.paths)} file{'s' if len(rec.paths) > 1 else ''}: "
+                      + ", ".join(p.name for p in rec.paths), flush=True)
             for t, n in sorted(counts.items()):
                 print(f"  {t}: {n}", flush=True)
         try:

@@ -45,7 +45,7 @@ import yaml
 from mcap.writer import CompressionType, Writer as _McapWriter
 
 __all__ = [
-    "McapBagWriter", "write_bag", "BagRecorder",
+    "McapBagWriter", "SplitBagWriter", "write_bag", "BagRecorder", "parse_size",
     "message_definition", "type_name_of", "get_message_class", "find_interface_file",
     "type_hash", "offered_qos_yaml",
 ]
@@ -345,38 +345,15 @@ class McapBagWriter:
         self.write_serialized(topic, serialize_message(msg), log_time_ns, publish_time_ns)
 
     # -- closing
-    def _bag_info(self) -> dict:
+    def file_info(self) -> dict:
+        """This file's entry of rosbag2's ``files`` list (path, starting time, duration, count)."""
         start = self._t_min or 0
         duration = (self._t_max - self._t_min) if self._t_min is not None else 0
-        total = sum(self.counts.values())
-        rel = self.mcap_path.name
-        return {
-            "version": 9,
-            "storage_identifier": "mcap",
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": total,
-            "topics_with_message_count": [
-                {
-                    "topic_metadata": {
-                        "name": topic,
-                        "type": info["type"],
-                        "serialization_format": "cdr",
-                        "offered_qos_profiles": yaml.safe_load(info["qos"]) if info["qos"] else [],
-                        "type_description_hash": info["hash"],
-                    },
-                    "message_count": self.counts[topic],
-                }
-                for topic, info in self._topics.items()
-            ],
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [rel],
-            "files": [{"path": rel, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": total}],
-            "custom_data": {},
-            "ros_distro": ROS_DISTRO,
-        }
+        return {"path": self.mcap_path.name, "starting_time": {"nanoseconds_since_epoch": start},
+                "duration": {"nanoseconds": duration}, "message_count": sum(self.counts.values())}
+
+    def _bag_info(self) -> dict:
+        return _bag_info(self._topics, self.counts, [self.file_info()])
 
     def close(self) -> dict[str, int]:
         """Finish the file (summary, indexes, metadata.yaml). Returns counts per topic."""
@@ -390,6 +367,159 @@ class McapBagWriter:
         self._writer.finish()
         self._file.close()
         if self.bag_dir is not None:
+            tmp = self.bag_dir / "metadata.yaml.tmp"
+            tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+            tmp.replace(self.bag_dir / "metadata.yaml")
+        self.closed = True
+        return dict(self.counts)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _bag_info(topics: dict, counts: dict, files: list[dict]) -> dict:
+    """rosbag2's ``rosbag2_bagfile_information`` (format version 9) of topics, counts per topic and
+    ``files`` (``McapBagWriter.file_info`` entries, in order)."""
+    starts = [f["starting_time"]["nanoseconds_since_epoch"] for f in files if f["message_count"]]
+    ends = [f["starting_time"]["nanoseconds_since_epoch"] + f["duration"]["nanoseconds"]
+            for f in files if f["message_count"]]
+    start = min(starts) if starts else 0
+    return {
+        "version": 9,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": (max(ends) - start) if ends else 0},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": sum(counts.values()),
+        "topics_with_message_count": [
+            {
+                "topic_metadata": {
+                    "name": topic,
+                    "type": info["type"],
+                    "serialization_format": "cdr",
+                    "offered_qos_profiles": yaml.safe_load(info["qos"]) if info["qos"] else [],
+                    "type_description_hash": info["hash"],
+                },
+                "message_count": counts.get(topic, 0),
+            }
+            for topic, info in topics.items()
+        ],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [f["path"] for f in files],
+        "files": files,
+        "custom_data": {},
+        "ros_distro": ROS_DISTRO,
+    }
+
+
+_SIZE_UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "m": 10**6, "mb": 10**6, "g": 10**9, "gb": 10**9,
+               "kib": 2**10, "mib": 2**20, "gib": 2**30}
+
+
+def parse_size(text) -> int:
+    """Bytes of a size: a plain number is bytes (as rosbag2's --max-bag-size), or with a unit
+    (k, M, G = 10^3, 10^6, 10^9; KiB, MiB, GiB; an optional B): '50M', '1.5GB', '64KiB'."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([a-zA-Z]*)\s*", str(text))
+    unit = m.group(2).lower() if m else None
+    if m is None or unit not in _SIZE_UNITS:
+        raise ValueError(f"not a size: {text!r} (e.g. 50000000, 50M, 64KiB)")
+    return int(float(m.group(1)) * _SIZE_UNITS[unit])
+
+
+class SplitBagWriter:
+    """``McapBagWriter`` over numbered files (rosbag2's ``--max-bag-duration`` / ``--max-bag-size``).
+
+    A message whose log time is ``max_duration_s`` or more after the current file's first one, or
+    that comes when the current file holds ``max_size_bytes`` or more (the bytes in the file: the
+    chunk in progress, at most 64 KiB, is not counted), starts a new file; each file is a complete
+    MCAP with every topic registered (also silent ones), readable alone. A directory path gives
+    rosbag2's layout, ``<dir>/<dir>_0.mcap``, ``_1``, ... plus one ``metadata.yaml`` listing every
+    file (rosbags, ``read_bag`` and ``tal-replay`` read them as one bag); ``NAME.mcap`` gives
+    ``NAME_0.mcap``, ``NAME_1.mcap``, ... beside each other. Same interface as McapBagWriter.
+    """
+
+    def __init__(self, path, *, max_duration_s: float = 0.0, max_size_bytes: int = 0,
+                 compression: str = "none", chunk_size: int = 1 << 16):
+        path = Path(path)
+        if path.suffix == ".mcap":
+            self.bag_dir = None
+            self._name = lambda k: path.parent / f"{path.stem}_{k}.mcap"
+        else:
+            if path.exists() and any(path.iterdir()):
+                raise FileExistsError(f"bag directory {path} exists and is not empty")
+            path.mkdir(parents=True, exist_ok=True)
+            self.bag_dir = path
+            self._name = lambda k: path / f"{path.name}_{k}.mcap"
+        self.path = path
+        self.max_duration_ns = int(float(max_duration_s) * 1e9)
+        self.max_size_bytes = int(max_size_bytes)
+        self._kw = {"compression": compression, "chunk_size": chunk_size}
+        self._registered: list[tuple] = []   # add_topic arguments, replayed on every new file
+        self._done: list[dict] = []          # file_info of the finished files
+        self.counts: dict[str, int] = {}
+        self.paths: list[Path] = []
+        self.closed = False
+        self._open()
+
+    def _open(self) -> None:
+        f = self._name(len(self.paths))
+        if f.exists():
+            raise FileExistsError(f"{f} exists")
+        self._cur = McapBagWriter(f, **self._kw)
+        self.paths.append(f)
+        for args in self._registered:
+            self._cur.add_topic(*args)
+
+    def _roll_if_due(self, log_time_ns: int) -> None:
+        cur = self._cur
+        if not sum(cur.counts.values()):
+            return
+        if (self.max_duration_ns > 0 and log_time_ns - cur._t_min >= self.max_duration_ns) or \
+                (self.max_size_bytes > 0 and cur._file.tell() >= self.max_size_bytes):
+            cur.close()
+            self._done.append(cur.file_info())
+            self._open()
+
+    @property
+    def _topics(self) -> dict:
+        return self._cur._topics
+
+    def add_topic(self, topic: str, type_name: str, offered_qos=None) -> int:
+        if topic not in self._cur._topics:
+            if offered_qos is None:
+                offered_qos = _default_qos_for(topic)
+            self._registered.append((topic, type_name, offered_qos))
+            self.counts.setdefault(topic, 0)
+        return self._cur.add_topic(topic, type_name, offered_qos)
+
+    def write_serialized(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        if self.closed:
+            raise RuntimeError("SplitBagWriter is closed")
+        self._roll_if_due(int(log_time_ns))
+        self._cur.write_serialized(topic, data, log_time_ns, publish_time_ns)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def write(self, topic: str, msg, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        from rclpy.serialization import serialize_message
+        if topic not in self._cur._topics:
+            self.add_topic(topic, type_name_of(msg))
+        self.write_serialized(topic, serialize_message(msg), log_time_ns, publish_time_ns)
+
+    def flush(self) -> None:
+        if not self.closed:
+            self._cur.flush()
+
+    def close(self) -> dict[str, int]:
+        """Finish the last file (and the directory's metadata.yaml). Returns counts per topic."""
+        if self.closed:
+            return dict(self.counts)
+        self._cur.close()
+        files = self._done + [self._cur.file_info()]
+        if self.bag_dir is not None:
+            info = _bag_info(self._cur._topics, self.counts, files)
             tmp = self.bag_dir / "metadata.yaml.tmp"
             tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
             tmp.replace(self.bag_dir / "metadata.yaml")
@@ -441,12 +571,14 @@ class BagRecorder:
     timestamp.
 
     The node must be spun by an executor (in any thread). ``close()`` stops recording,
-    flushes and returns the counts per topic.
+    flushes and returns the counts per topic. ``max_bag_duration_s`` [s of log time] /
+    ``max_bag_size_bytes`` > 0 split the bag into numbered files (``SplitBagWriter``; ``paths``).
     """
 
     def __init__(self, path, node, topics: Sequence | None = None, *, depth: int = 5000,
                  discovery_period_s: float = 0.1, exclude: Sequence[str] = DEFAULT_EXCLUDE,
-                 compression: str = "none", flush_period_s: float = 0.5):
+                 compression: str = "none", flush_period_s: float = 0.5, max_bag_duration_s: float = 0.0,
+                 max_bag_size_bytes: int = 0):
         self.node = node
         self.flush_period_s = float(flush_period_s)
         self._queue: collections.deque = collections.deque()   # before any subscription exists
@@ -456,7 +588,11 @@ class BagRecorder:
         self.depth = int(depth)
         self.exclude = set(exclude)
         self._lock = threading.RLock()
-        self._writer = McapBagWriter(path, compression=compression)
+        if max_bag_duration_s > 0 or max_bag_size_bytes > 0:  # numbered files (SplitBagWriter)
+            self._writer = SplitBagWriter(path, max_duration_s=max_bag_duration_s,
+                                          max_size_bytes=max_bag_size_bytes, compression=compression)
+        else:
+            self._writer = McapBagWriter(path, compression=compression)
         self.path = self._writer.path
         self._subs: dict[str, object] = {}
         self._types: dict[str, str] = {}
@@ -607,6 +743,12 @@ class BagRecorder:
             out = {t: 0 for t in list(self._subs)}
             out.update(self._received)
             return out
+
+    @property
+    def paths(self) -> list[Path]:
+        """The bag's .mcap files (one unless split)."""
+        w = self._writer
+        return list(w.paths) if isinstance(w, SplitBagWriter) else [w.mcap_path]
 
     @property
     def topics(self) -> dict[str, str]:
