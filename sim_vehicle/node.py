@@ -14,6 +14,10 @@
   in the last ENTRY_REPLAN_MIN_LEFT_S) it requests a re-plan on /abort/replan_request, holds,
   and continues from its current state with the new plan (a full abort plan in the ascent,
   an entry-only plan in the glide), or along the old one if the re-plan fails or times out.
+* One VehicleState (with its /clock and NavSatFix) per sim instant: at a phase switch only the
+  new phase's state (tank separation: the orbiter, tank_attached false; OMS cut-off: the glide;
+  the h_TAEM crossing: TAEM); a re-plan request's state is published only if that instant is
+  not out yet (the planner then has exactly one state of the request time, in its phase).
 * Where the glide crosses h_TAEM (an integration event, not the plan's end time) it reports
   that state against the TAEM interface (`tal_planner.taem.judge`: lon/lat offsets in box
   half-widths, v and gamma errors, inside = in the box and |dv| <= 15 m/s, |dgamma| <= 1 deg)
@@ -165,6 +169,7 @@ class SimVehicleNode(Node):
         self.clock_offset = 0.0
         self.t = 0.0
         self.published: dict[str, int] = {}
+        self._last_sample = (-math.inf, -1)  # (t [s], flight_phase) of the last VehicleState published
         self._published_states: list = []  # every VehicleState published (tests: time never goes back)
 
     # ------------------------------------------------------------------ subscriptions
@@ -198,6 +203,7 @@ class SimVehicleNode(Node):
 
     def _publish(self, t: float, x: dict, *, phase: int, engines: int, tank: bool, mass: float, sigma=0.0):
         self.t = t
+        self._last_sample = (t, phase)
         clk = self._cls["clock"]()
         clk.clock = self._stamp(t)
         self.pub_clock.publish(clk)
@@ -352,7 +358,7 @@ class SimVehicleNode(Node):
         self._publish_report()
 
     def _on_loop_state(self, t, x, phase, arc):
-        """The loop's states: published every abort_state_period_s (and at phase changes), paced
+        """The loop's states (one per sim instant): published every abort_state_period_s (and at phase changes), paced
         by abort_rate; while a plan is pending, at least at real time (sim time is never held, and
         planning costs the vehicle its wall time)."""
         p = self._p
@@ -360,6 +366,10 @@ class SimVehicleNode(Node):
             self._last_pub, self._last_phase = t, "failure"
             return
         code = {"ascent": 1, "oms": 2, "entry": 3}[phase]
+        if t <= self._last_sample[0] + 1e-9:
+            return  # one sample per sim instant (the loop emits each instant once; a request may have published it)
+        if arc is not None and arc.event == "taem" and abs(t - float(arc.t[-1])) < 1e-9:
+            return  # the h_TAEM crossing: published once, as the TAEM-phase sample, after the flight
         if t - self._last_pub < p["abort_state_period_s"] - 1e-9 and phase == self._last_phase:
             return
         rate = p["abort_rate"]
@@ -425,8 +435,10 @@ class _RosPlannerPort:
         names, code = {"abort": (dyn.ASCENT_STATES, 1), "oms": (dyn.OMS_STATES, 2)}.get(kind, (dyn.ENTRY_STATES, 3))
         x = np.array([state[k] for k in names], float)
         x_true = self.loop.current_state() if self.loop is not None else None
-        n._publish_abort(t, x if x_true is None else x_true, code,
-                         self.loop.current_arc() if self.loop is not None else None)
+        last_t, last_code = n._last_sample
+        if abs(last_t - t) > 1e-9 or last_code != code:  # one sample per sim instant: not published yet
+            n._publish_abort(t, x if x_true is None else x_true, code,
+                             self.loop.current_arc() if self.loop is not None else None)
         n._last_pub = t
         self._req["stamp"] = T.time_to_ns(rq.header.stamp)
         n.pub_replan.publish(rq)

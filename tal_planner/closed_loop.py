@@ -276,7 +276,8 @@ class ClosedLoop:
     replan_at_s: failure-relative times of full abort re-plans while in the abort ascent.
     replan_period_s: entry re-plan cadence from entry interface (0 = none; guidance alone).
     step_s: plant step of the glide (commands held over a step); ascent_step_s: of the ascent.
-    on_state(t, x, phase, arc): called along the flight (the sim node publishes there).
+    on_state(t, x, phase, arc): called along the flight (the sim node publishes there), once per
+      sim instant: at a phase switch (tank separation, OMS cut-off) only with the new phase's state.
     plan_timeout_s: sim seconds to fly on without an answer before giving up on a request.
     catchup_s: an ascent plan adopted more than this after its request (the first plan: flown
       from a state the vehicle no longer has, its clock shifted) is followed at once by a re-plan
@@ -333,6 +334,7 @@ class ClosedLoop:
         self.pending: dict | None = None
         self.guidance: EntryGuidance | None = None
         self._cur = None
+        self._t_emitted = -math.inf  # sim time of the last state given to on_state
 
     # -- planning while flying ---------------------------------------------------------------
     def _ask(self, kind, t, x_true, site_id=None, t_state=None):
@@ -388,11 +390,22 @@ class ClosedLoop:
         self.pending = None
         return rec
 
-    def _emit(self, arc: Arc, skip_first=True):
+    def _emit(self, arc: Arc, skip_first=True, skip_last=False):
+        """Keep the arc and hand its states to on_state. skip_last: the arc ends a phase whose
+        successor starts at the same instant (tank separation, OMS cut-off): that instant's state
+        is the successor's, emitted by it (one state per sim instant)."""
         self.arcs.append(arc)
+        n = len(arc.t)
         for i, (tk, xk) in enumerate(zip(arc.t, arc.x)):
-            if i or not skip_first:
-                self.on_state(float(tk), xk, arc.phase, arc)
+            if (i or not skip_first) and not (skip_last and i == n - 1):
+                self._state(float(tk), xk, arc.phase, arc)
+
+    def _state(self, t, x, phase, arc):
+        """on_state, once per sim instant: a state at or before the last one emitted is dropped."""
+        if t <= self._t_emitted + 1e-9:
+            return
+        self._t_emitted = t
+        self.on_state(t, x, phase, arc)
 
     def _next_stop(self, t, *cands):
         c = [v for v in cands if v is not None and v > t + 1e-9]
@@ -416,7 +429,8 @@ class ClosedLoop:
         x = np.array(x, float)
         self.t_fail = t = float(t_fail)
         self.events.append({"what": "failure", "t_s": t})
-        self.on_state(t, x, "failure", None)
+        self._t_emitted = -math.inf
+        self._state(t, x, "failure", None)
         law = self._bridge_law(float(x[4]))
         self.e_cutoff = None
         if self.bridge_cutoff:
@@ -558,7 +572,8 @@ class ClosedLoop:
             if nxt is not None:
                 t1 = min(t1, nxt)
             arc = self.plant.fly_plan_phase(asc, x, t, t1)
-            self._emit(arc)
+            # the separation instant is the orbiter's (emitted by _fly_oms_entry), not the stack's
+            self._emit(arc, skip_last=arc.event == "depletion" or float(arc.t[-1]) >= asc.tf - 1e-9)
             x, t = arc.final, float(arc.t[-1])
             if arc.event == "depletion":  # the propellant ran out before the plan's cut-off
                 x = self._separate(x, t)
@@ -581,7 +596,9 @@ class ClosedLoop:
         another, up to catchup_max in all."""
         x = np.array(x2, float)
         oms = ph["oms"]
-        self._emit(Arc("oms", np.array([t]), x[None, :], oms.u[:1].copy()), skip_first=False)
+        # the orbiter's first state (none if the OMS phase has no length: the glide's is then first)
+        self._emit(Arc("oms", np.array([t]), x[None, :], oms.u[:1].copy()), skip_first=False,
+                   skip_last=oms.tf <= t + 1e-9)
         replans = 0
 
         def late():
@@ -607,7 +624,7 @@ class ClosedLoop:
             if self.pending is not None and self.pending["t_ready"] is not None:
                 t1 = min(t1, max(self.pending["t_ready"], t + 1e-3))
             arc = self.plant.fly_plan_phase(oms, x, t, t1)
-            self._emit(arc)
+            self._emit(arc, skip_last=float(arc.t[-1]) >= oms.tf - 1e-9)  # the cut-off instant: the glide's
             x, t = arc.final, float(arc.t[-1])
         if self.pending is not None:
             self.pending.update(reason="arrived after the OMS phase")
@@ -620,6 +637,7 @@ class ClosedLoop:
         """Fly only the entry glide from (t, x) (ENTRY_STATES) with `entry_plan` as the first
         baseline (entry re-plans as configured)."""
         self.t_fail = float(t)
+        self._t_emitted = -math.inf
         return self._glide(np.array(x, float), float(t), entry_plan, site_id)
 
     def _glide(self, x, t, entry_plan: PhaseSolution, site_id) -> FlightResult:
@@ -636,7 +654,7 @@ class ClosedLoop:
             # of that instant and refuses an entry re-plan from it, measured in tal-demo)
             next_replan = t_entry + self.late_entry_replan_s
         pieces = [Arc("entry", np.array([t]), x[None, :], np.zeros((1, 2)))]
-        self.on_state(t, x, "entry", pieces[0])
+        self._state(t, x, "entry", pieces[0])
         cross = None
         skipped = False
         while cross is None:
@@ -662,7 +680,7 @@ class ClosedLoop:
             piece = Arc("entry", arc.t[1:], arc.x[1:], arc.u[1:])
             pieces.append(piece)
             for tk, xk in zip(arc.t[1:], arc.x[1:]):
-                self.on_state(float(tk), xk, "entry", arc)
+                self._state(float(tk), xk, "entry", arc)
             x, t = arc.final, float(arc.t[-1])
             if arc.event == "taem":
                 cross = (t, x)

@@ -261,3 +261,48 @@ def test_oms_replan_state_is_the_orbiter_with_no_main_engine_propellant(veh):
     out = oms_replan_state(st, veh)
     assert out["m1"] == 0.0 and out["m2"] == pytest.approx(9000.0) and out["t0"] == 400.0
     assert dyn.ascent_mass(out, veh) - veh.et_dry_mass == pytest.approx(st["m"])  # the orbiter's mass
+
+
+@pytest.mark.parametrize("oms_s", [20.0, 0.0])
+def test_one_state_per_sim_instant_the_new_phase_at_a_switch(veh, oms_s, monkeypatch):
+    """on_state gets each sim instant once (issue 12: the bags held 2-16 pairs of /vehicle/state
+    with one sim time). At tank separation that instant's state is the orbiter's (OMS_STATES,
+    the separated mass), not the stack's last; at the OMS cut-off (or at once, with no OMS phase)
+    it is the glide's."""
+    t0 = thesis_state(25)["t0"]
+    ph = _fake_plan(t0, 20.0)
+    ph["oms"] = ph["oms"].__class__.from_arrays(
+        "oms", np.linspace(t0 + 20.0, t0 + 20.0 + oms_s, 5), np.zeros((5, 7)), np.zeros((5, 3)),
+        list(dyn.OMS_STATES), list(dyn.OMS_CONTROLS), [0])
+    seen = []
+
+    def stub_glide(self, x, t, ent, site):
+        self._state(t, x, "entry", None)
+        return self._result({"stub": True})
+    monkeypatch.setattr(ClosedLoop, "_glide", stub_glide)
+    loop = ClosedLoop(veh, _Canned(ph, 1.0), latency="measured", nominal=nominal(), ascent_step_s=5.0,
+                      replan_period_s=0.0, on_state=lambda t, x, phase, arc: seen.append((t, phase, np.array(x))))
+    res = loop.run(t0)
+    ts = [t for t, _, _ in seen]
+    assert all(b > a for a, b in zip(ts, ts[1:])), [t for t, b in zip(ts, ts[1:]) if b <= t]
+    t_sep = res.plans[0]["plan"]["ascent"].tf  # the plan adopted 1 s late, its clock shifted
+    at_sep = [(ph_, x) for t, ph_, x in seen if t == pytest.approx(t_sep, abs=1e-6)]
+    assert len(at_sep) == 1 and at_sep[0][0] == ("oms" if oms_s else "entry"), at_sep
+    mated = [x for _, ph_, x in seen if ph_ == "ascent"][-1]
+    assert at_sep[0][1][6] == pytest.approx(float(dyn.separation_mass(dict(zip(dyn.ASCENT_STATES, mated)), veh)),
+                                            rel=1e-3)  # the orbiter (the stack weighs ~3x more)
+    assert seen[-1][1] == "entry" and seen[-1][0] == pytest.approx(t_sep + oms_s, abs=1e-6)
+
+
+def test_one_state_per_sim_instant_when_the_tank_went_while_planning(veh, monkeypatch):
+    """A 100 % failure with a 20 s plan: the orbiter coasts meanwhile, and the OMS phase the plan
+    starts at its adoption is not a second state of that instant."""
+    t0 = thesis_state(100)["t0"]
+    seen = []
+    monkeypatch.setattr(ClosedLoop, "_glide", lambda self, x, t, ent, site: self._result({"stub": True}))
+    loop = ClosedLoop(veh, _Canned(None, 20.0), latency="measured", nominal=nominal(), ascent_step_s=5.0,
+                      replan_period_s=0.0, catchup_s=0.0, on_state=lambda t, x, phase, arc: seen.append((t, phase)))
+    res = loop.run(t0)
+    assert res.plans[0]["adopted"] and res.plans[0]["t_adopted"] == pytest.approx(t0 + 20.0)
+    ts = [t for t, _ in seen]
+    assert all(b > a for a, b in zip(ts, ts[1:])), [t for t, b in zip(ts, ts[1:]) if b <= t]

@@ -151,6 +151,17 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     log.info("50 %% closed loop: %s", r)
     assert r["inside"], r
     assert abs(r["h_err_m"]) < 500 and abs(r["v_err_mps"]) < 20 and abs(r["gamma_err_deg"]) < 1
+    # one VehicleState per sim instant (issue 12: the bags held up to 16 pairs), the re-plans'
+    # instants included, each in the phase its request is for; the h_TAEM crossing once, as TAEM
+    ts = [m.t_s for m in sim._published_states]
+    assert all(b > a for a, b in zip(ts, ts[1:])), [a for a, b in zip(ts, ts[1:]) if b <= a]
+    at = {m.t_s: m for m in sim._published_states}
+    assert len(sim.flight.plans) >= 2, sim.flight.plans
+    for p in sim.flight.plans[1:]:
+        m = at.get(p["t_request"])
+        assert m is not None and m.flight_phase == {"abort": 1, "oms": 2, "entry": 3}[p["kind"]], p
+    assert sim._published_states[-1].flight_phase == VehicleState.TAEM
+    assert [m.flight_phase for m in sim._published_states].count(VehicleState.TAEM) == 1
     # bag: every topic, counts = published (wait until the recorder has taken delivery of the
     # sim's last messages: on a loaded machine they may still be in flight)
     published = dict(sim.published)
