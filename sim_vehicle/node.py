@@ -319,7 +319,8 @@ class SimVehicleNode(Node):
         res = loop.run_from(t_fail, x_fail)
         self.flight = res
         for rec in res.plans[1:]:
-            self._event("replan", adopted=bool(rec["adopted"]), phase="ascent" if rec["kind"] == "abort" else "entry",
+            self._event("replan", adopted=bool(rec["adopted"]),
+                        phase={"abort": "ascent", "oms": "oms"}.get(rec["kind"], "entry"),
                         latency_wall_s=float(rec.get("wall_s", math.nan)), site=rec.get("site_id") or "",
                         t_request=rec["t_request"], declined=bool(rec.get("declined")),
                         t_adopted=rec.get("t_adopted"))
@@ -396,8 +397,15 @@ class SimVehicleNode(Node):
             self._publish(t, x, phase=phase, engines=0, tank=False, mass=float(xk[6]), sigma=float(xk[8]))
 
     def _publish_report(self):
+        """/vehicle/taem_report: the report, plus the re-plans as flown (``replan_events``: t_s,
+        phase, adopted, declined, latency_wall_s) and the vehicle's message counts per topic
+        (``published``, this report included): what tal-demo --processes summarises."""
         s = self._cls["str"]()
-        s.data = json.dumps(self.report, sort_keys=True)
+        rep = dict(self.report)
+        rep["replan_events"] = [{k: e.get(k) for k in ("t_s", "phase", "adopted", "declined", "latency_wall_s")}
+                                for e in self.events if e["what"] == "replan"]
+        rep["published"] = dict(self.published, **{C.TAEM_REPORT: self.published.get(C.TAEM_REPORT, 0) + 1})
+        s.data = json.dumps(rep, sort_keys=True, default=float)
         self.pub_report.publish(s)
         self._count(C.TAEM_REPORT)
 
@@ -443,7 +451,7 @@ class _RosPlannerPort:
         self._req["stamp"] = T.time_to_ns(rq.header.stamp)
         n.pub_replan.publish(rq)
         n._count(C.REPLAN_REQUEST)
-        n.get_logger().info(f"re-plan requested at t={t:.1f} s ({'ascent' if kind == 'abort' else 'entry'})")
+        n.get_logger().info(f"re-plan requested at t={t:.1f} s ({ {'abort': 'ascent', 'oms': 'oms'}.get(kind, 'entry')})")
 
     def result(self, block=False):
         n, rq = self.node, self._req

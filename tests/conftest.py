@@ -18,11 +18,7 @@
 """
 from __future__ import annotations
 
-import errno
-import fcntl
 import os
-import socket
-import tempfile
 import time
 from pathlib import Path
 
@@ -36,48 +32,13 @@ os.environ["TAL_TEST_SESSION"] = str(os.getpid())
 DATA = Path(__file__).resolve().parent / "data"
 THESIS_DATA = DATA / "thesis"
 
-_LOCK_DIR = Path(tempfile.gettempdir()) / "tal-planner-dds-domains"
-_held: dict[int, int] = {}  # domain id -> open lock fd
-
-
-def _port_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError as exc:
-        return exc.errno != errno.EADDRINUSE
-    finally:
-        s.close()
+from tal_planner.ros.domains import claim_domain_id, release_domain_id  # noqa: E402  (no rclpy)
 
 
 def private_domain_id(lo: int = 1, hi: int = 99) -> int:
-    """A DDS domain id held exclusively by this process (see the module docstring)."""
-    _LOCK_DIR.mkdir(exist_ok=True)
-    start = lo + os.getpid() % (hi - lo + 1)  # spread the search; the lock decides
-    for k in range(hi - lo + 1):
-        d = lo + (start - lo + k) % (hi - lo + 1)
-        if d in _held:
-            continue
-        fd = os.open(_LOCK_DIR / f"{d}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            continue
-        # RTPS well-known ports: 7400 + 250 d (multicast), + 10 + 2 p (unicast metatraffic, participant p)
-        if not _port_free(7400 + 250 * d + 10):
-            os.close(fd)
-            continue
-        _held[d] = fd
-        return d
-    raise RuntimeError(f"no free DDS domain id in [{lo}, {hi}]")
-
-
-def release_domain_id(d: int) -> None:
-    fd = _held.pop(d, None)
-    if fd is not None:
-        os.close(fd)
+    """A DDS domain id held exclusively by this process (see the module docstring;
+    ``tal_planner.ros.domains``, shared with ``tal-demo``)."""
+    return claim_domain_id(lo, hi)
 
 
 @pytest.fixture(scope="module")

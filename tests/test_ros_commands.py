@@ -462,59 +462,102 @@ def test_installed_ros_is_jazzy():
     assert installed_ros_distro() == "jazzy"
 
 
-def test_closed_loop_every_node_its_own_process(ros, tmp_path):
-    """The whole system as four processes on the module's private domain (config/demo.yaml,
-    one site): the recorder and the two lifecycle nodes start, the vehicle waits for its three
-    subscribers, the loop closes (decision, plan flown into the TAEM interface), the vehicle
-    exits 0 by itself and the others exit 0 on SIGINT; the bag has every state from the first
-    one, with sim-time log times. Measured 96 s wall (2 loaded cores); bounded at 420 s."""
-    import json
+def _session_processes(domain: int) -> list[str]:
+    """Command lines of live processes (not zombies) on DDS domain ``domain`` started under this test
+    session (conftest's tag)."""
+    from conftest import SESSION_TAG
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            env = (d / "environ").read_bytes().split(b"\0")
+            if SESSION_TAG.encode() not in env or f"ROS_DOMAIN_ID={domain}".encode() not in env:
+                continue
+            if (d / "stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
+                continue
+            out.append((d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+        except OSError:
+            continue
+    return out
+
+
+def test_demo_processes_every_node_its_own_process(ros, tmp_path):
+    """tal-demo --processes: tal-record, tal-planner-node, tal-decision-node and tal-sim-vehicle, each
+    its own OS process on a domain tal-demo claims itself (ROS_DOMAIN_ID unset; this module holds
+    its own, so another one); the vehicle waits for its three subscribers, the loop closes into the
+    TAEM box, every process exits 0 and none is left; the summary is the in-process demo's; the
+    bag has every topic, every message the vehicle published, one state per sim instant from the
+    first one, sim-time log times. Cheap settings: one site, 30 s of ascent before the failure,
+    entry re-plans every 300 s. Measured 90 s wall, 55 s CPU (2 loaded cores); bounded at 420 s.
+    (It replaces the test that started the four scripts by hand: 104 s.)"""
+    import re
     from rosbags.highlevel import AnyReader
-    cfg = str(REPO / "config" / "demo.yaml")
-    bag = tmp_path / "loop.mcap"
-    site = ["-p", "sites:=[senegal]"]
-    procs = {
-        "rec": Proc(tmp_path, "tal-record", ["-o", str(bag), "--tal", "--ros-args", "--params-file", cfg], ros.domain),
-        "plan": Proc(tmp_path, "tal-planner-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
-        "dec": Proc(tmp_path, "tal-decision-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
-    }
-    sim = procs["sim"] = Proc(tmp_path, "tal-sim-vehicle", ["--ros-args", "--params-file", cfg,
-                                                            "-p", "wait_for_subscribers:=3"], ros.domain)
-    rcs = {}
-    try:
-        rcs["sim"] = sim.p.wait(420)
-        for k in ("plan", "dec", "rec"):
-            rcs[k] = procs[k].stop(signal.SIGINT, timeout=30)
-    finally:
-        for p in procs.values():
-            p.kill()
-    logs = {k: p.text() for k, p in procs.items()}
-    assert rcs == {"sim": 0, "plan": 0, "dec": 0, "rec": 0}, {k: v[-1500:] for k, v in logs.items()}
-    for text in logs.values():
-        assert_clean(text)
-    assert "TAEM: INSIDE" in logs["sim"], logs["sim"][-2000:]
+    from tal_planner.ros.demo import record_topics
+    out = tmp_path / "bags"
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    cmd = [str(BIN / "tal-demo"), "--processes", "--out", str(out), "--sites", "senegal", "--lead", "30",
+           "--entry-replan-period", "300", "--no-figure"]
+    t0 = time.monotonic()
+    with open(tmp_path / "demo.out", "w") as fo, open(tmp_path / "demo.err", "w") as fe:
+        p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=fo, stderr=fe, start_new_session=True)
+        try:
+            rc = p.wait(420)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    wall = time.monotonic() - t0
+    text, err = (tmp_path / "demo.out").read_text(), (tmp_path / "demo.err").read_text()
+    assert rc == 0, (text[-3000:], err[-3000:])
+    assert_clean(err)
+    m = re.search(r"^processes           : tal-record 0, tal-planner-node 0, tal-decision-node 0, "
+                  r"tal-sim-vehicle 0 \(ROS_DOMAIN_ID (\d+)\)$", text, re.M)
+    assert m, text[-3000:]
+    domain = int(m.group(1))
+    assert domain != ros.domain
+    assert not _session_processes(domain), _session_processes(domain)  # no orphan (the workers included)
+    assert re.search(r"^final state \(TAEM\)  : t = [\d.]+ s, INSIDE the TAEM ", text, re.M), text[-3000:]
+    assert "chosen site         : senegal (feasible=True)" in text
+    assert "bag vs vehicle      : every message the vehicle published" in text
+    assert re.search(r"^in-flight re-plan   : t = +[\d.]+ s \(ascent\), adopted", text, re.M), text[-3000:]
+    (bag,) = out.glob("*.mcap")
     with AnyReader([bag]) as r:
+        topics = {c.topic for c in r.connections}
         rows = [(c.topic, ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages()]
+    assert {t for t, _ in record_topics()} <= topics
     by = {}
-    for tp, ts, m in rows:
-        by.setdefault(tp, []).append((ts, m))
-    dec = [m for _, m in by[T.ABORT_DECISION]]
-    assert len(dec) == 1 and dec[0].feasible and dec[0].chosen_site_id == "senegal", dec
-    rep = json.loads(by["/vehicle/taem_report"][-1][1].data)
-    assert rep["inside"], rep
-    states = by[T.VEHICLE_STATE]
-    assert states[0][1].t_s == 103.0 and len(by[T.CLOCK]) == len(states)
-    assert by[T.ABORT_READINESS], "no readiness round before the failure"
-    # sim-time log times: the bag spans the flight (~1500 s of sim time)
+    for tp, ts, msg in rows:
+        by.setdefault(tp, []).append((ts, msg))
+    for t in (T.CLOCK, T.VEHICLE_STATE, T.NAVSAT, T.ENGINE_FAILURE, T.ABORT_CANDIDATES, T.ABORT_PLAN,
+              T.ABORT_DECISION, "/abort/replan_request", "/vehicle/taem_report"):
+        assert by.get(t), t
+    states = [msg for _, msg in by[T.VEHICLE_STATE]]
+    assert states[0].t_s == pytest.approx(193.494 - 30.0, abs=0.01) and len(by[T.CLOCK]) == len(states)
+    ts_ = [s.t_s for s in states]
+    assert all(b > a for a, b in zip(ts_, ts_[1:]))  # one sample per sim instant
+    assert states[-1].flight_phase == states[-1].TAEM
+    for ts, c in by[T.CLOCK]:  # sim-time log times: each /clock at its own time
+        assert ts == c.clock.sec * 10**9 + c.clock.nanosec
     span = (max(ts for _, ts, _ in rows) - min(ts for _, ts, _ in rows)) / 1e9
-    assert 1000.0 < span < 3000.0 and max(ts for _, ts, _ in rows) < 1e13, span
+    assert 1000.0 < span < 3000.0, span
+    print(f"tal-demo --processes: {wall:.1f} s wall")
 
 
 def test_demo_domain_id_follows_ros_domain_id():
     from tal_planner.ros.demo import demo_domain_id
     assert demo_domain_id(7, {"ROS_DOMAIN_ID": "42"}) == 7
     assert demo_domain_id(None, {"ROS_DOMAIN_ID": "42"}) == 42
-    assert demo_domain_id(None, {}, pid=123) == 73
+    d = demo_domain_id(None, {})  # none given: a free id, locked for this process
+    from tal_planner.ros.domains import LOCK_DIR, release_domain_id
+    import fcntl
+    with open(LOCK_DIR / f"{d}.lock", "w") as fh:  # another open file: the lock is held
+        with pytest.raises(OSError):
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    d2 = demo_domain_id(None, {})
+    assert d2 != d  # a second claim gets another id
+    release_domain_id(d)
+    release_domain_id(d2)
     with pytest.raises(SystemExit, match="not an integer"):
         demo_domain_id(None, {"ROS_DOMAIN_ID": "x"})
 

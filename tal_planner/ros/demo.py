@@ -9,6 +9,9 @@ entry-only re-plans during the glide, records every topic incl. /clock to bags/<
     tal-demo [--failure-pct 50] [--out bags/] [--rate 5] [--sites senegal,spain]
              [--config config/demo.yaml] [--cl-scale 1] [--cd-scale 1] [--lead 60]
              [--entry-replan-period 60] [--failure-time T] [--nominal-bag BAG] [--domain-id D]
+             [--processes]
+
+--processes: the same loop with every node its own OS process over DDS (demo_processes.py).
 """
 from __future__ import annotations
 
@@ -118,34 +121,72 @@ def record_topics():
     return topics + [(C.REPLAN_REQUEST, "tal_msgs/msg/ReplanRequest"), (C.TAEM_REPORT, "std_msgs/msg/String")]
 
 
-def format_summary(sys_: System, sim, rec_counts=None, bag=None, fid=1) -> str:
+def summary_data(sys_: System, sim, fid=1) -> dict:
+    """What the summary reports, from the in-process nodes: failure, readiness rounds, decision,
+    failure-plan solve times, re-plans as flown, the vehicle's report."""
+    fail = next((e for e in sim.events if e["what"] == "failure"), None)
+    return {"failure": {"engine": fail["engine"], "t_s": fail["t_s"]} if fail else None,
+            "readiness": [dict(r) for r in sys_.planner.readiness_log],
+            "decision": sys_.decision.decided.get(fid),
+            "solves": {r["site_id"]: {"solve_time_s": r["solve_time_s"], "warm": r.get("warm")}
+                       for r in sys_.planner.results if r["kind"] == "failure" and r["failure_id"] == fid},
+            "replans": [e for e in sim.events if e["what"] == "replan"],
+            "report": dict(sim.report)}
+
+
+def summary_data_from_bag(bag, fid=1) -> dict:
+    """``summary_data`` from a recorded bag (tal-demo --processes): the events, readiness, decision
+    and candidate topics, and the vehicle's /vehicle/taem_report (its report, re-plans and counts).
+    Not on the wire: the readiness rounds' wall times and the warm-start mark of the solves."""
+    import json
+    import tal_msgs_py as T
+    from tal_planner.ros import convert as C
+    from tal_planner.ros.replay import read_bag
+    data = {"failure": None, "readiness": [], "decision": None, "solves": {}, "replans": [], "report": {}}
+    for topic, _type, m, _log, _pub in read_bag(bag):
+        if topic == T.ENGINE_FAILURE and m.failure_id == fid and data["failure"] is None:
+            data["failure"] = {"engine": int(m.engine), "t_s": float(m.t_failure_s)}
+        elif topic == T.ABORT_READINESS:
+            data["readiness"].append({"t": float(m.t_s), "wall_s": None, "sites": {
+                s: (bool(ok), float(c)) for s, ok, c in zip(m.site_ids, m.reachable, m.cost)}})
+        elif topic == T.ABORT_DECISION and m.failure_id == fid:
+            data["decision"] = m
+        elif topic == T.ABORT_CANDIDATES and m.failure_id == fid:  # the first per site: the failure plan
+            data["solves"].setdefault(m.site_id, {"solve_time_s": float(m.solve_time_s), "warm": None})
+        elif topic == C.TAEM_REPORT:
+            data["report"] = json.loads(m.data)
+    data["replans"] = data["report"].pop("replan_events", [])
+    data["report"].pop("published", None)
+    return data
+
+
+def format_summary(data: dict, rec_counts=None, bag=None) -> str:
+    """The demo summary (``summary_data`` / ``summary_data_from_bag``)."""
     import tal_msgs_py as T
     lines = ["", "=" * 78, "TAL demo summary", "=" * 78]
-    fail = next((e for e in sim.events if e["what"] == "failure"), None)
+    fail = data["failure"]
     if fail:
         lines.append(f"engine failure      : engine {fail['engine']} at t = {fail['t_s']:.2f} s (sim)")
-    rl = sys_.planner.readiness_log
+    rl = data["readiness"]
     lines.append(f"readiness rounds    : {len(rl)} before the failure" + "".join(
-        f"\n   t={r['t']:7.1f} s ({r['wall_s']:.1f} s wall): " + ", ".join(
-            f"{s} {'%.3f' % c if ok else 'unreachable'}" for s, (ok, c) in r["sites"].items()) for r in rl))
-    d = sys_.decision.decided.get(fid)
+        f"\n   t={r['t']:7.1f} s" + (f" ({r['wall_s']:.1f} s wall)" if r.get("wall_s") is not None else "") + ": "
+        + ", ".join(f"{s} {'%.3f' % c if ok else 'unreachable'}" for s, (ok, c) in r["sites"].items()) for r in rl))
+    d = data["decision"]
     if d is not None:
         lines.append("candidates          :")
-        cand_times = {r["site_id"]: r for r in sys_.planner.results if r["kind"] == "failure" and r["failure_id"] == fid}
         for c in d.candidates:
             st = T.PLAN_STATUS_NAMES.get(c.status, str(c.status))
-            r = cand_times.get(c.site_id)
+            r = data["solves"].get(c.site_id)
             extra = f", solve {r['solve_time_s']:.1f} s{' (warm from readiness)' if r.get('warm') else ''}" if r else ""
             lines.append(f"   {c.site_id:10s} {st:10s} cost {c.cost:8.4f}{extra}" + (f"  [{c.reason[:120]}]" if c.reason else ""))
         lines.append(f"chosen site         : {d.chosen_site_id or 'NONE'} (feasible={d.feasible})")
         lines.append(f"failure -> decision : {d.decision_latency_s:.2f} s wall")
         lines.append(f"decision summary    : {d.summary}")
-    for e in sim.events:
-        if e["what"] == "replan":
-            lines.append(f"in-flight re-plan   : t = {e['t_s']:.1f} s ({e.get('phase', 'ascent')}), "
-                         f"{'adopted' if e['adopted'] else 'declined by guidance' if e.get('declined') else 'NOT adopted'}, "
-                         f"{e['latency_wall_s']:.2f} s wall")
-    r = sim.report
+    for e in data["replans"]:
+        lines.append(f"in-flight re-plan   : t = {e['t_s']:.1f} s ({e.get('phase') or 'ascent'}), "
+                     f"{'adopted' if e['adopted'] else 'declined by guidance' if e.get('declined') else 'NOT adopted'}, "
+                     f"{e['latency_wall_s']:.2f} s wall")
+    r = data["report"]
     if r.get("no_plan"):
         lines.append(f"final state         : no abort flown ({r.get('reason')})")
     elif "h_err_m" in r:
@@ -209,13 +250,25 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--entry-replan-period", type=float, default=None,
                     help="sim s between entry-only re-plans in the glide (0 = off; default: config)")
     ap.add_argument("--domain-id", type=int, default=None,
-                    help="DDS domain id (default: ROS_DOMAIN_ID, else 50 + pid %% 50)")
+                    help="DDS domain id (default: ROS_DOMAIN_ID, else a free id 1..99 locked for this run)")
     ap.add_argument("--no-figure", action="store_true", help="do not write the flight's figure beside the bag")
+    ap.add_argument("--processes", action="store_true",
+                    help="every node its own OS process (tal-record, tal-planner-node, tal-decision-node, "
+                         "tal-sim-vehicle) over DDS; default: all nodes in this process")
+    ap.add_argument("--wait-timeout", type=float, default=600.0, metavar="S",
+                    help="--processes: wall s the vehicle waits for its three subscribers before it starts anyway")
+    ap.add_argument("--stop-timeout", type=float, default=20.0, metavar="S",
+                    help="--processes: wall s a process gets to exit after SIGINT before its group is killed")
     return ap
 
 
 def run(argv=None) -> dict:
     a = parser().parse_args(argv)
+    if a.processes:
+        from tal_planner.ros.demo_processes import run_processes
+        Path(a.out).mkdir(parents=True, exist_ok=True)
+        bag = Path(a.out) / (datetime.now().strftime("%Y%m%d-%H%M%S") + ".mcap")
+        return run_processes(a, bag, time.perf_counter())
 
     import rclpy
     from rclpy.parameter import Parameter
@@ -268,7 +321,7 @@ def run(argv=None) -> dict:
                                       f"CD x{sim.report.get('cd_scale', 1)}")
         except Exception as exc:  # noqa: BLE001 - the figure never costs the flight its summary
             print(f"tal-demo: figure not written: {exc!r}", file=sys.stderr)
-    summary = format_summary(sysm, sim, counts, bag)
+    summary = format_summary(summary_data(sysm, sim), counts, bag)
     if fig is not None:
         summary += f"\nfigure              : {fig}"
     print(summary, flush=True)
@@ -284,12 +337,15 @@ def run(argv=None) -> dict:
     return out
 
 
-def demo_domain_id(arg=None, environ=None, pid=None) -> int:
+def demo_domain_id(arg=None, environ=None) -> int:
     """The demo's DDS domain: --domain-id, else ROS_DOMAIN_ID (the standard variable, as every
-    ROS node reads it), else 50 + pid % 50. Domains are host-wide: concurrent runs on one host
-    need different ids."""
+    ROS node reads it), else a free id in 1..99 locked for this process (``domains.claim_domain_id``:
+    a lock file per id under the temp dir, shared with the tests, plus a port probe). Domains are
+    host-wide: concurrent runs on one host need different ids."""
     environ = os.environ if environ is None else environ
     if arg is not None:
+        if not 0 <= int(arg) <= 232:
+            raise SystemExit(f"tal-demo: --domain-id {arg} outside 0..232")
         return int(arg)
     env = environ.get("ROS_DOMAIN_ID", "").strip()
     if env:
@@ -300,7 +356,8 @@ def demo_domain_id(arg=None, environ=None, pid=None) -> int:
         if not 0 <= d <= 232:
             raise SystemExit(f"tal-demo: ROS_DOMAIN_ID={d} outside 0..232")
         return d
-    return 50 + (os.getpid() if pid is None else pid) % 50
+    from tal_planner.ros.domains import claim_domain_id
+    return claim_domain_id()
 
 
 def _spin_alone(node, ctx):
@@ -348,7 +405,11 @@ def _stop_on_signals() -> threading.Event:
 
 
 def main(argv=None) -> int:
+    """0 iff the vehicle reached the TAEM box (--processes: and every process exited 0 with the
+    bag complete), or on SIGINT/SIGTERM."""
     out = run(argv)
+    if "exit_codes" in out and (any(c != 0 for c in out["exit_codes"].values()) or out["missing"]):
+        return 1
     if out.get("interrupted"):
         return 0
     return 0 if out["report"].get("inside") else 1
