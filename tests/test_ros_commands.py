@@ -544,6 +544,18 @@ def test_demo_processes_every_node_its_own_process(ros, tmp_path):
     print(f"tal-demo --processes: {wall:.1f} s wall")
 
 
+def test_demo_processes_counts_a_killed_recorders_bag(tmp_path):
+    """tal-demo --processes reads the bag of a recorder that was killed (no summary) from what can
+    be salvaged, instead of failing with a traceback."""
+    from tal_planner.ros.demo_processes import bag_counts
+    bag = _state_bag(tmp_path / "b.mcap", 400)
+    assert bag_counts(bag) == {T.CLOCK: 400, T.VEHICLE_STATE: 400}
+    data = bag.read_bytes()
+    bag.write_bytes(data[: len(data) * 9 // 10])  # past the first 64 KiB chunk
+    got = bag_counts(bag)
+    assert 0 < got[T.VEHICLE_STATE] < 400, got
+
+
 def test_demo_domain_id_follows_ros_domain_id():
     from tal_planner.ros.demo import demo_domain_id
     assert demo_domain_id(7, {"ROS_DOMAIN_ID": "42"}) == 7

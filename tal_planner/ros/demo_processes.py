@@ -119,12 +119,21 @@ def stop_children(procs: dict, timeout_s: float, log) -> list[str]:
 
 
 def bag_counts(bag: Path) -> dict[str, int]:
-    """Messages per topic of a finished bag (every channel, silent ones as 0)."""
+    """Messages per topic of a bag (every channel, silent ones as 0); an unfinished file (a killed
+    recorder) is counted from what can be salvaged (``replay.read_bag``)."""
     from mcap.reader import make_reader
-    with open(bag, "rb") as fh:
-        summ = make_reader(fh).get_summary()
-    counts = dict(summ.statistics.channel_message_counts) if summ.statistics else {}
-    return {ch.topic: int(counts.get(cid, 0)) for cid, ch in summ.channels.items()}
+    from tal_planner.ros.bag_recover import is_complete
+    if is_complete(bag):
+        with open(bag, "rb") as fh:
+            summ = make_reader(fh).get_summary()
+        if summ is not None:
+            counts = dict(summ.statistics.channel_message_counts) if summ.statistics else {}
+            return {ch.topic: int(counts.get(cid, 0)) for cid, ch in summ.channels.items()}
+    from tal_planner.ros.replay import read_bag
+    out: dict[str, int] = {}
+    for topic, *_rest in read_bag(bag, deserialize=False):
+        out[topic] = out.get(topic, 0) + 1
+    return out
 
 
 def run_processes(a, bag: Path, t_wall0: float) -> dict:
