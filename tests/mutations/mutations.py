@@ -76,4 +76,69 @@ MUTATIONS = [
         "new": "for item in topics:",
         "tests": ["tests/test_ros_commands.py", "-k", "own_clock"],
     },
+    # issue 12, the rest: one state per sim instant, split bags, --site all, tal-demo --processes
+    {
+        "name": "separation-instant-twice",
+        "what": "the arc that ends a phase emits its last state too: the stack and the orbiter at one instant",
+        "file": "tal_planner/closed_loop.py",
+        "old": "and not (skip_last and i == n - 1)",
+        "new": "",
+        "tests": ["tests/test_closed_loop.py", "-k", "one_state"],
+    },
+    {
+        "name": "state-instant-guard-removed",
+        "what": "on_state gets an instant again (the OMS phase adopted while coasting)",
+        "file": "tal_planner/closed_loop.py",
+        "old": "        if t <= self._t_emitted + 1e-9:\n            return\n",
+        "new": "",
+        "tests": ["tests/test_closed_loop.py", "-k", "one_state"],
+    },
+    {
+        "name": "replan-state-always-republished",
+        "what": "the vehicle republishes the state of a re-plan request's instant (two samples of it)",
+        "file": "sim_vehicle/node.py",
+        "old": "if abs(last_t - t) > 1e-9 or last_code != code:",
+        "new": "if True:",
+        "tests": ["tests/test_ros_nodes.py", "-k", "50pct"],  # ~220 s
+    },
+    {
+        "name": "site-all-is-the-thesis-two",
+        "what": "tal-plan --site all gives the thesis's two sites, not the catalogue",
+        "file": "tal_planner/cli.py",
+        "old": "            ids = site_ids()\n",
+        "new": "            ids = list(DEFAULT_SITE_IDS)\n",
+        "tests": ["tests/test_cli.py", "-k", "site_all"],
+    },
+    {
+        "name": "record-split-duration-ignored",
+        "what": "tal-record -d is parsed but not passed on: one file",
+        "file": "tal_planner/ros/commands.py",
+        "old": "max_bag_duration_s=a.max_bag_duration,",
+        "new": "max_bag_duration_s=0.0,",
+        "tests": ["tests/test_ros_commands.py", "-k", "split"],
+    },
+    {
+        "name": "split-topics-not-re-registered",
+        "what": "a split bag's next file starts without the topics (its messages are lost)",
+        "file": "tal_planner/ros/recorder.py",
+        "old": "        for args in self._registered:\n            self._cur.add_topic(*args)",
+        "new": "        pass",
+        "tests": ["tests/test_recording.py", "-k", "split"],
+    },
+    {
+        "name": "demo-processes-vehicle-does-not-wait",
+        "what": "tal-demo --processes starts the vehicle without waiting for its subscribers",
+        "file": "tal_planner/ros/demo_processes.py",
+        "old": '"wait_for_subscribers:=3"',
+        "new": '"wait_for_subscribers:=0"',
+        "tests": ["tests/test_ros_commands.py", "-k", "demo_processes"],  # ~95 s
+    },
+    {
+        "name": "demo-processes-children-killed",
+        "what": "tal-demo --processes stops its children with SIGKILL (no finished bag, exit -9)",
+        "file": "tal_planner/ros/demo_processes.py",
+        "old": "                p.send_signal(signal.SIGINT)\n",
+        "new": "                p.send_signal(signal.SIGKILL)\n",
+        "tests": ["tests/test_ros_commands.py", "-k", "demo_processes"],  # ~95 s
+    },
 ]
