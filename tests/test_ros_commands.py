@@ -544,6 +544,46 @@ def test_demo_processes_every_node_its_own_process(ros, tmp_path):
     print(f"tal-demo --processes: {wall:.1f} s wall")
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_demo_processes_signal_mid_flight_every_process_exits_0(ros, tmp_path, sig):
+    """SIGTERM / SIGINT to tal-demo --processes while the vehicle flies its ascent: it stops the four
+    processes in order, each exits 0, the bag is finished, no process is left, tal-demo exits 0.
+    Cheap: an unknown site (no planner worker, no NLP); ~15 s wall."""
+    import re
+    from tal_planner.ros.bag_recover import is_complete
+    out = tmp_path / "bags"
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    cmd = [str(BIN / "tal-demo"), "--processes", "--out", str(out), "--sites", "atlantis", "--lead", "60",
+           "--no-figure"]
+    fo, fe = open(tmp_path / "demo.out", "w"), open(tmp_path / "demo.err", "w")
+    p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=fo, stderr=fe, start_new_session=True)
+    try:
+        assert wait_for(lambda: "nominal ascent from t=" in (tmp_path / "demo.err").read_text() or p.poll() is not None,
+                        120), (tmp_path / "demo.err").read_text()[-3000:]
+        time.sleep(2.0)  # flying (60 s of ascent at 4x before the failure)
+        assert p.poll() is None
+        p.send_signal(sig)
+        rc = p.wait(60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        fo.close()
+        fe.close()
+    text, err = (tmp_path / "demo.out").read_text(), (tmp_path / "demo.err").read_text()
+    assert rc == 0, (text[-3000:], err[-3000:])
+    assert_clean(err)
+    assert f"tal-demo: {sig.name}: stopping the processes" in text, text
+    m = re.search(r"^processes           : tal-record 0, tal-planner-node 0, tal-decision-node 0, "
+                  r"tal-sim-vehicle 0 \(ROS_DOMAIN_ID (\d+)\)$", text, re.M)
+    assert m, text[-3000:]
+    assert not _session_processes(int(m.group(1)))
+    (bag,) = out.glob("*.mcap")
+    assert is_complete(bag)
+    from tal_planner.ros.demo_processes import bag_counts
+    assert bag_counts(bag)[T.VEHICLE_STATE] > 0
+
+
 def test_demo_processes_counts_a_killed_recorders_bag(tmp_path):
     """tal-demo --processes reads the bag of a recorder that was killed (no summary) from what can
     be salvaged, instead of failing with a traceback."""

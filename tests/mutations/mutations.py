@@ -139,6 +139,6 @@ MUTATIONS = [
         "file": "tal_planner/ros/demo_processes.py",
         "old": "                p.send_signal(signal.SIGINT)\n",
         "new": "                p.send_signal(signal.SIGKILL)\n",
-        "tests": ["tests/test_ros_commands.py", "-k", "demo_processes"],  # ~95 s
+        "tests": ["tests/test_ros_commands.py", "-k", "signal_mid_flight"],  # ~15 s
     },
 ]
