@@ -223,11 +223,28 @@ class SimVehicleNode(Node):
         self.pub_fix.publish(f)
         self._count(T.NAVSAT)
 
-    def _pace(self, dt_sim: float, rate: float):
-        if rate > 0:
-            time.sleep(dt_sim / rate)
-        else:
+    def _pace(self, dt_sim: float, rate: float, until=None):
+        """Sleep dt_sim / rate [wall s] (rate 0: as fast as possible); with ``until``, wake as soon
+        as it is true (checked at every plan/decision arrival, under the node's condition)."""
+        if rate <= 0:
             time.sleep(0.0005)  # as fast as possible, but let the executor threads run
+            return
+        if until is None:
+            time.sleep(dt_sim / rate)
+            return
+        t_end = time.monotonic() + dt_sim / rate
+        with self._cv:
+            while not until() and not self._stop.is_set():
+                left = t_end - time.monotonic()
+                if left <= 0:
+                    break
+                self._cv.wait(left)
+
+    def _answer_ready(self) -> bool:
+        """The pending request's answer has arrived (call under self._cv)."""
+        port = getattr(getattr(self, "loop", None), "planner", None)
+        rq = getattr(port, "_req", None)
+        return rq is not None and port._answer(rq) is not None
 
     # ------------------------------------------------------------------ main loop
     def start(self):
@@ -374,11 +391,15 @@ class SimVehicleNode(Node):
         if t - self._last_pub < p["abort_state_period_s"] - 1e-9 and phase == self._last_phase:
             return
         rate = p["abort_rate"]
-        if getattr(self, "loop", None) is not None and self.loop.pending is not None and not p["hold_for_plan"]:
+        pending = getattr(self, "loop", None) is not None and self.loop.pending is not None and not p["hold_for_plan"]
+        if pending:
             rate = rate if rate > 0 else 1.0
         dt = max(t - self._last_pub, 0.0)
         self._publish_abort(t, x, code, arc, None)
-        self._pace(dt, rate)
+        # while a plan is pending: at real time, but no longer than until its answer is in (the
+        # loop adopts it at this sample's time either way; waiting out the step cost ~5 s of
+        # wall per re-plan, the abort_state_period_s at real time)
+        self._pace(dt, rate, until=self._answer_ready if pending else None)
         self._last_pub, self._last_phase = t, phase
 
     def _publish_abort(self, t, xk, phase, arc, _unused=None):
