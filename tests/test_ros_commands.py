@@ -489,7 +489,7 @@ def test_demo_processes_every_node_its_own_process(ros, tmp_path):
     TAEM box, every process exits 0 and none is left; the summary is the in-process demo's; the
     bag has every topic, every message the vehicle published, one state per sim instant from the
     first one, sim-time log times. Cheap settings: one site, 30 s of ascent before the failure,
-    entry re-plans every 300 s. Measured 90 s wall, 55 s CPU (2 loaded cores); bounded at 420 s.
+    entry re-plans every 300 s. Measured 57-72 s wall, ~50 s CPU (2 loaded cores); bounded at 420 s.
     (It replaces the test that started the four scripts by hand: 104 s.)"""
     import re
     from rosbags.highlevel import AnyReader
