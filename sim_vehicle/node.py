@@ -14,6 +14,10 @@
   in the last ENTRY_REPLAN_MIN_LEFT_S) it requests a re-plan on /abort/replan_request, holds,
   and continues from its current state with the new plan (a full abort plan in the ascent,
   an entry-only plan in the glide), or along the old one if the re-plan fails or times out.
+* One VehicleState (with its /clock and NavSatFix) per sim instant: at a phase switch only the
+  new phase's state (tank separation: the orbiter, tank_attached false; OMS cut-off: the glide;
+  the h_TAEM crossing: TAEM); a re-plan request's state is published only if that instant is
+  not out yet (the planner then has exactly one state of the request time, in its phase).
 * Where the glide crosses h_TAEM (an integration event, not the plan's end time) it reports
   that state against the TAEM interface (`tal_planner.taem.judge`: lon/lat offsets in box
   half-widths, v and gamma errors, inside = in the box and |dv| <= 15 m/s, |dgamma| <= 1 deg)
@@ -165,6 +169,7 @@ class SimVehicleNode(Node):
         self.clock_offset = 0.0
         self.t = 0.0
         self.published: dict[str, int] = {}
+        self._last_sample = (-math.inf, -1)  # (t [s], flight_phase) of the last VehicleState published
         self._published_states: list = []  # every VehicleState published (tests: time never goes back)
 
     # ------------------------------------------------------------------ subscriptions
@@ -198,6 +203,7 @@ class SimVehicleNode(Node):
 
     def _publish(self, t: float, x: dict, *, phase: int, engines: int, tank: bool, mass: float, sigma=0.0):
         self.t = t
+        self._last_sample = (t, phase)
         clk = self._cls["clock"]()
         clk.clock = self._stamp(t)
         self.pub_clock.publish(clk)
@@ -217,11 +223,28 @@ class SimVehicleNode(Node):
         self.pub_fix.publish(f)
         self._count(T.NAVSAT)
 
-    def _pace(self, dt_sim: float, rate: float):
-        if rate > 0:
-            time.sleep(dt_sim / rate)
-        else:
+    def _pace(self, dt_sim: float, rate: float, until=None):
+        """Sleep dt_sim / rate [wall s] (rate 0: as fast as possible); with ``until``, wake as soon
+        as it is true (checked at every plan/decision arrival, under the node's condition)."""
+        if rate <= 0:
             time.sleep(0.0005)  # as fast as possible, but let the executor threads run
+            return
+        if until is None:
+            time.sleep(dt_sim / rate)
+            return
+        t_end = time.monotonic() + dt_sim / rate
+        with self._cv:
+            while not until() and not self._stop.is_set():
+                left = t_end - time.monotonic()
+                if left <= 0:
+                    break
+                self._cv.wait(left)
+
+    def _answer_ready(self) -> bool:
+        """The pending request's answer has arrived (call under self._cv)."""
+        port = getattr(getattr(self, "loop", None), "planner", None)
+        rq = getattr(port, "_req", None)
+        return rq is not None and port._answer(rq) is not None
 
     # ------------------------------------------------------------------ main loop
     def start(self):
@@ -313,7 +336,8 @@ class SimVehicleNode(Node):
         res = loop.run_from(t_fail, x_fail)
         self.flight = res
         for rec in res.plans[1:]:
-            self._event("replan", adopted=bool(rec["adopted"]), phase="ascent" if rec["kind"] == "abort" else "entry",
+            self._event("replan", adopted=bool(rec["adopted"]),
+                        phase={"abort": "ascent", "oms": "oms"}.get(rec["kind"], "entry"),
                         latency_wall_s=float(rec.get("wall_s", math.nan)), site=rec.get("site_id") or "",
                         t_request=rec["t_request"], declined=bool(rec.get("declined")),
                         t_adopted=rec.get("t_adopted"))
@@ -352,7 +376,7 @@ class SimVehicleNode(Node):
         self._publish_report()
 
     def _on_loop_state(self, t, x, phase, arc):
-        """The loop's states: published every abort_state_period_s (and at phase changes), paced
+        """The loop's states (one per sim instant): published every abort_state_period_s (and at phase changes), paced
         by abort_rate; while a plan is pending, at least at real time (sim time is never held, and
         planning costs the vehicle its wall time)."""
         p = self._p
@@ -360,14 +384,22 @@ class SimVehicleNode(Node):
             self._last_pub, self._last_phase = t, "failure"
             return
         code = {"ascent": 1, "oms": 2, "entry": 3}[phase]
+        if t <= self._last_sample[0] + 1e-9:
+            return  # one sample per sim instant (the loop emits each instant once; a request may have published it)
+        if arc is not None and arc.event == "taem" and abs(t - float(arc.t[-1])) < 1e-9:
+            return  # the h_TAEM crossing: published once, as the TAEM-phase sample, after the flight
         if t - self._last_pub < p["abort_state_period_s"] - 1e-9 and phase == self._last_phase:
             return
         rate = p["abort_rate"]
-        if getattr(self, "loop", None) is not None and self.loop.pending is not None and not p["hold_for_plan"]:
+        pending = getattr(self, "loop", None) is not None and self.loop.pending is not None and not p["hold_for_plan"]
+        if pending:
             rate = rate if rate > 0 else 1.0
         dt = max(t - self._last_pub, 0.0)
         self._publish_abort(t, x, code, arc, None)
-        self._pace(dt, rate)
+        # while a plan is pending: at real time, but no longer than until its answer is in (the
+        # loop adopts it at this sample's time either way; waiting out the step cost ~5 s of
+        # wall per re-plan, the abort_state_period_s at real time)
+        self._pace(dt, rate, until=self._answer_ready if pending else None)
         self._last_pub, self._last_phase = t, phase
 
     def _publish_abort(self, t, xk, phase, arc, _unused=None):
@@ -386,8 +418,15 @@ class SimVehicleNode(Node):
             self._publish(t, x, phase=phase, engines=0, tank=False, mass=float(xk[6]), sigma=float(xk[8]))
 
     def _publish_report(self):
+        """/vehicle/taem_report: the report, plus the re-plans as flown (``replan_events``: t_s,
+        phase, adopted, declined, latency_wall_s) and the vehicle's message counts per topic
+        (``published``, this report included): what tal-demo --processes summarises."""
         s = self._cls["str"]()
-        s.data = json.dumps(self.report, sort_keys=True)
+        rep = dict(self.report)
+        rep["replan_events"] = [{k: e.get(k) for k in ("t_s", "phase", "adopted", "declined", "latency_wall_s")}
+                                for e in self.events if e["what"] == "replan"]
+        rep["published"] = dict(self.published, **{C.TAEM_REPORT: self.published.get(C.TAEM_REPORT, 0) + 1})
+        s.data = json.dumps(rep, sort_keys=True, default=float)
         self.pub_report.publish(s)
         self._count(C.TAEM_REPORT)
 
@@ -425,13 +464,15 @@ class _RosPlannerPort:
         names, code = {"abort": (dyn.ASCENT_STATES, 1), "oms": (dyn.OMS_STATES, 2)}.get(kind, (dyn.ENTRY_STATES, 3))
         x = np.array([state[k] for k in names], float)
         x_true = self.loop.current_state() if self.loop is not None else None
-        n._publish_abort(t, x if x_true is None else x_true, code,
-                         self.loop.current_arc() if self.loop is not None else None)
+        last_t, last_code = n._last_sample
+        if abs(last_t - t) > 1e-9 or last_code != code:  # one sample per sim instant: not published yet
+            n._publish_abort(t, x if x_true is None else x_true, code,
+                             self.loop.current_arc() if self.loop is not None else None)
         n._last_pub = t
         self._req["stamp"] = T.time_to_ns(rq.header.stamp)
         n.pub_replan.publish(rq)
         n._count(C.REPLAN_REQUEST)
-        n.get_logger().info(f"re-plan requested at t={t:.1f} s ({'ascent' if kind == 'abort' else 'entry'})")
+        n.get_logger().info(f"re-plan requested at t={t:.1f} s ({ {'abort': 'ascent', 'oms': 'oms'}.get(kind, 'entry')})")
 
     def result(self, block=False):
         n, rq = self.node, self._req

@@ -48,8 +48,8 @@ def ros(domain_id):
 class Proc:
     """A console script in its own process (own session), output to a file."""
 
-    def __init__(self, tmp_path, name, args, domain):
-        self.log = tmp_path / f"{name}.log"
+    def __init__(self, tmp_path, name, args, domain, tag=None):
+        self.log = tmp_path / f"{tag or name}.log"
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
         self.fh = open(self.log, "w")
         self.p = subprocess.Popen([str(BIN / name), *args], cwd=tmp_path, env=env, stdout=self.fh,
@@ -368,6 +368,60 @@ def test_recorder_sim_time_state_logged_at_its_own_clock(ros, tmp_path):
     assert not late, late
 
 
+def test_record_split_files_together_equal_an_unsplit_recording(ros, tmp_path):
+    """tal-record -d 50 (sim time) and, beside it, tal-record without a split, both on the same
+    stream (40 /clock + state pairs over 195 s of sim time): the split bag is 4 numbered files of
+    one rosbag2 directory, each a complete MCAP readable alone with every topic; together they hold
+    exactly the messages (bytes and sim-time log times) of the unsplit recording."""
+    from rosbags.highlevel import AnyReader
+    from rosgraph_msgs.msg import Clock
+    from tal_msgs.msg import VehicleState
+    split, whole = tmp_path / "split", tmp_path / "whole.mcap"
+    sim_time = ["--ros-args", "-p", "use_sim_time:=true"]
+    recs = [Proc(tmp_path, "tal-record", ["-o", str(split), "-d", "50", T.VEHICLE_STATE, T.CLOCK, T.NAVSAT, *sim_time],
+                 ros.domain, tag="rec-split"),
+            Proc(tmp_path, "tal-record", ["-o", str(whole), T.VEHICLE_STATE, T.CLOCK, T.NAVSAT, *sim_time], ros.domain,
+                 tag="rec-whole")]
+    pc = ros.create_publisher(Clock, T.CLOCK, T.qos_for_topic(T.CLOCK))
+    ps = ros.create_publisher(VehicleState, T.VEHICLE_STATE, T.qos_for_topic(T.VEHICLE_STATE))
+    try:  # each recorder: /clock twice (its subscription and its time source), the state once
+        assert wait_for(lambda: pc.get_subscription_count() >= 4 and ps.get_subscription_count() >= 2, 30), \
+            [r.text() for r in recs]
+        time.sleep(1.0)
+        for i in range(40):
+            t = 500.0 + 5.0 * i
+            c = Clock()
+            c.clock = T.seconds_to_time(t)
+            st = VehicleState()
+            st.t_s, st.header.stamp = t, c.clock
+            pc.publish(c)
+            ps.publish(st)
+            time.sleep(0.02)
+        time.sleep(1.0)
+        rcs = [r.stop(signal.SIGINT) for r in recs]
+    finally:
+        for r in recs:
+            r.kill()
+        ros.destroy_publisher(pc)
+        ros.destroy_publisher(ps)
+    assert rcs == [0, 0], [r.text()[-2000:] for r in recs]
+    assert "4 files: split_0.mcap, split_1.mcap, split_2.mcap, split_3.mcap" in recs[0].text(), recs[0].text()
+
+    def raw(path):
+        with AnyReader([path]) as r:
+            assert {c.topic for c in r.connections} == {T.VEHICLE_STATE, T.CLOCK, T.NAVSAT}  # silent navsat too
+            return sorted((c.topic, ts, bytes(data)) for c, ts, data in r.messages())
+    files = sorted(split.glob("*.mcap"))
+    assert [f.name for f in files] == [f"split_{k}.mcap" for k in range(4)]
+    parts = [raw(f) for f in files]
+    for got in parts:  # 50 s of sim time each: 10 pairs
+        assert len(got) == 20 and max(ts for _, ts, _ in got) - min(ts for _, ts, _ in got) < 50e9
+    whole_msgs = raw(whole)
+    assert len(whole_msgs) == 80
+    assert sorted(m for got in parts for m in got) == whole_msgs
+    assert raw(split) == whole_msgs  # the directory reads as one bag (metadata.yaml lists the files)
+
+
 @pytest.mark.parametrize("when", ["waiting", "flying"])
 def test_sim_vehicle_exits_0_on_sigint(ros, tmp_path, when):
     """SIGINT while the vehicle waits for its subscribers, or in the middle of its (real-time)
@@ -408,59 +462,154 @@ def test_installed_ros_is_jazzy():
     assert installed_ros_distro() == "jazzy"
 
 
-def test_closed_loop_every_node_its_own_process(ros, tmp_path):
-    """The whole system as four processes on the module's private domain (config/demo.yaml,
-    one site): the recorder and the two lifecycle nodes start, the vehicle waits for its three
-    subscribers, the loop closes (decision, plan flown into the TAEM interface), the vehicle
-    exits 0 by itself and the others exit 0 on SIGINT; the bag has every state from the first
-    one, with sim-time log times. Measured 96 s wall (2 loaded cores); bounded at 420 s."""
-    import json
+def _session_processes(domain: int) -> list[str]:
+    """Command lines of live processes (not zombies) on DDS domain ``domain`` started under this test
+    session (conftest's tag)."""
+    from conftest import SESSION_TAG
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            env = (d / "environ").read_bytes().split(b"\0")
+            if SESSION_TAG.encode() not in env or f"ROS_DOMAIN_ID={domain}".encode() not in env:
+                continue
+            if (d / "stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
+                continue
+            out.append((d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+        except OSError:
+            continue
+    return out
+
+
+def test_demo_processes_every_node_its_own_process(ros, tmp_path):
+    """tal-demo --processes: tal-record, tal-planner-node, tal-decision-node and tal-sim-vehicle, each
+    its own OS process on a domain tal-demo claims itself (ROS_DOMAIN_ID unset; this module holds
+    its own, so another one); the vehicle waits for its three subscribers, the loop closes into the
+    TAEM box, every process exits 0 and none is left; the summary is the in-process demo's; the
+    bag has every topic, every message the vehicle published, one state per sim instant from the
+    first one, sim-time log times. Cheap settings: one site, 30 s of ascent before the failure,
+    entry re-plans every 300 s. Measured 57-72 s wall, ~50 s CPU (2 loaded cores); bounded at 420 s.
+    (It replaces the test that started the four scripts by hand: 104 s.)"""
+    import re
     from rosbags.highlevel import AnyReader
-    cfg = str(REPO / "config" / "demo.yaml")
-    bag = tmp_path / "loop.mcap"
-    site = ["-p", "sites:=[senegal]"]
-    procs = {
-        "rec": Proc(tmp_path, "tal-record", ["-o", str(bag), "--tal", "--ros-args", "--params-file", cfg], ros.domain),
-        "plan": Proc(tmp_path, "tal-planner-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
-        "dec": Proc(tmp_path, "tal-decision-node", ["--ros-args", "--params-file", cfg, *site], ros.domain),
-    }
-    sim = procs["sim"] = Proc(tmp_path, "tal-sim-vehicle", ["--ros-args", "--params-file", cfg,
-                                                            "-p", "wait_for_subscribers:=3"], ros.domain)
-    rcs = {}
-    try:
-        rcs["sim"] = sim.p.wait(420)
-        for k in ("plan", "dec", "rec"):
-            rcs[k] = procs[k].stop(signal.SIGINT, timeout=30)
-    finally:
-        for p in procs.values():
-            p.kill()
-    logs = {k: p.text() for k, p in procs.items()}
-    assert rcs == {"sim": 0, "plan": 0, "dec": 0, "rec": 0}, {k: v[-1500:] for k, v in logs.items()}
-    for text in logs.values():
-        assert_clean(text)
-    assert "TAEM: INSIDE" in logs["sim"], logs["sim"][-2000:]
+    from tal_planner.ros.demo import record_topics
+    out = tmp_path / "bags"
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    cmd = [str(BIN / "tal-demo"), "--processes", "--out", str(out), "--sites", "senegal", "--lead", "30",
+           "--entry-replan-period", "300", "--no-figure"]
+    t0 = time.monotonic()
+    with open(tmp_path / "demo.out", "w") as fo, open(tmp_path / "demo.err", "w") as fe:
+        p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=fo, stderr=fe, start_new_session=True)
+        try:
+            rc = p.wait(420)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    wall = time.monotonic() - t0
+    text, err = (tmp_path / "demo.out").read_text(), (tmp_path / "demo.err").read_text()
+    assert rc == 0, (text[-3000:], err[-3000:])
+    assert_clean(err)
+    m = re.search(r"^processes           : tal-record 0, tal-planner-node 0, tal-decision-node 0, "
+                  r"tal-sim-vehicle 0 \(ROS_DOMAIN_ID (\d+)\)$", text, re.M)
+    assert m, text[-3000:]
+    domain = int(m.group(1))
+    assert domain != ros.domain
+    assert not _session_processes(domain), _session_processes(domain)  # no orphan (the workers included)
+    assert re.search(r"^final state \(TAEM\)  : t = [\d.]+ s, INSIDE the TAEM ", text, re.M), text[-3000:]
+    assert "chosen site         : senegal (feasible=True)" in text
+    assert "bag vs vehicle      : every message the vehicle published" in text
+    assert re.search(r"^in-flight re-plan   : t = +[\d.]+ s \(ascent\), adopted", text, re.M), text[-3000:]
+    (bag,) = out.glob("*.mcap")
     with AnyReader([bag]) as r:
+        topics = {c.topic for c in r.connections}
         rows = [(c.topic, ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages()]
+    assert {t for t, _ in record_topics()} <= topics
     by = {}
-    for tp, ts, m in rows:
-        by.setdefault(tp, []).append((ts, m))
-    dec = [m for _, m in by[T.ABORT_DECISION]]
-    assert len(dec) == 1 and dec[0].feasible and dec[0].chosen_site_id == "senegal", dec
-    rep = json.loads(by["/vehicle/taem_report"][-1][1].data)
-    assert rep["inside"], rep
-    states = by[T.VEHICLE_STATE]
-    assert states[0][1].t_s == 103.0 and len(by[T.CLOCK]) == len(states)
-    assert by[T.ABORT_READINESS], "no readiness round before the failure"
-    # sim-time log times: the bag spans the flight (~1500 s of sim time)
+    for tp, ts, msg in rows:
+        by.setdefault(tp, []).append((ts, msg))
+    for t in (T.CLOCK, T.VEHICLE_STATE, T.NAVSAT, T.ENGINE_FAILURE, T.ABORT_CANDIDATES, T.ABORT_PLAN,
+              T.ABORT_DECISION, "/abort/replan_request", "/vehicle/taem_report"):
+        assert by.get(t), t
+    states = [msg for _, msg in by[T.VEHICLE_STATE]]
+    assert states[0].t_s == pytest.approx(193.494 - 30.0, abs=0.01) and len(by[T.CLOCK]) == len(states)
+    ts_ = [s.t_s for s in states]
+    assert all(b > a for a, b in zip(ts_, ts_[1:]))  # one sample per sim instant
+    assert states[-1].flight_phase == states[-1].TAEM
+    for ts, c in by[T.CLOCK]:  # sim-time log times: each /clock at its own time
+        assert ts == c.clock.sec * 10**9 + c.clock.nanosec
     span = (max(ts for _, ts, _ in rows) - min(ts for _, ts, _ in rows)) / 1e9
-    assert 1000.0 < span < 3000.0 and max(ts for _, ts, _ in rows) < 1e13, span
+    assert 1000.0 < span < 3000.0, span
+    print(f"tal-demo --processes: {wall:.1f} s wall")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_demo_processes_signal_mid_flight_every_process_exits_0(ros, tmp_path, sig):
+    """SIGTERM / SIGINT to tal-demo --processes while the vehicle flies its ascent: it stops the four
+    processes in order, each exits 0, the bag is finished, no process is left, tal-demo exits 0.
+    Cheap: an unknown site (no planner worker, no NLP); ~15 s wall."""
+    import re
+    from tal_planner.ros.bag_recover import is_complete
+    out = tmp_path / "bags"
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    cmd = [str(BIN / "tal-demo"), "--processes", "--out", str(out), "--sites", "atlantis", "--lead", "60",
+           "--no-figure"]
+    fo, fe = open(tmp_path / "demo.out", "w"), open(tmp_path / "demo.err", "w")
+    p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=fo, stderr=fe, start_new_session=True)
+    try:
+        assert wait_for(lambda: "nominal ascent from t=" in (tmp_path / "demo.err").read_text() or p.poll() is not None,
+                        120), (tmp_path / "demo.err").read_text()[-3000:]
+        time.sleep(2.0)  # flying (60 s of ascent at 4x before the failure)
+        assert p.poll() is None
+        p.send_signal(sig)
+        rc = p.wait(60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        fo.close()
+        fe.close()
+    text, err = (tmp_path / "demo.out").read_text(), (tmp_path / "demo.err").read_text()
+    assert rc == 0, (text[-3000:], err[-3000:])
+    assert_clean(err)
+    assert f"tal-demo: {sig.name}: stopping the processes" in text, text
+    m = re.search(r"^processes           : tal-record 0, tal-planner-node 0, tal-decision-node 0, "
+                  r"tal-sim-vehicle 0 \(ROS_DOMAIN_ID (\d+)\)$", text, re.M)
+    assert m, text[-3000:]
+    assert not _session_processes(int(m.group(1)))
+    (bag,) = out.glob("*.mcap")
+    assert is_complete(bag)
+    from tal_planner.ros.demo_processes import bag_counts
+    assert bag_counts(bag)[T.VEHICLE_STATE] > 0
+
+
+def test_demo_processes_counts_a_killed_recorders_bag(tmp_path):
+    """tal-demo --processes reads the bag of a recorder that was killed (no summary) from what can
+    be salvaged, instead of failing with a traceback."""
+    from tal_planner.ros.demo_processes import bag_counts
+    bag = _state_bag(tmp_path / "b.mcap", 400)
+    assert bag_counts(bag) == {T.CLOCK: 400, T.VEHICLE_STATE: 400}
+    data = bag.read_bytes()
+    bag.write_bytes(data[: len(data) * 9 // 10])  # past the first 64 KiB chunk
+    got = bag_counts(bag)
+    assert 0 < got[T.VEHICLE_STATE] < 400, got
 
 
 def test_demo_domain_id_follows_ros_domain_id():
     from tal_planner.ros.demo import demo_domain_id
     assert demo_domain_id(7, {"ROS_DOMAIN_ID": "42"}) == 7
     assert demo_domain_id(None, {"ROS_DOMAIN_ID": "42"}) == 42
-    assert demo_domain_id(None, {}, pid=123) == 73
+    d = demo_domain_id(None, {})  # none given: a free id, locked for this process
+    from tal_planner.ros.domains import LOCK_DIR, release_domain_id
+    import fcntl
+    with open(LOCK_DIR / f"{d}.lock", "w") as fh:  # another open file: the lock is held
+        with pytest.raises(OSError):
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    d2 = demo_domain_id(None, {})
+    assert d2 != d  # a second claim gets another id
+    release_domain_id(d)
+    release_domain_id(d2)
     with pytest.raises(SystemExit, match="not an integer"):
         demo_domain_id(None, {"ROS_DOMAIN_ID": "x"})
 

@@ -151,6 +151,17 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     log.info("50 %% closed loop: %s", r)
     assert r["inside"], r
     assert abs(r["h_err_m"]) < 500 and abs(r["v_err_mps"]) < 20 and abs(r["gamma_err_deg"]) < 1
+    # one VehicleState per sim instant (issue 12: the bags held up to 16 pairs), the re-plans'
+    # instants included, each in the phase its request is for; the h_TAEM crossing once, as TAEM
+    ts = [m.t_s for m in sim._published_states]
+    assert all(b > a for a, b in zip(ts, ts[1:])), [a for a, b in zip(ts, ts[1:]) if b <= a]
+    at = {m.t_s: m for m in sim._published_states}
+    assert len(sim.flight.plans) >= 2, sim.flight.plans
+    for p in sim.flight.plans[1:]:
+        m = at.get(p["t_request"])
+        assert m is not None and m.flight_phase == {"abort": 1, "oms": 2, "entry": 3}[p["kind"]], p
+    assert sim._published_states[-1].flight_phase == VehicleState.TAEM
+    assert [m.flight_phase for m in sim._published_states].count(VehicleState.TAEM) == 1
     # bag: every topic, counts = published (wait until the recorder has taken delivery of the
     # sim's last messages: on a loaded machine they may still be in flight)
     published = dict(sim.published)
@@ -421,8 +432,9 @@ def test_node_flies_the_ros_free_closed_loop(system):
     r = sim.report
     assert r["inside"], r
     assert len(sim.flight.plans) >= 3, sim.flight.plans  # the failure plan + re-plans
+    # the node's entry re-plan period (60 s since 33e367c; this test still said 150 s and failed)
     loop = ClosedLoop(sim.veh, _ReplayPort(sim.flight.plans), Dispersion(cd_scale=1.1), latency="held",
-                      replan_at_s=[40.0], replan_period_s=150.0)
+                      replan_at_s=[40.0], replan_period_s=float(sim.get_parameter("entry_replan_period_s").value))
     mine = loop.run(T75)
     assert [p["t_request"] for p in mine.plans] == pytest.approx([p["t_request"] for p in sim.flight.plans])
     node_x, own_x = sim.flight.arcs[-1].final, mine.arcs[-1].final
