@@ -44,6 +44,8 @@ PHASE_CODES = {"ascent": 1, "oms": 2, "entry": 3, "taem": 4}  # VehicleState.fli
 # no entry re-plan in the last this much of the planned glide (little control authority left,
 # and the re-plan would only re-aim the last few kilometres)
 ENTRY_REPLAN_MIN_LEFT_S = 60.0
+# The loop's ascent step here: it looks for an answer between steps (ClosedLoop default 5 s)
+SIM_ASCENT_STEP_S = 1.0
 
 SIM_EXTRA = [Param("abort_rate", 0.0, "sim-time / wall-time factor while flying the abort (0 = as fast as "
                    "possible)", 0.0, 1000.0),
@@ -324,13 +326,14 @@ class SimVehicleNode(Node):
         from tal_planner.closed_loop import ClosedLoop, Dispersion
         log = self.get_logger()
         port = _RosPlannerPort(self, p)
-        self._last_pub = -math.inf
+        self._last_pub, self._last_pace = -math.inf, None
         self._p = p
         loop = ClosedLoop(self.veh, port, Dispersion(cl_scale=p["cl_scale"], cd_scale=p["cd_scale"]),
                           latency="held" if p["hold_for_plan"] else "arrival",
                           replan_at_s=p["replan_at_s"], replan_period_s=p["entry_replan_period_s"],
                           replan_min_left_s=ENTRY_REPLAN_MIN_LEFT_S, on_state=self._on_loop_state,
-                          plan_timeout_s=math.inf, should_stop=self._stop.is_set)
+                          plan_timeout_s=math.inf, should_stop=self._stop.is_set,
+                          ascent_step_s=SIM_ASCENT_STEP_S)
         self.loop = loop
         port.loop = loop
         res = loop.run_from(t_fail, x_fail)
@@ -381,25 +384,32 @@ class SimVehicleNode(Node):
         planning costs the vehicle its wall time)."""
         p = self._p
         if phase == "failure":
-            self._last_pub, self._last_phase = t, "failure"
+            self._last_pub, self._last_phase, self._last_pace = t, "failure", t
             return
         code = {"ascent": 1, "oms": 2, "entry": 3}[phase]
+        rate = p["abort_rate"]
+        pending = getattr(self, "loop", None) is not None and self.loop.pending is not None and not p["hold_for_plan"]
+        if pending:
+            rate = rate if rate > 0 else 1.0
+        if rate > 0:
+            # paced state by state, not only at the published samples: the loop looks for an
+            # answer between its steps (1 s of sim), so an answer is adopted within a step of its
+            # arrival, in sim time as in wall time; while pending the wait ends as soon as the
+            # answer is in. Paced at the samples only, the vehicle waited out abort_state_period_s
+            # (5 s) at real time before looking: every re-plan through the nodes took ~5.1 s and
+            # each ascent re-plan looked late enough for a catch-up (measured in make demo).
+            if self._last_pace is not None and t > self._last_pace:
+                self._pace(t - self._last_pace, rate, until=self._answer_ready if pending else None)
+            self._last_pace = t if self._last_pace is None else max(t, self._last_pace)
         if t <= self._last_sample[0] + 1e-9:
             return  # one sample per sim instant (the loop emits each instant once; a request may have published it)
         if arc is not None and arc.event == "taem" and abs(t - float(arc.t[-1])) < 1e-9:
             return  # the h_TAEM crossing: published once, as the TAEM-phase sample, after the flight
         if t - self._last_pub < p["abort_state_period_s"] - 1e-9 and phase == self._last_phase:
             return
-        rate = p["abort_rate"]
-        pending = getattr(self, "loop", None) is not None and self.loop.pending is not None and not p["hold_for_plan"]
-        if pending:
-            rate = rate if rate > 0 else 1.0
-        dt = max(t - self._last_pub, 0.0)
         self._publish_abort(t, x, code, arc, None)
-        # while a plan is pending: at real time, but no longer than until its answer is in (the
-        # loop adopts it at this sample's time either way; waiting out the step cost ~5 s of
-        # wall per re-plan, the abort_state_period_s at real time)
-        self._pace(dt, rate, until=self._answer_ready if pending else None)
+        if rate <= 0:
+            self._pace(0.0, rate)  # as fast as possible: let the executor threads run
         self._last_pub, self._last_phase = t, phase
 
     def _publish_abort(self, t, xk, phase, arc, _unused=None):

@@ -260,9 +260,9 @@ def test_bad_inputs(system):
     assert d13 is not None and not d13.feasible and "second engine failure" in d13.candidates[0].reason
     d12 = probe.decision(12, 120)
     assert d12 is not None and d12.feasible
-    # re-plan requests in the OMS phase, in TAEM and from an invalid glide state: typed FAILED answers
-    for k, (phase, sigma, why) in enumerate(((2, 0.0, "vehicle is in OMS"), (4, 0.0, "vehicle is in TAEM"),
-                                              (3, math.nan, "invalid entry state"))):
+    # re-plan requests in TAEM and from an invalid glide state: typed FAILED answers (one in the
+    # OMS phase is planned from the orbiter: tests/test_faults.py)
+    for k, (phase, sigma, why) in enumerate(((4, 0.0, "vehicle is in TAEM"), (3, math.nan, "invalid entry state"))):
         t = T50 + 300.0 + k
         probe.publish_state_in(thesis_state(50), t, phase, sigma=sigma)
         assert state_delivered(system, t, phase)
