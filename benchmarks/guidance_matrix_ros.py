@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from guidance_matrix import AERO, CASES, write_rows  # noqa: E402
 
 BIN = Path(sys.executable).parent
-TAEM = re.compile(r"^final state \(TAEM\)  : t = ([\d.]+) s, (INSIDE|NOT inside: (.*))$", re.M)
+TAEM = re.compile(r"^final state \(TAEM\)  : t = ([\d.]+) s, (INSIDE|NOT inside: (.*))", re.M)  # INSIDE the ...
 ERRS = re.compile(r"v [\d.]+ m/s \(err ([-+\d.]+)\), .*?gamma .*?\(err ([-+\d.]+)", re.S)
 OFFS = re.compile(r"lon/lat offset from \w+: ([-+\d.]+) / ([-+\d.]+)")
 LAT = re.compile(r"^failure -> decision : ([\d.]+) s wall", re.M)
