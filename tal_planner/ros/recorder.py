@@ -367,9 +367,7 @@ class McapBagWriter:
         self._writer.finish()
         self._file.close()
         if self.bag_dir is not None:
-            tmp = self.bag_dir / "metadata.yaml.tmp"
-            tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
-            tmp.replace(self.bag_dir / "metadata.yaml")
+            _write_metadata(self.bag_dir, info)
         self.closed = True
         return dict(self.counts)
 
@@ -378,6 +376,13 @@ class McapBagWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _write_metadata(bag_dir, info: dict) -> None:
+    """bag_dir/metadata.yaml (rosbag2 layout), replaced atomically."""
+    tmp = bag_dir / "metadata.yaml.tmp"
+    tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+    tmp.replace(bag_dir / "metadata.yaml")
 
 
 def _bag_info(topics: dict, counts: dict, files: list[dict]) -> dict:
@@ -519,10 +524,7 @@ class SplitBagWriter:
         self._cur.close()
         files = self._done + [self._cur.file_info()]
         if self.bag_dir is not None:
-            info = _bag_info(self._cur._topics, self.counts, files)
-            tmp = self.bag_dir / "metadata.yaml.tmp"
-            tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
-            tmp.replace(self.bag_dir / "metadata.yaml")
+            _write_metadata(self.bag_dir, _bag_info(self._cur._topics, self.counts, files))
         self.closed = True
         return dict(self.counts)
 
