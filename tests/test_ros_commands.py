@@ -329,6 +329,21 @@ def test_replay_waits_for_subscribers(ros, tmp_path):
     assert "republished 20 messages" in rep.text()
 
 
+def _publish_clock_and_states(pc, ps, pause_s, n=40):
+    """n /clock + VehicleState pairs at sim times 500, 505, ... s, pause_s of wall apart."""
+    from rosgraph_msgs.msg import Clock
+    from tal_msgs.msg import VehicleState
+    for i in range(n):
+        t = 500.0 + 5.0 * i
+        c = Clock()
+        c.clock = T.seconds_to_time(t)
+        st = VehicleState()
+        st.t_s, st.header.stamp = t, c.clock
+        pc.publish(c)
+        ps.publish(st)
+        time.sleep(pause_s)
+
+
 def test_recorder_sim_time_state_logged_at_its_own_clock(ros, tmp_path):
     """A /clock and the state published right after it (what the vehicle does) are logged at
     the same sim time, also when /clock comes last on the command line (the recorder
@@ -345,15 +360,7 @@ def test_recorder_sim_time_state_logged_at_its_own_clock(ros, tmp_path):
         # the recorder's two subscriptions (+ its time source on /clock)
         assert wait_for(lambda: pc.get_subscription_count() >= 2 and ps.get_subscription_count() >= 1, 30), rec.text()
         time.sleep(1.0)
-        for i in range(40):
-            t = 500.0 + 5.0 * i
-            c = Clock()
-            c.clock = T.seconds_to_time(t)
-            s = VehicleState()
-            s.t_s, s.header.stamp = t, c.clock
-            pc.publish(c)
-            ps.publish(s)
-            time.sleep(0.05)
+        _publish_clock_and_states(pc, ps, pause_s=0.05)
         time.sleep(1.0)
         rc = rec.stop(signal.SIGINT)
     finally:
@@ -388,15 +395,7 @@ def test_record_split_files_together_equal_an_unsplit_recording(ros, tmp_path):
         assert wait_for(lambda: pc.get_subscription_count() >= 4 and ps.get_subscription_count() >= 2, 30), \
             [r.text() for r in recs]
         time.sleep(1.0)
-        for i in range(40):
-            t = 500.0 + 5.0 * i
-            c = Clock()
-            c.clock = T.seconds_to_time(t)
-            st = VehicleState()
-            st.t_s, st.header.stamp = t, c.clock
-            pc.publish(c)
-            ps.publish(st)
-            time.sleep(0.02)
+        _publish_clock_and_states(pc, ps, pause_s=0.02)
         time.sleep(1.0)
         rcs = [r.stop(signal.SIGINT) for r in recs]
     finally:
