@@ -31,12 +31,14 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from . import dynamics as dyn
 from . import taem
+from .decision_rule import decision_time
 from .guidance import EntryGuidance, GuidanceConfig
 from .integrate import Arc, integrate_phase
 from .solution import PhaseSolution
@@ -142,14 +144,18 @@ class PlannerPort:
         raise NotImplementedError
 
 
-_READINESS_CACHE: dict = {}
+# planner -> {(site, t_r, weights): (warm start, feasible?)}: per planner object, not per id()
+# (an id is reused once its object is gone)
+_READINESS_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class InProcessPlanner(PlannerPort):
     """`AbortPlanner` called in this process: the failure plan to each site (cheapest feasible
     wins), ascent and entry re-plans to the chosen site warm-started from the last plan. The
-    call blocks; its wall time is the measured latency (for the failure plan: the slowest
-    site's, as the planner node solves the sites in parallel workers).
+    call blocks; its wall time is the measured latency. For the failure plan the planner node
+    solves the sites in parallel workers and the decision node decides by `decision_rule`, so
+    the latency is that decision's time: the slowest site's, except that once a feasible plan
+    is in, a site the readiness plan found unreachable is not waited for (nor chosen if later).
 
     readiness_period_s > 0 emulates the planner node's abort readiness: on the nominal ascent
     it plans to every site every period (from the nominal state at t = k * period), and a
@@ -177,6 +183,8 @@ class InProcessPlanner(PlannerPort):
         self._res = None
         self.outcomes: list = []
         self.readiness_used: dict = {}   # site id -> t_r of the readiness plan warm-starting the failure plan
+        self.readiness_unreachable: set = set()  # sites that readiness plan was infeasible for
+        self.waited_for: set = set()     # sites the last failure decision waited for (decision_rule)
 
     def readiness_warm(self, site, t_request: float):
         """The warm start a failure at t_request gets for `site` from readiness (None: cold)."""
@@ -187,12 +195,16 @@ class InProcessPlanner(PlannerPort):
         if k < 0:
             return None  # no readiness round had finished yet
         t_r = lo + k * self.readiness_period_s
-        key = (id(self.planner), site.id, round(t_r, 6), tuple(self.weights))
-        if key not in _READINESS_CACHE:
+        cache = _READINESS_CACHE.setdefault(self.planner, {})
+        key = (site.id, round(t_r, 6), tuple(self.weights))
+        if key not in cache:
             o = self.planner.plan(self.nominal.state_at(t_r), site, self.weights, spline_score=False)
-            _READINESS_CACHE[key] = o.solution if o.status == "solved" else o.elastic
+            cache[key] = (o.solution if o.status == "solved" else o.elastic, o.feasible)
         self.readiness_used[site.id] = t_r
-        return _READINESS_CACHE[key]
+        warm, reachable = cache[key]
+        if not reachable:
+            self.readiness_unreachable.add(site.id)
+        return warm
 
     def request(self, kind, state, t, site_id=None):
         from .sites import get_site
@@ -212,18 +224,21 @@ class InProcessPlanner(PlannerPort):
             if not best.feasible:
                 best = None
         elif kind == "abort":
-            best, walls = None, []
+            answers, outs = {}, {}
+            self.readiness_unreachable = set()
             for s in self.sites:
                 warm = self.readiness_warm(s, t)
                 ws = time.perf_counter()
                 o = self.planner.plan(state, s, self.weights, warm=warm, spline_score=False)
-                walls.append(time.perf_counter() - ws)
+                answers[s.id], outs[s.id] = (time.perf_counter() - ws, o.feasible), o
                 self.outcomes.append(o)
-                if o.feasible and (best is None or o.cost < best.cost):
-                    best = o
-            # the planner node solves the sites side by side, one worker each: its latency is
-            # the slowest site's, not the sum this process spends on them one after another
-            w = time.perf_counter() - max(walls)
+            # the planner node solves the sites side by side, one worker each, and the decision
+            # node decides by decision_rule: latency is the time of that decision (at most the
+            # slowest site's), not the sum this process spends on the sites one after another
+            t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable)
+            best = min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
+                       key=lambda o: o.cost, default=None)
+            w = time.perf_counter() - t_dec
         else:
             best = self.planner.plan(dict(state, phase="entry"), get_site(site_id), self.weights,
                                      warm=self.warm, spline_score=False)

@@ -21,6 +21,9 @@ from .mesh import Mesh
 from .ocp import Boundary, NodeVars, Phase, Problem
 from .solution import PhaseSolution, Solution
 
+# nlpsol options that take the NLP's derivative functions, and the names a solver gives them
+_DERIVATIVE_FUNCTIONS = {"jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l", "grad_f": "nlp_grad_f"}
+
 DEFAULT_IPOPT = {
     "print_level": 0,
     "sb": "yes",
@@ -288,6 +291,7 @@ class Transcription:
         self._terms_fn = ca.Function("terms", [self.w, self.P], [terms])
         self._nlp = {"x": self.w, "p": self.P, "f": self.f, "g": self.g}
         self._solvers: dict[str, ca.Function] = {}
+        self._derivatives: dict[str, ca.Function] = {}  # nlpsol option -> the first solver's function
         self._stop_cb: _StopCallback | None = None
         self.build_time_s = _time.perf_counter() - t_build
 
@@ -432,7 +436,15 @@ class Transcription:
                                                   len(self.param_names))
                 opts.update(iteration_callback=self._stop_cb, iteration_callback_ignore_errors=False)
             opts.update(self.solver_options)
-            self._solvers[key] = ca.nlpsol("tal_nlp", "ipopt", self._nlp, opts)
+            # the NLP's derivatives (constraint Jacobian, Lagrangian Hessian, objective gradient)
+            # are generated once per transcription and shared by its solvers: CasADi otherwise
+            # regenerates them for every option set (measured on the abort NLP: 2.7 s a solver
+            # alone, 0.27 s with the first solver's derivative functions)
+            opts.update(self._derivatives)
+            solver = ca.nlpsol("tal_nlp", "ipopt", self._nlp, opts)
+            if not self._derivatives:
+                self._derivatives = {k: solver.get_function(n) for k, n in _DERIVATIVE_FUNCTIONS.items()}
+            self._solvers[key] = solver
         return self._solvers[key]
 
     def prepare(self, ipopt_options: dict | None = None, interruptible: bool = False) -> None:

@@ -306,3 +306,46 @@ def test_one_state_per_sim_instant_when_the_tank_went_while_planning(veh, monkey
     assert res.plans[0]["adopted"] and res.plans[0]["t_adopted"] == pytest.approx(t0 + 20.0)
     ts = [t for t, _ in seen]
     assert all(b > a for a, b in zip(ts, ts[1:])), [t for t, b in zip(ts, ts[1:]) if b <= t]
+
+
+class _TimedPlanner:
+    """AbortPlanner stand-in: readiness plans (from the nominal stub) feasible per `ready`,
+    failure plans feasible per `ok` after `delay` seconds of wall."""
+
+    def __init__(self, ready, ok, delay, cost):
+        self.ready, self.ok, self.delay, self.cost, self.veh = ready, ok, delay, cost, None
+
+    def plan(self, state, site, weights, warm=None, spline_score=False):
+        import time
+        from types import SimpleNamespace
+        readiness = state.get("readiness", False)
+        feasible = self.ready[site.id] if readiness else self.ok[site.id]
+        if not readiness:
+            time.sleep(self.delay[site.id])
+        sol = SimpleNamespace(phases={})
+        return SimpleNamespace(site=site, feasible=feasible, status="solved" if feasible else "infeasible",
+                               cost=self.cost[site.id] if feasible else math.inf, solution=sol if feasible else None,
+                               elastic=sol, reason="" if feasible else "test")
+
+
+class _NominalStub:
+    t = np.array([0.0, 400.0])
+
+    def state_at(self, t):
+        return {"t0": t, "readiness": True}
+
+
+@pytest.mark.parametrize("spain_ready,want_site,slow", [(False, "senegal", False), (True, "spain", True)])
+def test_failure_decision_does_not_wait_for_a_site_readiness_found_unreachable(spain_ready, want_site, slow):
+    """decision_rule in the in-process port: Spain's plan takes 0.8 s and is cheaper; Senegal's
+    takes 0.05 s. Found unreachable by readiness, Spain is not waited for (latency ~0.05 s,
+    Senegal flown); found reachable, it is (latency >= 0.8 s, Spain flown)."""
+    from tal_planner.closed_loop import InProcessPlanner
+    pl = _TimedPlanner(ready={"senegal": True, "spain": spain_ready}, ok={"senegal": True, "spain": True},
+                       delay={"senegal": 0.05, "spain": 0.8}, cost={"senegal": 3.0, "spain": 2.0})
+    port = InProcessPlanner(planner=pl, readiness_period_s=20.0, nominal=_NominalStub(), )
+    port.request("abort", {"t0": 100.0}, 100.0)
+    r = port.result()
+    assert r["site_id"] == want_site
+    assert (r["wall_s"] >= 0.8) == slow, r["wall_s"]
+    assert port.waited_for == ({"senegal", "spain"} if slow else {"senegal"})

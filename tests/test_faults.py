@@ -211,6 +211,75 @@ def test_decision_survives_alternating_feasibility(decision, path):
     assert node._thread.is_alive() and node.errors_caught == 0
 
 
+# -- sites the latest readiness round found unreachable are not waited for (decision_rule)
+
+def readiness_msg(t, reachable: dict):
+    from tal_msgs.msg import SiteReachability
+    m = SiteReachability()
+    m.header.stamp = T.seconds_to_time(4000.0 + next(_stamps))
+    m.t_s = float(t)
+    m.site_ids, m.reachable = list(reachable), [bool(v) for v in reachable.values()]
+    m.cost = [2.9 if v else math.nan for v in reachable.values()]
+    m.reason = ["" if v else "infeasible: test" for v in reachable.values()]
+    return m
+
+
+@pytest.mark.parametrize("case,params,verdict_t,spain_ok,early", [
+    ("unreachable", {}, T50 - 10.0, False, True),
+    ("reachable", {}, T50 - 10.0, True, False),
+    ("verdict_too_old", {}, T50 - 60.0, False, False),       # readiness_max_age_s 45
+    ("verdict_after_failure", {}, T50 + 10.0, False, False),
+    ("waiting_asked_for", {"wait_for_unreachable": True}, T50 - 10.0, False, False),
+])
+def test_unreachable_site_not_waited_for(decision, case, params, verdict_t, spain_ok, early):
+    node = decision(deadline_s=30.0, **params)
+    node._on_readiness(readiness_msg(verdict_t, {"senegal": True, "spain": spain_ok}))
+    node._on_failure(failure_msg(7, T50))
+    node._on_candidate(plan_msg("senegal", 7, cost=2.9))
+    d = decided(node, 7, timeout=1.0)
+    if not early:
+        assert d is None and 7 in node.pending, (case, d)
+        return
+    assert d is not None and d.feasible and d.chosen_site_id == "senegal", d
+    spain = next(c for c in d.candidates if c.site_id == "spain")
+    assert spain.status == AbortPlan.TIMEOUT and "not waited for" in spain.reason
+    assert node.deadline_misses == 0
+
+
+def test_unreachable_site_waited_for_without_a_feasible_plan(decision):
+    """No feasible candidate in: an unreachable site is still waited for (it may be the only one)."""
+    node = decision(deadline_s=30.0)
+    node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": False}))
+    node._on_failure(failure_msg(8, T50))
+    node._on_candidate(plan_msg("senegal", 8, status="infeasible"))
+    assert decided(node, 8, timeout=1.0) is None
+    node._on_candidate(plan_msg("spain", 8, cost=3.1))
+    d = decided(node, 8)
+    assert d.feasible and d.chosen_site_id == "spain"
+
+
+def test_failure_event_after_the_candidate_decides(decision):
+    """The rule needs the failure time: a candidate that comes before the failure event is
+    decided on when the event arrives."""
+    node = decision(deadline_s=30.0)
+    node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": False}))
+    node._on_candidate(plan_msg("senegal", 9, cost=2.9))
+    assert decided(node, 9, timeout=0.5) is None
+    node._on_failure(failure_msg(9, T50))
+    d = decided(node, 9, timeout=1.0)
+    assert d is not None and d.chosen_site_id == "senegal"
+
+
+def test_readiness_verdicts_dropped_at_new_flight(decision):
+    node = decision(deadline_s=30.0)
+    node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": False}))
+    node.trigger_deactivate()
+    node.trigger_activate()
+    node._on_failure(failure_msg(10, T50))
+    node._on_candidate(plan_msg("senegal", 10, cost=2.9))
+    assert decided(node, 10, timeout=1.0) is None
+
+
 # -- deadline fallback
 
 def _fallback_case(node, plan_t0=T50 - 10.0, plan_state=None, send_state=True, send_failure=True, fid=3):

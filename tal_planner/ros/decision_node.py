@@ -4,7 +4,10 @@ lowest-cost feasible (SOLVED) plan, publishes it on /abort/plan and an AbortDeci
 
 The decision is made when every expected site (parameter ``sites``) has answered or at the
 wall-clock ``deadline_s`` after the failure (or its first candidate), whichever comes
-first. At the deadline, missing sites are listed as TIMEOUT; if no candidate is feasible
+first; and (``tal_planner.decision_rule``, unless ``wait_for_unreachable``) as soon as a
+feasible candidate is in and every site still missing was found unreachable by the latest
+readiness round (/abort/readiness, at most ``readiness_max_age_s`` before the failure):
+proving such a site infeasible takes 5-15 s late in the ascent. At the deadline, missing sites are listed as TIMEOUT; if no candidate is feasible
 and ``readiness_fallback`` is on, the best *fresh* readiness plan of this flight (failure_id
 0 on /abort/candidates; its state at most ``readiness_max_age_s`` before the failure and
 within ``readiness_max_distance_m`` of the vehicle state at the failure) is chosen, marked
@@ -34,6 +37,7 @@ import traceback
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
+from tal_planner.decision_rule import decide_now
 from tal_planner.ros import convert as C
 from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import DECISION_PARAMS, declare_all, install_validation, values
@@ -99,6 +103,7 @@ class DecisionNode(LifecycleNode):
         self.pending: dict[int, dict] = {}
         self.decided: dict[int, object] = {}     # failure_id -> AbortDecision (kept across flights)
         self.readiness_plans: dict[str, object] = {}
+        self.readiness_verdicts: dict[str, tuple] = {}  # site -> (t0 of its latest readiness plan, SOLVED?)
         self.rejected: list[tuple[str, str]] = []  # (site_id, reason) of rejected candidates
         self._seen: set[tuple] = set()            # (topic, failure_id, site_id, stamp ns) of every flight
         self.states: list = []                    # recent VehicleState (t_s, r, theta, phi, v)
@@ -130,10 +135,11 @@ class DecisionNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
-        from tal_msgs.msg import AbortPlan, EngineFailure, VehicleState
+        from tal_msgs.msg import AbortPlan, EngineFailure, SiteReachability, VehicleState
         with self._lock:  # a new flight
             self.pending.clear()
             self.readiness_plans.clear()
+            self.readiness_verdicts.clear()
             self.states.clear()
             self.p = values(self, DECISION_PARAMS)
             self._active = True
@@ -144,6 +150,8 @@ class DecisionNode(LifecycleNode):
                                      T.qos_for_topic(T.ENGINE_FAILURE)),
             self.create_subscription(VehicleState, T.VEHICLE_STATE, self._on_state,
                                      T.qos_for_topic(T.VEHICLE_STATE)),
+            self.create_subscription(SiteReachability, T.ABORT_READINESS, self._on_readiness,
+                                     T.qos_for_topic(T.ABORT_READINESS)),
         ]
         self._stop.clear()
         self._thread = threading.Thread(target=self._deadline_loop, name="tal-decision-deadline", daemon=True)
@@ -198,6 +206,19 @@ class DecisionNode(LifecycleNode):
                 del self.states[:100]
 
     @guarded
+    def _on_readiness(self, msg) -> None:
+        """A readiness round's verdicts (SiteReachability): kept per site with the round's time."""
+        t = float(msg.t_s)
+        if not math.isfinite(t) or len(msg.site_ids) != len(msg.reachable):
+            self.get_logger().warning(f"malformed readiness verdicts at t={msg.t_s}: ignored")
+            return
+        with self._lock:
+            if self._latched("readiness", msg, (repr(t),)):
+                return
+            for sid, ok in zip(msg.site_ids, msg.reachable):
+                self.readiness_verdicts[str(sid)] = (t, bool(ok))
+
+    @guarded
     def _on_failure(self, msg) -> None:
         with self._lock:
             fid = int(msg.failure_id)
@@ -208,6 +229,7 @@ class DecisionNode(LifecycleNode):
                 return
             e = self._entry(fid)
             e["t_failure"] = float(msg.t_failure_s)
+            self._maybe_decide(fid)
 
     @guarded
     def _on_candidate(self, msg) -> None:
@@ -219,10 +241,11 @@ class DecisionNode(LifecycleNode):
                 return
             why = check_candidate(msg, self.p["sites"])
             if fid == 0:  # readiness plan
-                if not why and msg.status == msg.SOLVED:
-                    self.readiness_plans[msg.site_id] = msg
-                elif why:
+                if why:
                     self._reject(None, msg, why)
+                    return
+                if msg.status == msg.SOLVED:
+                    self.readiness_plans[msg.site_id] = msg
                 return
             if fid in self.decided:
                 self.get_logger().info(f"candidate {msg.site_id} for failure {fid} after the decision: ignored")
@@ -232,8 +255,25 @@ class DecisionNode(LifecycleNode):
                 self._reject(e, msg, why)
                 return
             e["candidates"][msg.site_id] = msg
-            if set(self.p["sites"]) <= set(e["candidates"]):
-                self._decide(fid, deadline=False)
+            self._maybe_decide(fid)
+
+    def unreachable(self, t_fail: float) -> set:
+        """Sites whose latest readiness plan, from at most readiness_max_age_s before the failure
+        at t_fail, was not SOLVED (none if wait_for_unreachable or the failure time is unknown)."""
+        if self.p.get("wait_for_unreachable", False) or not math.isfinite(t_fail):
+            return set()
+        return {s for s, (t_r, ok) in self.readiness_verdicts.items()
+                if not ok and -1e-6 <= t_fail - t_r <= self.p["readiness_max_age_s"]}
+
+    def _maybe_decide(self, fid: int) -> None:
+        e = self.pending.get(fid)
+        if e is None:
+            return
+        answered = {s: m.status == m.SOLVED for s, m in e["candidates"].items()}
+        unreachable = self.unreachable(e["t_failure"])
+        if decide_now(self.p["sites"], answered, unreachable):
+            e["not_waited_for"] = sorted(set(self.p["sites"]) - set(answered))
+            self._decide(fid, deadline=False)
 
     def _reject(self, e, msg, why: str) -> None:
         self.rejected.append((msg.site_id, why))
@@ -315,7 +355,10 @@ class DecisionNode(LifecycleNode):
             c = AbortCandidate()
             c.site_id = sid
             m = cands.get(sid)
-            if m is None:
+            if m is None and sid in e.get("not_waited_for", ()):
+                c.status, c.cost = AbortCandidate.TIMEOUT, math.nan
+                c.reason = "not waited for: unreachable at the latest readiness round, and a feasible plan was in"
+            elif m is None:
                 c.status, c.cost = AbortCandidate.TIMEOUT, math.nan
                 c.reason = f"no plan within the {self.p['deadline_s']:.1f} s deadline"
             else:

@@ -1,0 +1,26 @@
+"""The decision rule shared by the decision node and the in-process planner port."""
+from tal_planner.decision_rule import decide_now, decision_time
+
+SITES = ("senegal", "spain", "dakar")
+
+
+def test_waits_for_every_site_by_default():
+    assert not decide_now(SITES, {"senegal": True, "spain": True})
+    assert decide_now(SITES, {"senegal": True, "spain": False, "dakar": False})
+
+
+def test_unreachable_not_waited_for_once_a_feasible_plan_is_in():
+    assert decide_now(SITES, {"senegal": True}, {"spain", "dakar"})
+    assert not decide_now(SITES, {"senegal": True}, {"spain"})           # dakar may still come
+    assert not decide_now(SITES, {"senegal": False}, {"spain", "dakar"})  # nothing feasible yet
+    assert not decide_now(SITES, {}, set(SITES))
+
+
+def test_decision_time_side_by_side():
+    answers = {"senegal": (1.5, True), "spain": (13.0, False), "dakar": (2.5, True)}
+    assert decision_time(answers) == (13.0, set(SITES))
+    assert decision_time(answers, {"spain"}) == (2.5, {"senegal", "dakar"})
+    # the unreachable site answering first changes nothing; a feasible first answer alone does not decide
+    assert decision_time({"senegal": (4.0, True), "spain": (1.0, False)}, {"spain"}) == (4.0, {"senegal", "spain"})
+    assert decision_time({"senegal": (4.0, False), "spain": (9.0, True)}, {"spain"}) == (9.0, {"senegal", "spain"})
+    assert decision_time({}) == (0.0, set())
