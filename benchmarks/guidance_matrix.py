@@ -4,7 +4,7 @@
 CL x 0.9/1.0/1.1 at CD 1 and CD x 0.9/1.1 at CL 1, each flight judged at its h_TAEM crossing.
 
     .venv/bin/python benchmarks/guidance_matrix.py [--workers 2] [--latency measured|held|SECONDS]
-        [--replan-period 60] [--plan-lead 10] [--readiness-period 20] [--out out/guidance_matrix.csv] [--only 50:senegal]
+        [--replan-period 60] [--plan-lead 10] [--readiness-period 10] [--out out/guidance_matrix.csv] [--only 50:senegal]
 
 Prints one line per flight and `inside K/45`.
 
@@ -79,7 +79,7 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--latency", default="measured")
     ap.add_argument("--replan-period", type=float, default=60.0, help="entry re-plan period [s] (tal-montecarlo's)")
-    ap.add_argument("--readiness-period", type=float, default=20.0,
+    ap.add_argument("--readiness-period", type=float, default=10.0,
                     help="failure plans warm from abort readiness every this many s (0 = cold)")
     ap.add_argument("--plan-lead", type=float, default=10.0,
                     help="plan the failure from the bridge state this many s ahead (tal-montecarlo's default)")

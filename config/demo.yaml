@@ -7,7 +7,7 @@ tal_planner:
     sites: [senegal, spain]
     weights: [1.0, 1.0, 1.0]
     readiness_enabled: true
-    readiness_period_s: 20.0
+    readiness_period_s: 10.0
     replan_period_s: 0.0          # re-plans on the vehicle's request only
     max_state_age_s: 5.0
     worker_start_timeout_s: 180.0

@@ -161,14 +161,14 @@ class InProcessPlanner(PlannerPort):
     it plans to every site every period (from the nominal state at t = k * period), and a
     failure's plan to a site is warm-started from that site's latest readiness plan finished
     before the failure, i.e. from t_r = the latest k * period <= t_request - readiness_lag_s
-    (lag: the round's own solve time on board, 0.6-0.8 s measured; 5 s is conservative).
+    (lag: the round's own solve time on board, 0.6-0.8 s measured for two sites; 2 s allows 2.5x).
     Readiness plans are solved cold once per (site, t_r) and kept for the process (the nominal
     ascent is the same for every flight); their time is not latency (they precede the failure).
     As in the node, an infeasible readiness plan's elastic solution is the warm start.
     0: every failure plan cold."""
 
     def __init__(self, sites=("senegal", "spain"), planner=None, veh=None, weights=(1.0, 1.0, 1.0),
-                 readiness_period_s: float = 0.0, readiness_lag_s: float = 5.0, nominal=None):
+                 readiness_period_s: float = 0.0, readiness_lag_s: float = 2.0, nominal=None):
         from .planner import AbortPlanner
         from .sites import get_site
         self.planner = planner or AbortPlanner(veh)

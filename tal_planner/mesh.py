@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lgl import barycentric_weights, lgl_nodes
+
 
 @dataclass(frozen=True)
 class Mesh:
@@ -75,6 +77,25 @@ def _phase_dynamics_function(problem, phase):
     return lambda xx, uu, pp, tt: np.asarray(f(xx, uu, pp, tt)).ravel()
 
 
+def _segment_rhs(f, pvec, tau, U, ta, tb):
+    """(t, x) -> dynamics with the segment's Lagrange control interpolant (nodes tau on [-1, 1],
+    node controls U): the barycentric formula of `lgl.barycentric_interpolate` for one query,
+    without its per-call set-up (the integrator calls this ~10^4 times per plan)."""
+    lam = barycentric_weights(tau)
+    scale = 2.0 / (tb - ta)
+
+    def rhs(t, x):
+        d = (t - ta) * scale - 1.0 - tau
+        k = np.flatnonzero(d == 0.0)
+        if k.size:
+            u = U[k[0]]
+        else:
+            c = lam / d
+            u = (c @ U) / c.sum()
+        return f(x, u, pvec, t)
+    return rhs
+
+
 def estimate_errors(problem, solution, n_check: int | None = None, rtol: float = 1e-10):
     """Per phase, per segment: max over states and check points of |x_ivp - x_interp| / scale.
 
@@ -100,10 +121,8 @@ def estimate_errors(problem, solution, n_check: int | None = None, rtol: float =
             m = n_check or 2 * N + 3
             tq = ta + (tb - ta) * (np.arange(1, m + 1) - 0.5) / m
             x0 = ps.interpolate_segment(s, np.array([ta]))[0][0]
-
-            def rhs(t, x, s=s):
-                u = ps.interpolate_segment(s, np.array([t]))[1][0]
-                return f(x, u, pvec, t)
+            a = ps.seg_start[s]
+            rhs = _segment_rhs(f, pvec, lgl_nodes(N), ps.u[a: a + N + 1], ta, tb)
 
             sol = solve_ivp(rhs, (ta, tb), x0, method="DOP853", t_eval=tq, rtol=rtol,
                             atol=1e-12 * sx)

@@ -43,7 +43,10 @@ SECOND_STAGE_S = (0.0, 387.0)
 PLAN_LEAD_S = 10.0
 # Abort readiness as the planner node runs it (config/demo.yaml readiness_period_s): the
 # failure plan is warm-started from the latest readiness plan (closed_loop.InProcessPlanner).
-READINESS_PERIOD_S = 20.0
+# 10 s, not 20: late in the ascent a warm start goes stale fast. Seed 1 flight 54 (failure at
+# 374.6 s, planned from 384.6 s): warm from readiness at 350 / 360 / 365 s 309-892 iterations,
+# 20-26 s; from 370 / 374 s 94 / 74 iterations, 3.3 / 2.9 s.
+READINESS_PERIOD_S = 10.0
 # Entry re-plans (with the measured lift and drag scales) every this many s of the glide: the
 # first at 60 s, once the estimates have settled; at 150 s the late high-L/D flights were past
 # saving (seed 1 flight 53: L/D + 14 %, re-plan at 150 s infeasible, 0.32 half-widths long;

@@ -320,3 +320,24 @@ def test_solvers_of_one_transcription_share_its_derivatives():
     assert shared.success and shared.iterations == alone.iterations
     assert shared.objective == pytest.approx(alone.objective, rel=1e-12)
     assert np.allclose(shared.phases["a"].x, alone.phases["a"].x, atol=1e-12)
+
+
+def test_error_estimate_against_an_independent_integration():
+    """estimate_errors (its own control interpolant, set up once per segment) against the same
+    estimate computed here with the solution's own interpolant and the closed-form dynamics
+    x' = -x + u on a coarse 3-segment mesh (errors 1e-5..1e-2)."""
+    from scipy.integrate import solve_ivp
+    pr = lq_problem(8.0, a=-1.0)
+    sol = Transcription(pr, {"a": Mesh([0.2, 0.3, 0.5], [4, 5, 4])}).solve()
+    ps = sol.phases["a"]
+    want = []
+    for s, (ta, tb) in enumerate(ps.segment_bounds()):
+        m = 2 * ps.mesh.nodes[s] + 3
+        tq = ta + (tb - ta) * (np.arange(1, m + 1) - 0.5) / m
+        x0 = ps.interpolate_segment(s, [ta])[0][0]
+        ivp = solve_ivp(lambda t, x: -x + ps.interpolate_segment(s, [t])[1][0], (ta, tb), x0,
+                        method="DOP853", t_eval=tq, rtol=1e-12, atol=1e-14)
+        want.append(np.max(np.abs(ivp.y.T - ps.interpolate_segment(s, tq)[0])))
+    got = estimate_errors(pr, sol)["a"]
+    assert np.min(want) > 1e-6
+    assert np.allclose(got, want, rtol=1e-4), (got, want)

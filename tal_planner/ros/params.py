@@ -50,7 +50,7 @@ PLANNER_PARAMS = [
     Param("weights", [1.0, 1.0, 1.0], "objective weights k1, k2, k3 (Eq. 5.x J1, J2, J3); finite, >= 0, "
           "not all 0", n=3, item_lo=0.0, item_hi=1.0e6),
     Param("readiness_enabled", True, "re-plan to every site during the nominal ascent (abort readiness)"),
-    Param("readiness_period_s", 20.0, "sim-time period of the readiness re-plans [s]", 1.0, 600.0),
+    Param("readiness_period_s", 10.0, "sim-time period of the readiness re-plans [s]", 1.0, 600.0),
     Param("replan_period_s", 0.0, "sim-time period of in-flight re-plans to the chosen site after the "
           "decision (0 = only on request)", 0.0, 3600.0),
     Param("max_state_age_s", 5.0, "a failure is planned from the latest state only if it is at most "
