@@ -1,7 +1,7 @@
 """A planner worker stand-in for the fault tests (SiteWorkerPool(target=fake_worker_main)):
 builds in no time, answers every request from the state dict itself, so worker deaths, hangs
 and restarts can be tested without building NLPs. The state may carry test controls:
-``sleep_s`` (solve time), ``crash`` (os._exit in the solve), ``hang`` (never answer)."""
+``sleep_s`` (solve time; ``sleep_s_<site>`` for one site), ``crash`` (os._exit in the solve), ``hang`` (never answer)."""
 import os
 import time
 
@@ -28,7 +28,7 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
             os._exit(7)
         if st.get("hang"):
             time.sleep(3600)
-        time.sleep(float(st.get("sleep_s", 0.0)))
+        time.sleep(float(st.get(f"sleep_s_{site_id}", st.get("sleep_s", 0.0))))
         res = failed_result(site_id, "fake worker", kind=req["kind"], failure_id=req["failure_id"],
                             request_id=req["request_id"], t0=float(st.get("t0", 0.0)))
         res["status"] = "infeasible"

@@ -739,6 +739,29 @@ def test_replan_while_busy_is_queued_not_dropped(planner):
     assert wait_for(lambda: [r for r in results(planner, 170, "senegal") if r["kind"] == "replan"], 10)
 
 
+def test_a_slow_site_does_not_stop_the_readiness_of_the_others(planner):
+    """Readiness per site: Spain's readiness solve takes 4 s; Senegal's rounds go on every
+    period meanwhile (they used to wait until every worker was idle), each published as its
+    own group (SiteReachability); Spain's group comes when it finishes."""
+    from rclpy.parameter import Parameter
+    new_flight(planner)
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True),
+                                   Parameter("readiness_period_s", value=10.0)])[0].successful
+    try:
+        n0 = len(planner.readiness_log)
+        times = [T50 + 10.0 * k for k in range(4)]
+        for t in times:
+            planner._maybe_readiness(dict(S50, t0=t, sleep_s_spain=4.0))
+            assert wait_for(lambda: planner.readiness_newest.get("senegal") == t, 5), t
+        assert planner.pool.busy("spain") and "spain" not in planner.readiness_newest
+        assert wait_for(lambda: planner.readiness_newest.get("spain") == times[0], 10)
+        groups = {g["t"]: sorted(g["sites"]) for g in planner.readiness_log[n0:]}
+        assert groups == {times[0]: ["atlantis", "senegal", "spain"],
+                          **{t: ["atlantis", "senegal"] for t in times[1:]}}, groups
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False)])
+
+
 def test_new_flight_resets_worker_memory(planner, monkeypatch):
     sent = []
     real = planner.pool.submit

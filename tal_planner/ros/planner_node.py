@@ -59,9 +59,12 @@ class PlannerNode(LifecycleNode):
         self.replan_requests: set[tuple] = set()  # (failure_id, stamp ns) handled: latched re-deliveries ignored
         self.active_failure: int | None = None
         self.chosen_site: str | None = None
-        self.readiness_round: dict | None = None
+        # abort readiness, per site (a slow site never holds up the others' rounds): solves in
+        # flight grouped by the state time they plan from (one SiteReachability per group)
+        self.readiness_groups: dict[float, dict] = {}
+        self.readiness_submitted: dict[str, float] = {}  # site -> state time of its latest readiness solve
+        self.readiness_newest: dict[str, float] = {}     # site -> state time of its newest finished one
         self.pending_replan: tuple | None = None
-        self.last_readiness_t = -math.inf
         self.last_replan_t = -math.inf
         self.readiness_log: list[dict] = []
         self.results: list[dict] = []    # every result published (for tests and the demo)
@@ -136,8 +139,10 @@ class PlannerNode(LifecycleNode):
         # a new activation is a new flight: forget the abort in progress (handled failure ids are
         # kept, so transient_local re-deliveries of old failures stay duplicates)
         with self._lock:
-            self.active_failure, self.chosen_site, self.readiness_round = None, None, None
-            self.last_readiness_t = self.last_replan_t = -math.inf
+            self.active_failure, self.chosen_site = None, None
+            self._drop_readiness()
+            self.readiness_newest.clear()
+            self.last_replan_t = -math.inf
             self.latest_msg = self.latest_state = self.latest_nominal = None
             self.pending_replan = None
             self.p = values(self, PLANNER_PARAMS) | {"sites": self.p.get("sites", [])}
@@ -207,7 +212,7 @@ class PlannerNode(LifecycleNode):
         health = self.pool.health() if self.pool is not None else {}
         with self._lock:
             t_now = self.latest_state["t0"] if self.latest_state else math.nan
-            ready_age = t_now - self.last_readiness_t if math.isfinite(self.last_readiness_t) else math.nan
+            ready_age = {s: t_now - t for s, t in self.readiness_newest.items()}
         for s in list(self.sites) + list(self.unknown):
             st = DiagnosticStatus()
             st.name = f"{self.get_name()}: worker {s}"
@@ -226,7 +231,7 @@ class PlannerNode(LifecycleNode):
                   "last_death": h.get("last_death", ""), "running_s": f"{h.get('running_s', 0.0):.2f}",
                   "last_solve_kind": last.get("kind", ""), "last_solve_status": last.get("status", ""),
                   "last_solve_time_s": f"{last.get('solve_time_s', math.nan):.3f}",
-                  "readiness_age_s": f"{ready_age:.1f}", "watchdog_kills": str(self.watchdog_kills),
+                  "readiness_age_s": f"{ready_age.get(s, math.nan):.1f}", "watchdog_kills": str(self.watchdog_kills),
                   "callback_errors": str(self.errors_caught)}
             st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
             arr.status.append(st)
@@ -263,23 +268,35 @@ class PlannerNode(LifecycleNode):
                 if st["t0"] - self.last_replan_t >= self.p["replan_period_s"]:
                     self._start_replan(self.active_failure, "periodic")
 
+    def _drop_readiness(self) -> None:
+        """Forget the readiness solves in flight (a failure pre-empts them; a new flight)."""
+        self.readiness_groups.clear()
+        self.readiness_submitted.clear()
+
     def _maybe_readiness(self, st: dict) -> None:
-        if not self.p.get("readiness_enabled") or self.pool is None or self.readiness_round is not None:
+        """Start a readiness solve, from this nominal state, for every site whose worker is idle
+        and whose latest readiness solve is a period old or more. Per site: a site still solving
+        (a slow or cold solve) does not stop the rounds of the others."""
+        if not self.p.get("readiness_enabled") or self.pool is None:
             return
-        if st["t0"] - self.last_readiness_t < self.p["readiness_period_s"]:
+        period, t = self.p["readiness_period_s"], st["t0"]
+        due = [s for s in self.sites if self.pool.alive(s) and not self.pool.busy(s)
+               and t - self.readiness_submitted.get(s, -math.inf) >= period]
+        if not due:
             return
-        ready = [s for s in self.sites if self.pool.alive(s) and not self.pool.busy(s)]
-        if len(ready) < len([s for s in self.sites if self.pool.alive(s)]):
-            return
-        self.last_readiness_t = st["t0"]
-        self.readiness_round = {"t": st["t0"], "wall": time.perf_counter(), "pending": set(ready), "results": {}}
-        for s in ready:
+        group = {"t": t, "wall": time.perf_counter(), "pending": set(), "results": {},
+                 "down": {s: "planner worker not running" for s in self.sites if not self.pool.alive(s)}}
+        for s in due:
             try:
                 self.pool.submit(s, "readiness", st, weights=self.p["weights"])
-            except (RuntimeError, OSError):  # died meanwhile: its round entry says so
-                self.readiness_round["pending"].discard(s)
-        if not self.readiness_round["pending"]:
-            self._finish_readiness()
+            except (RuntimeError, OSError) as exc:  # died meanwhile: the group says so
+                group["down"][s] = f"planner worker not running: {exc}"
+                continue
+            self.readiness_submitted[s] = t
+            group["pending"].add(s)
+        self.readiness_groups[t] = group
+        if not group["pending"]:
+            self._finish_readiness(group)
 
     def _failure_state(self, t_fail: float, st: dict | None = None):
         """(state at the failure, note): the latest state, propagated to t_fail with the nominal
@@ -379,7 +396,7 @@ class PlannerNode(LifecycleNode):
                 rec["submitted"].append(s)
             if rec["submitted"]:
                 self.active_failure = fid
-                self.readiness_round = None
+                self._drop_readiness()
             self.get_logger().info(f"failure {fid}: planning from t={st['t0']:.2f} s to "
                                    f"{', '.join(rec['submitted'])}")
 
@@ -466,36 +483,38 @@ class PlannerNode(LifecycleNode):
                                                         "solve_time_s": res.get("solve_time_s", math.nan),
                                                         "wall": time.perf_counter()}
             if res["kind"] == "readiness":
-                r = self.readiness_round
-                if r is None or abs(res["t0"] - r["t"]) > 1e-9:
+                r = self.readiness_groups.get(res["t0"])
+                if r is None or res["site_id"] not in r["pending"]:
                     self.get_logger().info(f"readiness result for {res['site_id']} at t={res['t0']:.1f} s "
                                            f"arrived after the failure; kept by the worker as warm start")
                     return
                 r["results"][res["site_id"]] = res
                 r["pending"].discard(res["site_id"])
+                self.readiness_newest[res["site_id"]] = max(res["t0"], self.readiness_newest.get(res["site_id"], -math.inf))
                 self._publish_result(res)
                 if not r["pending"]:
-                    self._finish_readiness()
+                    self._finish_readiness(r)
                 return
             self._publish_result(res)
 
-    def _finish_readiness(self) -> None:
+    def _finish_readiness(self, r: dict) -> None:
+        """Publish the SiteReachability of a finished group: its sites, the sites whose worker was
+        down when it started, and the unknown sites."""
         from tal_msgs.msg import SiteReachability
-        r = self.readiness_round
-        self.readiness_round = None
-        if r is None or self._pub_ready is None or not self._active:
+        self.readiness_groups.pop(r["t"], None)
+        if self._pub_ready is None or not self._active:
             return
         m = SiteReachability()
         m.header.stamp = C.now_stamp(self)
         m.header.frame_id = "earth"
         m.t_s = float(r["t"])
         ids, reach, cost, why = [], [], [], []
-        for s in list(self.sites) + list(self.unknown):
+        for s in [s for s in self.sites if s in r["results"] or s in r["down"]] + list(self.unknown):
             res = r["results"].get(s)
             ids.append(s)
             if res is None:
                 reach.append(False), cost.append(math.nan)
-                why.append(self.unknown.get(s) or "planner worker not running")
+                why.append(self.unknown.get(s) or r["down"].get(s, "planner worker not running"))
             else:
                 ok = res["status"] == "solved"
                 reach.append(ok), cost.append(res["score_total"] if ok else math.nan)
