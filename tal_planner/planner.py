@@ -438,22 +438,29 @@ class AbortPlanner:
                                 f"largest violations: {worst}", sol, elastic=elastic)
 
     def _infeasible_reason(self, state: dict, site: Site, elastic: Solution) -> str:
-        """What the closest reachable plan (the elastic solution) misses: downrange (short or
-        long of the site, km along the great circle from the start) and crossrange (km off it),
-        and the box miss in half-widths of the real box."""
-        xf = elastic.phases["entry"].x[-1]
-        re_km = self.veh.Re / 1e3
-        need = central_angle(state["theta"], state["phi"], site.lon, site.lat) * re_km
-        along, cross = along_cross_track(state["theta"], state["phi"], site.lon, site.lat, xf[1], xf[2])
-        down = along * re_km - need
-        e = self.veh.taem_box_half_width
-        lon_hw, lat_hw = (xf[1] - site.lon) / e, (xf[2] - site.lat) / e
-        word = "short" if down < 0 else "long"
-        return (f"closest reachable TAEM point is {abs(down):.0f} km {word} of the site downrange "
-                f"and {abs(cross) * re_km:.0f} km {'left' if cross > 0 else 'right'} of its great circle "
-                f"(site {need:.0f} km away); it misses the TAEM box by {max(abs(lon_hw) - 1.0, 0.0):.2f} (lon) "
-                f"/ {max(abs(lat_hw) - 1.0, 0.0):.2f} (lat) half-widths at lon {math.degrees(xf[1]):.4f} "
-                f"lat {math.degrees(xf[2]):.4f}")
+        """What the closest reachable plan (the elastic solution) misses (`reach_miss`), in words."""
+        m = reach_miss(self.veh, state, site, elastic)
+        word = "short" if m["downrange_km"] < 0 else "long"
+        return (f"closest reachable TAEM point is {abs(m['downrange_km']):.0f} km {word} of the site downrange "
+                f"and {abs(m['crossrange_km']):.0f} km {'left' if m['crossrange_km'] > 0 else 'right'} of its "
+                f"great circle (site {m['site_km']:.0f} km away); it misses the TAEM box by "
+                f"{max(abs(m['lon_hw']) - 1.0, 0.0):.2f} (lon) / {max(abs(m['lat_hw']) - 1.0, 0.0):.2f} (lat) "
+                f"half-widths at lon {math.degrees(m['lon']):.4f} lat {math.degrees(m['lat']):.4f}")
+
+
+def reach_miss(veh, state: dict, site: Site, sol: Solution) -> dict:
+    """Where a plan's TAEM point lies relative to the site, seen from the start state: downrange
+    [km along the great circle start -> site, + = long of the site], crossrange [km off it,
+    + = left], the site's distance [km], the offsets in TAEM-box half-widths (lon, lat) and the
+    point itself (lon, lat [rad])."""
+    xf = sol.phases["entry"].x[-1]
+    re_km = veh.Re / 1e3
+    need = central_angle(state["theta"], state["phi"], site.lon, site.lat) * re_km
+    along, cross = along_cross_track(state["theta"], state["phi"], site.lon, site.lat, xf[1], xf[2])
+    e = veh.taem_box_half_width
+    return {"downrange_km": float(along * re_km - need), "crossrange_km": float(cross * re_km),
+            "site_km": float(need), "lon_hw": float((xf[1] - site.lon) / e), "lat_hw": float((xf[2] - site.lat) / e),
+            "lon": float(xf[1]), "lat": float(xf[2])}
 
 
 def _box_miss(sol: Solution) -> float:

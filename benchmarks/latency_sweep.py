@@ -1,0 +1,209 @@
+"""Benchmark: failure -> decision latency over the whole second stage, worst case first (not a test).
+
+The running system (tal_planner.ros.demo.System: planner with one worker process per site,
+decision node, simulated vehicle, a probe), failures at --n times spread evenly over 0-387 s of
+the second stage (t_k = 387 (k + 1/2) / n), each a new flight (planner and decision node
+deactivated and activated: no warm memory, no readiness verdicts). Modes:
+
+  warm-demo  readiness on (period --period, the node's own rounds on the vehicle's state
+             stream); the vehicle replays the nominal ascent from --lead s before the failure
+             at the demo's rate (--demo-rate, 4x real time).
+  warm-afap  the same with the ascent replayed as fast as possible (rate 0): readiness must
+             keep up with a vehicle that does not wait for it.
+  cold       readiness off: the failure plan from the automatic guess.
+
+Per point: latency = the sim's EngineFailure publish -> the probe's reception of the
+AbortDecision (wall, one clock); each site's readiness age at the failure (sim s since the
+state of its newest finished readiness plan; inf = none); with --replan-at S > 0 the ascent
+re-plan S s after the failure (request -> plan, the sim's wall timer). Two site sets: the
+thesis's two sites and the six real TAL sites (dakar, banjul, ben_guerir, moron, zaragoza,
+istres), each on the same cores. Prints per-point rows, p50 / p95 / max per (sites, mode), and
+ends with one JSON line (`warm_max_s`, `cold_max_s`, `replan_max_s`, `warm_p95_six_sites_s`, ...).
+
+    .venv/bin/python benchmarks/latency_sweep.py [--n 40] [--site-sets thesis,six]
+        [--modes warm-demo,warm-afap,cold] [--lead 25] [--period 10] [--replan-at 20]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+warnings.filterwarnings("ignore")
+
+from tal_planner.ros.probe import TopicProbe  # noqa: E402
+from tal_planner.ros.runner import wait_for  # noqa: E402
+
+SITE_SETS = {"thesis": ["senegal", "spain"],
+             "six": ["dakar", "banjul", "ben_guerir", "moron", "zaragoza", "istres"]}
+MODES = ("warm-demo", "warm-afap", "cold")
+
+
+def failure_times(n: int, t_lo: float, span: float = 387.0) -> list[float]:
+    """n failure times spread evenly over [t_lo, t_lo + span] (cell midpoints)."""
+    return [t_lo + span * (k + 0.5) / n for k in range(n)]
+
+
+def new_flight(system, **planner_params):
+    from rclpy.parameter import Parameter
+    for node in (system.planner, system.decision):
+        node.trigger_deactivate()
+    if planner_params:
+        system.planner.set_parameters([Parameter(k, value=v) for k, v in planner_params.items()])
+    for node in (system.planner, system.decision):
+        node.trigger_activate()
+
+
+def run_point(system, probe, fid, t_fail, mode, a):
+    from rclpy.parameter import Parameter
+    import tal_msgs_py as T
+    warm = mode != "cold"
+    new_flight(system, readiness_enabled=warm, readiness_period_s=a.period)
+    start = max(a.t_lo, t_fail - a.lead)
+    rate = a.demo_rate if mode == "warm-demo" else 0.0
+    sim = system.make_sim([Parameter("failure_id", value=fid), Parameter("failure_time_s", value=float(t_fail)),
+                           Parameter("start_time_s", value=float(start)), Parameter("rate", value=float(rate)),
+                           Parameter("abort_rate", value=0.0),
+                           Parameter("replan_at_s", value=[float(a.replan_at)] if a.replan_at > 0 else [0.0]),
+                           Parameter("entry_replan_period_s", value=0.0),
+                           Parameter("decision_timeout_s", value=300.0), Parameter("replan_timeout_s", value=120.0)],
+                          name=f"sim_sweep_{fid}")
+    sim.start()
+    got_fail = wait_for(lambda: getattr(sim, "failure_wall", None) is not None, 600)
+    ages = {}
+    if got_fail:
+        newest = dict(system.planner.readiness_newest)
+        ages = {s: (t_fail - newest[s]) if s in newest else math.inf for s in system.planner.sites}
+    dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
+    row = {"t_fail": t_fail, "mode": mode, "failure_id": fid, "start_s": start, "readiness_age_s": ages}
+    if not dec:
+        row.update(latency_s=math.nan, chosen="", feasible=False, replan_s=math.nan)
+    else:
+        w_dec, d = dec[0]
+        row.update(latency_s=w_dec - sim.failure_wall, chosen=d.chosen_site_id, feasible=bool(d.feasible),
+                   decision_latency_s=d.decision_latency_s)
+        row["replan_s"] = math.nan
+        if a.replan_at > 0 and d.feasible:
+            ev = wait_for(lambda: [e for e in sim.events if e["what"] == "replan"], 300)
+            if ev:
+                row["replan_s"] = float(ev[0]["latency_wall_s"])
+    sim.stop()
+    sim.done.wait(30)
+    system.executor.remove_node(sim)
+    system.sims.remove(sim)
+    sim.destroy_node()
+    return row
+
+
+def stats(xs):
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    if not xs:
+        return {"n": 0, "p50": math.nan, "p95": math.nan, "max": math.nan}
+    return {"n": len(xs), "p50": float(np.percentile(xs, 50)), "p95": float(np.percentile(xs, 95)),
+            "max": float(max(xs))}
+
+
+def run_site_set(name, sites, a, ctx):
+    from rclpy.parameter import Parameter
+    from tal_planner.ros.demo import System
+    sp = [Parameter("sites", value=sites)]
+    system = System(ctx, planner_overrides=sp + [Parameter("readiness_enabled", value=False)],
+                    decision_overrides=sp + [Parameter("deadline_s", value=300.0)])
+    rows = []
+    try:
+        t = time.perf_counter()
+        system.configure()
+        cfg = time.perf_counter() - t
+        system.activate()
+        probe = TopicProbe(system, ctx, f"sweep_probe_{name}")
+        time.sleep(0.5)
+        print(f"[{name}] {len(sites)} site workers configured in {cfg:.1f} s; load {os.getloadavg()}", flush=True)
+        fid = 1000 * (1 + list(SITE_SETS).index(name))
+        for mode in a.modes:
+            for t_fail in failure_times(a.n, a.t_lo):
+                fid += 1
+                r = run_point(system, probe, fid, t_fail, mode, a) | {"sites": name}
+                rows.append(r)
+                ages = [v for v in r["readiness_age_s"].values()]
+                print(f"[{name}] {mode:<9} t_fail {t_fail:6.1f} s: decision {r['latency_s']:6.2f} s "
+                      f"-> {r['chosen'] or 'NONE':<10} replan {r['replan_s']:5.2f} s  "
+                      f"readiness age max {max(ages) if ages else math.nan:5.1f} s", flush=True)
+    finally:
+        system.shutdown()
+    return rows, cfg
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=40, help="failure times over the second stage (>= 1)")
+    ap.add_argument("--site-sets", default="thesis,six")
+    ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--lead", type=float, default=25.0, help="sim s of nominal ascent replayed before the failure")
+    ap.add_argument("--period", type=float, default=10.0, help="readiness_period_s [sim s]")
+    ap.add_argument("--demo-rate", type=float, default=4.0)
+    ap.add_argument("--replan-at", type=float, default=20.0, help="ascent re-plan this many sim s after the failure (0 = none)")
+    ap.add_argument("--out", default=None, help="write the rows as JSON lines here")
+    ap.add_argument("--domain-id", type=int, default=None)
+    a = ap.parse_args()
+    a.modes = [m.strip() for m in a.modes.split(",") if m.strip()]
+    sets = [s.strip() for s in a.site_sets.split(",") if s.strip()]
+    bad = [m for m in a.modes if m not in MODES] + [s for s in sets if s not in SITE_SETS]
+    if bad or a.n < 1:
+        ap.error(f"unknown mode / site set {bad} (modes {list(MODES)}, site sets {list(SITE_SETS)}) or --n < 1")
+    from tal_planner.thesis_cases import thesis_state
+    a.t_lo = float(thesis_state(0)["t0"])
+
+    import rclpy
+    t0 = time.perf_counter()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=a.domain_id if a.domain_id is not None else 150 + os.getpid() % 50)
+    rows, cfgs = [], {}
+    try:
+        for name in sets:
+            r, cfgs[name] = run_site_set(name, SITE_SETS[name], a, ctx)
+            rows += r
+    finally:
+        rclpy.shutdown(context=ctx)
+    if a.out:
+        with open(a.out, "w") as f:
+            for r in rows:
+                f.write(json.dumps(r) + "\n")
+
+    table = {}
+    print("\nsites   mode       failure->decision p50 / p95 / max [s]   re-plan p50 / p95 / max [s]   "
+          "readiness age max [s]   no decision")
+    for name in sets:
+        for mode in a.modes:
+            rs = [r for r in rows if r["sites"] == name and r["mode"] == mode]
+            lat, rp = stats(r["latency_s"] for r in rs), stats(r["replan_s"] for r in rs)
+            age = max((v for r in rs for v in r["readiness_age_s"].values()), default=math.nan)
+            table[f"{name}/{mode}"] = {"decision": lat, "replan": rp, "readiness_age_max_s": age,
+                                       "no_decision": sum(1 for r in rs if not math.isfinite(r["latency_s"]))}
+            print(f"{name:<7} {mode:<10} {lat['p50']:8.2f} / {lat['p95']:6.2f} / {lat['max']:6.2f}"
+                  f"{rp['p50']:20.2f} / {rp['p95']:5.2f} / {rp['max']:5.2f}{age:18.1f}"
+                  f"{table[f'{name}/{mode}']['no_decision']:14d}")
+
+    def worst(key, sel, field="max"):
+        v = [t[key][field] for k, t in table.items() if sel(k) and math.isfinite(t[key][field])]
+        return max(v) if v else None
+    summary = {
+        "warm_max_s": worst("decision", lambda k: "/warm" in k),
+        "cold_max_s": worst("decision", lambda k: k.endswith("/cold")),
+        "replan_max_s": worst("replan", lambda k: True),
+        "warm_p95_six_sites_s": worst("decision", lambda k: k.startswith("six/warm"), "p95"),
+        "readiness_age_max_s": {k: t["readiness_age_max_s"] for k, t in table.items() if "/warm" in k},
+        "table": table, "n": a.n, "lead_s": a.lead, "period_s": a.period, "configure_s": cfgs,
+        "cpu_count": os.cpu_count(), "load_average_end": os.getloadavg(), "wall_s": time.perf_counter() - t0,
+    }
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
