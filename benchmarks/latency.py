@@ -107,7 +107,9 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
         n0 = len(probe.get(T.ABORT_READINESS))
         w = time.perf_counter()
         probe.publish_state(asc.state_at(t_r))
-        got = wait_for(lambda: [m for m in probe.get(T.ABORT_READINESS)[n0:] if abs(m.t_s - t_r) < 1e-6], 300)
+        # readiness is per site: wait until every site has a verdict from t_r
+        got = wait_for(lambda: set(SITES) <= {s for m in probe.get(T.ABORT_READINESS)[n0:] if abs(m.t_s - t_r) < 1e-6
+                                              for s in m.site_ids}, 300)
         ready_wall = time.perf_counter() - w
         if not got:
             print(f"  {pct:>3} %: readiness round at t={t_r:.1f} s did not finish", flush=True)
@@ -242,7 +244,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="failure points 0, 50, 100 %% only")
     ap.add_argument("--pcts", default=None, help="comma-separated failure points (default 0,25,50,75,100)")
     ap.add_argument("--readiness-age", type=float, default=10.0,
-                    help="sim s between the readiness state and the failure (period 20 s -> mean 10 s)")
+                    help="sim s between the readiness state and the failure (period 10 s, lag >= 2 s -> mean 7 s)")
     ap.add_argument("--replan-at", type=float, default=20.0, help="sim s after the failure (0 = no re-plan)")
     ap.add_argument("--no-cold", action="store_true")
     ap.add_argument("--reuse-workers", action="store_true",

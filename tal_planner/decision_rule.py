@@ -3,9 +3,10 @@ port (the Monte Carlo's) share.
 
 The sites are planned side by side. The decision waits for every site, except that once a
 feasible plan is in, a site that the latest abort-readiness round on the nominal ascent found
-*unreachable* is not waited for: proving a TAL infeasible (IPOPT's infeasibility detection,
-then the elastic solve that says by how much) takes 5-15 s late in the ascent, against 1-2 s
-for a reachable site's warm plan, and the vehicle flies on meanwhile. The price is optimality
+*unreachable* (infeasible) is not waited for: proving a TAL infeasible (IPOPT's infeasibility
+detection, then the elastic solve that says by how much) took 13-20 s late in the ascent against
+1.7-4 s for the reachable site's warm plan (seed 1 flight 28, failure at 358 s, two processes on
+2 cores), and the vehicle flies on meanwhile. The price is optimality
 only, never safety: the plan flown is feasible, and a site that became reachable since the
 readiness round (its window opened in the last round period) is missed only if its plan would
 also have come in after the reachable one's.

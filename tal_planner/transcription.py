@@ -442,8 +442,9 @@ class Transcription:
             # alone, 0.27 s with the first solver's derivative functions)
             opts.update(self._derivatives)
             solver = ca.nlpsol("tal_nlp", "ipopt", self._nlp, opts)
-            if not self._derivatives:
-                self._derivatives = {k: solver.get_function(n) for k, n in _DERIVATIVE_FUNCTIONS.items()}
+            if not self._derivatives:  # (a limited-memory Hessian solver has no nlp_hess_l)
+                self._derivatives = {k: solver.get_function(n) for k, n in _DERIVATIVE_FUNCTIONS.items()
+                                     if solver.has_function(n)}
             self._solvers[key] = solver
         return self._solvers[key]
 

@@ -213,14 +213,14 @@ def test_decision_survives_alternating_feasibility(decision, path):
 
 # -- sites the latest readiness round found unreachable are not waited for (decision_rule)
 
-def readiness_msg(t, reachable: dict):
+def readiness_msg(t, reachable: dict, why="infeasible: test"):
     from tal_msgs.msg import SiteReachability
     m = SiteReachability()
     m.header.stamp = T.seconds_to_time(4000.0 + next(_stamps))
     m.t_s = float(t)
     m.site_ids, m.reachable = list(reachable), [bool(v) for v in reachable.values()]
     m.cost = [2.9 if v else math.nan for v in reachable.values()]
-    m.reason = ["" if v else "infeasible: test" for v in reachable.values()]
+    m.reason = ["" if v else why for v in reachable.values()]
     return m
 
 
@@ -244,6 +244,16 @@ def test_unreachable_site_not_waited_for(decision, case, params, verdict_t, spai
     spain = next(c for c in d.candidates if c.site_id == "spain")
     assert spain.status == AbortPlan.TIMEOUT and "not waited for" in spain.reason
     assert node.deadline_misses == 0
+
+
+@pytest.mark.parametrize("why", ["planner worker not running", "failed: hung (killed by the watchdog)"])
+def test_a_site_not_planned_at_readiness_is_still_waited_for(decision, why):
+    """reachable=false without an infeasibility proof (worker down, solve killed) is no verdict."""
+    node = decision(deadline_s=30.0)
+    node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": False}, why=why))
+    node._on_failure(failure_msg(11, T50))
+    node._on_candidate(plan_msg("senegal", 11, cost=2.9))
+    assert decided(node, 11, timeout=1.0) is None and "spain" not in node.unreachable(T50)
 
 
 def test_unreachable_site_waited_for_without_a_feasible_plan(decision):
@@ -742,24 +752,28 @@ def test_replan_while_busy_is_queued_not_dropped(planner):
 def test_a_slow_site_does_not_stop_the_readiness_of_the_others(planner):
     """Readiness per site: Spain's readiness solve takes 4 s; Senegal's rounds go on every
     period meanwhile (they used to wait until every worker was idle), each published as its
-    own group (SiteReachability); Spain's group comes when it finishes."""
+    own group (SiteReachability); Spain's group comes when it finishes. (The watchdog is set
+    well above the 4 s: a slow solve, not a hung one.)"""
     from rclpy.parameter import Parameter
     new_flight(planner)
-    assert planner.set_parameters([Parameter("readiness_enabled", value=True),
-                                   Parameter("readiness_period_s", value=10.0)])[0].successful
+    assert all(r.successful for r in planner.set_parameters([
+        Parameter("readiness_enabled", value=True), Parameter("readiness_period_s", value=10.0),
+        Parameter("solve_timeout_s", value=60.0)]))
     try:
-        n0 = len(planner.readiness_log)
+        n0, kills0 = len(planner.readiness_log), planner.watchdog_kills
         times = [T50 + 10.0 * k for k in range(4)]
         for t in times:
-            planner._maybe_readiness(dict(S50, t0=t, sleep_s_spain=4.0))
+            with planner._lock:  # as the state callback calls it
+                planner._maybe_readiness(dict(S50, t0=t, sleep_s_spain=4.0))
             assert wait_for(lambda: planner.readiness_newest.get("senegal") == t, 5), t
         assert planner.pool.busy("spain") and "spain" not in planner.readiness_newest
         assert wait_for(lambda: planner.readiness_newest.get("spain") == times[0], 10)
         groups = {g["t"]: sorted(g["sites"]) for g in planner.readiness_log[n0:]}
         assert groups == {times[0]: ["atlantis", "senegal", "spain"],
                           **{t: ["atlantis", "senegal"] for t in times[1:]}}, groups
+        assert planner.watchdog_kills == kills0
     finally:
-        planner.set_parameters([Parameter("readiness_enabled", value=False)])
+        planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("solve_timeout_s", value=2.0)])
 
 
 def test_new_flight_resets_worker_memory(planner, monkeypatch):

@@ -301,7 +301,7 @@ def test_a_vector_event_gets_one_row_name_per_element():
     assert sol.success and sol.phases["a"].state("y")[-1] == pytest.approx(2.0, abs=1e-8)
 
 
-def test_solvers_of_one_transcription_share_its_derivatives():
+def test_solvers_of_one_transcription_share_its_derivatives(monkeypatch):
     """A transcription's second solver (another IPOPT option set) reuses the first one's
     derivative functions instead of regenerating them, and solves exactly as a solver built
     alone: same iterations, same solution (x' = u - x^3: a Hessian that depends on x)."""
@@ -309,14 +309,20 @@ def test_solvers_of_one_transcription_share_its_derivatives():
         ph = Phase("a", ["x"], ["u"], lambda n: {"x": n.u["u"] - n.x["x"] ** 3}, duration_bounds=(2.0, 2.0),
                    lagrange={"q": lambda n: 0.5 * (n.x["x"] ** 2 + n.u["u"] ** 2)})
         return Problem([ph], [Event("x0", lambda b: b.initial("a")["x"], 1.5, 1.5)])
+    import casadi as ca
+    import tal_planner.transcription as TR
     opts = {"mu_strategy": "monotone", "tol": 1e-10}
     alone = Transcription(problem(), {"a": Mesh.uniform(3, 6)}).solve(ipopt_options=opts)
     tr = Transcription(problem(), {"a": Mesh.uniform(3, 6)})
+    calls = []
+    real = ca.nlpsol
+    monkeypatch.setattr(TR.ca, "nlpsol", lambda *a: (calls.append(a[3]), real(*a))[1])
     tr.prepare({"mu_strategy": "adaptive"})
     first = dict(tr._derivatives)
     shared = tr.solve(ipopt_options=opts)
     assert len(tr._solvers) == 2 and set(first) == {"jac_g", "hess_lag", "grad_f"}
-    assert all(tr._derivatives[k] is first[k] for k in first)
+    assert len(calls) == 2 and not set(first) & set(calls[0])
+    assert all(calls[1][k] is first[k] for k in first)  # the second solver got the first's functions
     assert shared.success and shared.iterations == alone.iterations
     assert shared.objective == pytest.approx(alone.objective, rel=1e-12)
     assert np.allclose(shared.phases["a"].x, alone.phases["a"].x, atol=1e-12)

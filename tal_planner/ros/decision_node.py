@@ -215,8 +215,12 @@ class DecisionNode(LifecycleNode):
         with self._lock:
             if self._latched("readiness", msg, (repr(t),)):
                 return
-            for sid, ok in zip(msg.site_ids, msg.reachable):
-                self.readiness_verdicts[str(sid)] = (t, bool(ok))
+            reasons = list(msg.reason) + [""] * (len(msg.site_ids) - len(msg.reason))
+            for sid, ok, why in zip(msg.site_ids, msg.reachable, reasons):
+                # a verdict is a SOLVED plan or an infeasibility proof ("infeasible: ..."); a site
+                # not planned (worker down, solve killed or failed) has none and stays waited for
+                if ok or why.startswith("infeasible"):
+                    self.readiness_verdicts[str(sid)] = (t, bool(ok))
 
     @guarded
     def _on_failure(self, msg) -> None:
@@ -258,8 +262,9 @@ class DecisionNode(LifecycleNode):
             self._maybe_decide(fid)
 
     def unreachable(self, t_fail: float) -> set:
-        """Sites whose latest readiness plan, from at most readiness_max_age_s before the failure
-        at t_fail, was not SOLVED (none if wait_for_unreachable or the failure time is unknown)."""
+        """Sites whose latest readiness verdict, from at most readiness_max_age_s before the
+        failure at t_fail, was infeasible (none if wait_for_unreachable or the failure time is
+        unknown)."""
         if self.p.get("wait_for_unreachable", False) or not math.isfinite(t_fail):
             return set()
         return {s for s, (t_r, ok) in self.readiness_verdicts.items()

@@ -78,11 +78,11 @@ DECISION_PARAMS = [
           "latest feasible readiness plan of this flight if it is fresh (from_readiness, deadline_fallback)"),
     Param("readiness_max_age_s", 45.0, "a readiness plan is a fallback only if its state is at most this "
           "much sim time before the failure [s]", 0.0, 600.0),
-    Param("wait_for_unreachable", False, "wait for every site's candidate even when a feasible one is in "
-          "and the site was unreachable at the latest readiness round (/abort/readiness; False: not "
-          "waited for, tal_planner.decision_rule)"),
     Param("readiness_max_distance_m", 250.0e3, "... and if its state is within this distance of the "
           "vehicle state at the failure [m]", 0.0, 5.0e6),
+    Param("wait_for_unreachable", False, "wait for every site's candidate even when a feasible one is in "
+          "and the site was found infeasible at the latest readiness round (/abort/readiness, at most "
+          "readiness_max_age_s before the failure; False: not waited for, tal_planner.decision_rule)"),
 ]
 
 SIM_PARAMS = [

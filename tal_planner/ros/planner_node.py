@@ -284,17 +284,19 @@ class PlannerNode(LifecycleNode):
                and t - self.readiness_submitted.get(s, -math.inf) >= period]
         if not due:
             return
-        group = {"t": t, "wall": time.perf_counter(), "pending": set(), "results": {},
-                 "down": {s: "planner worker not running" for s in self.sites if not self.pool.alive(s)}}
+        # registered before the submissions (a result can come back at once); sites due later
+        # at the same state time join the group already there
+        group = self.readiness_groups.setdefault(t, {"t": t, "wall": time.perf_counter(), "pending": set(),
+                                                     "results": {}, "down": {}})
+        group["down"].update({s: "planner worker not running" for s in self.sites if not self.pool.alive(s)})
         for s in due:
+            group["pending"].add(s)
+            self.readiness_submitted[s] = t
             try:
                 self.pool.submit(s, "readiness", st, weights=self.p["weights"])
             except (RuntimeError, OSError) as exc:  # died meanwhile: the group says so
+                group["pending"].discard(s)
                 group["down"][s] = f"planner worker not running: {exc}"
-                continue
-            self.readiness_submitted[s] = t
-            group["pending"].add(s)
-        self.readiness_groups[t] = group
         if not group["pending"]:
             self._finish_readiness(group)
 
@@ -490,7 +492,8 @@ class PlannerNode(LifecycleNode):
                     return
                 r["results"][res["site_id"]] = res
                 r["pending"].discard(res["site_id"])
-                self.readiness_newest[res["site_id"]] = max(res["t0"], self.readiness_newest.get(res["site_id"], -math.inf))
+                if res["status"] in ("solved", "infeasible"):  # a plan or a proof, not a killed or failed solve
+                    self.readiness_newest[res["site_id"]] = max(res["t0"], self.readiness_newest.get(res["site_id"], -math.inf))
                 self._publish_result(res)
                 if not r["pending"]:
                     self._finish_readiness(r)
