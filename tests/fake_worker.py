@@ -28,8 +28,13 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
             os._exit(7)
         if st.get("hang"):
             time.sleep(3600)
-        time.sleep(float(st.get(f"sleep_s_{site_id}", st.get("sleep_s", 0.0))))
-        res = failed_result(site_id, "fake worker", kind=req["kind"], failure_id=req["failure_id"],
-                            request_id=req["request_id"], t0=float(st.get("t0", 0.0)))
-        res["status"] = "infeasible"
+        if req["kind"] != "readiness" and preempt is not None:
+            preempt.value = 0
+        end, stopped = time.monotonic() + float(st.get(f"sleep_s_{site_id}", st.get("sleep_s", 0.0))), False
+        while time.monotonic() < end and not stopped:  # a solve that honours a cancel, as the real one
+            time.sleep(0.02)
+            stopped = req["kind"] == "failure" and preempt is not None and preempt.value == 2
+        res = failed_result(site_id, "pre-empted (fake worker)" if stopped else "fake worker", kind=req["kind"],
+                            failure_id=req["failure_id"], request_id=req["request_id"], t0=float(st.get("t0", 0.0)))
+        res["status"] = "failed" if stopped else "infeasible"
         res_conn.send(("result", site_id, res))

@@ -653,6 +653,37 @@ def test_recorder_records_a_latched_message_at_once(ctx, tmp_path):
         rec_node.destroy_node()
 
 
+def test_failure_plans_not_needed_after_the_decision_are_stopped(planner):
+    """The decision (Senegal) came without Spain, whose failure plan still runs (30 s): the
+    planner stops it at once (answered FAILED, pre-empted) instead of letting it take a core
+    from Senegal's re-plans; the chosen site's solve is never stopped."""
+    from rclpy.parameter import Parameter
+    from tal_msgs.msg import AbortDecision
+    new_flight(planner)
+    assert planner.set_parameters([Parameter("solve_timeout_s", value=60.0)])[0].successful  # no watchdog kill
+    try:
+        _stop_unneeded_plans(planner)
+    finally:
+        planner.set_parameters([Parameter("solve_timeout_s", value=2.0)])
+
+
+def _stop_unneeded_plans(planner):
+    from tal_msgs.msg import AbortDecision
+    send_state(planner, sleep_s_spain=30.0, sleep_s_senegal=0.0)
+    planner._on_failure(failure_msg(390))
+    assert wait_for(lambda: results(planner, 390, "senegal"), 5)
+    assert planner.pool.busy("spain")
+    d = AbortDecision()
+    d.failure_id, d.feasible, d.chosen_site_id = 390, True, "senegal"
+    w = time.monotonic()
+    planner._on_decision(d)
+    assert wait_for(lambda: results(planner, 390, "spain"), 5), "spain's plan not stopped"
+    assert time.monotonic() - w < 5.0
+    r = results(planner, 390, "spain")[0]
+    assert r["status"] == "failed" and "pre-empted" in r["reason"]
+    assert not planner.pool.cancel("senegal", 390)  # nothing outstanding: nothing to stop
+
+
 def test_planner_second_failure_and_duplicate(planner):
     new_flight(planner)
     planner._on_state(state_msg(t=T50))

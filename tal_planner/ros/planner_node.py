@@ -405,9 +405,17 @@ class PlannerNode(LifecycleNode):
     @guarded
     def _on_decision(self, msg) -> None:
         with self._lock:
-            if msg.failure_id == self.active_failure and msg.feasible:
+            if msg.failure_id != self.active_failure:
+                return
+            if msg.feasible:
                 self.chosen_site = msg.chosen_site_id
                 self.last_replan_t = self.latest_state["t0"] if self.latest_state else -math.inf
+            # the decision node ignores candidates after its decision: stop the failure plans
+            # still being solved (e.g. an unreachable site's infeasibility proof, not waited
+            # for) so they do not take the cores from the chosen site's re-plans
+            for s in self.sites:
+                if s != msg.chosen_site_id and self.pool is not None and self.pool.cancel(s, msg.failure_id):
+                    self.get_logger().info(f"failure {msg.failure_id}: {s}'s plan stopped (decided without it)")
 
     @guarded
     def _on_replan_request(self, msg) -> None:

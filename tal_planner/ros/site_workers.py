@@ -46,6 +46,7 @@ from multiprocessing.connection import wait as _mp_wait
 from typing import Callable
 
 KINDS = ("readiness", "failure", "replan", "reset")
+CANCEL = 2  # preempt flag value: stop the failure plan being solved (1: stop a readiness solve)
 PARENT_POLL_S = 0.25
 
 
@@ -98,8 +99,13 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
             warm = warm or memory.get("readiness")
         t0 = float(state.get("t0", math.nan)) if isinstance(state, dict) else math.nan
         # A real failure (or re-plan) pre-empts a readiness solve in progress: the parent sets
-        # `preempt` before sending it; the readiness solve stops at its next IPOPT iteration.
-        stop = (lambda: preempt.value != 0) if (preempt is not None and kind == "readiness") else None
+        # `preempt` (1) before sending it; the readiness solve stops at its next IPOPT iteration.
+        # A failure plan stops the same way when the decision no longer needs it (CANCEL, 2).
+        stop = None
+        if preempt is not None and kind == "readiness":
+            stop = lambda: preempt.value != 0  # noqa: E731
+        elif preempt is not None and kind == "failure":
+            stop = lambda: preempt.value == CANCEL  # noqa: E731
         if preempt is not None and kind != "readiness":
             preempt.value = 0
         try:
@@ -272,6 +278,7 @@ class SiteWorkerPool:
             if not self.alive(site_id):
                 raise RuntimeError(f"planner worker for {site_id} is not running")
             if kind == "reset":
+                w.preempt.value = 0  # a new flight: no stop left over from the last one
                 w.req_w.send({"kind": "reset"})
                 return rid
             if kind != "readiness":
@@ -287,6 +294,18 @@ class SiteWorkerPool:
                 w.outstanding.pop(rid, None)
                 raise RuntimeError(f"planner worker for {site_id} is not running ({exc!r})") from exc
         return rid
+
+    def cancel(self, site_id: str, failure_id: int) -> bool:
+        """Stop the site's failure plan for `failure_id` if it is being solved (at its next IPOPT
+        iteration; answered FAILED "pre-empted"): the decision was made without it. True if one
+        was outstanding."""
+        with self._lock:
+            w = self._workers.get(site_id)
+            if w is None or not any(r["kind"] == "failure" and r["failure_id"] == int(failure_id)
+                                    for r in w.outstanding.values()):
+                return False
+            w.preempt.value = CANCEL
+            return True
 
     def reset_memory(self) -> None:
         """A new flight: every live worker forgets its warm starts (readiness and plan)."""
