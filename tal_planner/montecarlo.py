@@ -127,7 +127,10 @@ def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_peri
            "cause": cause, "wall_s": time.perf_counter() - w, "pid": os.getpid(),
            "plans": [{k: v for k, v in p.items() if k != "plan"} for p in (res.plans if res else [])],
            "track": _track(res) if res else None,
-           "readiness_t_r": dict(port.readiness_used) if res else {}}
+           "readiness_t_r": dict(port.readiness_used) if res else {},
+           # the failure decision's sites (decision_rule: an unreachable one may not be waited for)
+           "decision_waited_for": sorted(port.waited_for) if res else [],
+           "readiness_unreachable": sorted(port.readiness_unreachable) if res else []}
     if figure and res is not None:
         from .flight_figure import flight_figure
         try:
