@@ -38,7 +38,7 @@ import numpy as np
 
 from . import dynamics as dyn
 from . import taem
-from .decision_rule import decision_time
+from .decision_rule import DEFAULT_GRACE_S, decision_time
 from .guidance import EntryGuidance, GuidanceConfig
 from .integrate import Arc, integrate_phase
 from .solution import PhaseSolution
@@ -155,7 +155,8 @@ class InProcessPlanner(PlannerPort):
     call blocks; its wall time is the measured latency. For the failure plan the planner node
     solves the sites in parallel workers and the decision node decides by `decision_rule`, so
     the latency is that decision's time: the slowest site's, except that once a feasible plan
-    is in, a site the readiness plan found unreachable is not waited for (nor chosen if later).
+    is in, a site the readiness plan found unreachable is not waited for, nor any site more than
+    decision_grace_s (nor chosen if later).
 
     readiness_period_s > 0 emulates the planner node's abort readiness: on the nominal ascent
     it plans to every site every period (from the nominal state at t = k * period), and a
@@ -168,13 +169,15 @@ class InProcessPlanner(PlannerPort):
     0: every failure plan cold."""
 
     def __init__(self, sites=("senegal", "spain"), planner=None, veh=None, weights=(1.0, 1.0, 1.0),
-                 readiness_period_s: float = 0.0, readiness_lag_s: float = 2.0, nominal=None):
+                 readiness_period_s: float = 0.0, readiness_lag_s: float = 2.0, nominal=None,
+                 decision_grace_s: float = DEFAULT_GRACE_S):
         from .planner import AbortPlanner
         from .sites import get_site
         self.planner = planner or AbortPlanner(veh)
         self.sites = [get_site(s) for s in sites]
         self.weights = weights
         self.readiness_period_s, self.readiness_lag_s = float(readiness_period_s), float(readiness_lag_s)
+        self.decision_grace_s = float(decision_grace_s)
         if self.readiness_period_s > 0 and nominal is None:
             from .propagate import nominal as _nom
             nominal = _nom()
@@ -235,7 +238,7 @@ class InProcessPlanner(PlannerPort):
             # the planner node solves the sites side by side, one worker each, and the decision
             # node decides by decision_rule: latency is the time of that decision (at most the
             # slowest site's), not the sum this process spends on the sites one after another
-            t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable)
+            t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable, self.decision_grace_s)
             best = min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
                        key=lambda o: o.cost, default=None)
             w = time.perf_counter() - t_dec

@@ -10,28 +10,46 @@ detection, then the elastic solve that says by how much) took 13-20 s late in th
 only, never safety: the plan flown is feasible, and a site that became reachable since the
 readiness round (its window opened in the last round period) is missed only if its plan would
 also have come in after the reachable one's.
+
+Nor is a site waited for more than `grace_s` after the first feasible plan came in: a site
+reachable at the last readiness round can become unreachable by the failure (its window
+closing), and its solve is then the same slow proof (seed 1 flights 28 / 29, failures at 358 s:
+Spain reachable at the 350 s round, the decision 14-19 s after the failure, Senegal's plan in
+at 2-4 s). DEFAULT_GRACE_S = 2 s: the abort cost of the sites differs by a few percent at most
+(thesis: Senegal is the best site at every point), the vehicle's state by ~10 km per second.
 """
 from __future__ import annotations
 
-__all__ = ["decide_now", "decision_time"]
+__all__ = ["DEFAULT_GRACE_S", "decide_now", "decision_time"]
+
+DEFAULT_GRACE_S = 2.0
 
 
-def decide_now(sites, answered: dict, unreachable=frozenset()) -> bool:
+def decide_now(sites, answered: dict, unreachable=frozenset(), since_feasible_s: float | None = None,
+               grace_s: float = float("inf")) -> bool:
     """True when the decision can be taken: every site in `sites` has answered, or a feasible
     plan is in (`answered`: site -> feasible?) and every site still missing is in `unreachable`
-    (the sites the latest readiness round found infeasible)."""
+    (the sites the latest readiness round found infeasible), or the first feasible plan came in
+    `since_feasible_s` >= `grace_s` ago."""
     missing = [s for s in sites if s not in answered]
     if not missing:
         return True
-    return any(answered.values()) and all(s in unreachable for s in missing)
+    if not any(answered.values()):
+        return False
+    return all(s in unreachable for s in missing) or (since_feasible_s is not None and since_feasible_s >= grace_s)
 
 
-def decision_time(answers: dict, unreachable=frozenset()):
+def decision_time(answers: dict, unreachable=frozenset(), grace_s: float = float("inf")):
     """(time, sites answered by then) of the decision for sites solved side by side, from
     `answers`: site -> (wall time of its solve [s], feasible?)."""
     got: dict = {}
+    t_feasible = None
     for s, (w, ok) in sorted(answers.items(), key=lambda kv: kv[1][0]):
+        if t_feasible is not None and w > t_feasible + grace_s:
+            return t_feasible + grace_s, set(got)  # the grace ran out before this answer
         got[s] = ok
+        if ok and t_feasible is None:
+            t_feasible = w
         if decide_now(answers, got, unreachable):
             return w, set(got)
     return 0.0, set()  # no site

@@ -100,3 +100,37 @@ def test_cli_rejects_bad_input(capsys):
         with pytest.raises(SystemExit) as e:
             B.main(argv)
         assert e.value.code == 2, argv
+
+
+# ----------------------------------------------------------------------------- the committed chart
+
+WINDOWS = __import__("pathlib").Path(__file__).resolve().parents[1] / "docs" / "boundaries" / "windows.csv"
+
+
+def _committed_edges():
+    import csv
+    if not WINDOWS.exists():
+        return []
+    out = []
+    for r in csv.DictReader(open(WINDOWS)):
+        for kind in ("open", "close"):
+            lo, hi = float(r[f"{kind}_lo_s"]), float(r[f"{kind}_hi_s"])
+            if math.isfinite(lo):
+                out.append((r["site_id"], kind, lo, hi))
+    return out
+
+
+@pytest.mark.slow  # two cold plans per edge of the committed chart
+@pytest.mark.parametrize("site_id,kind,lo,hi", _committed_edges() or [pytest.param("-", "-", 0, 0, marks=pytest.mark.skip("no docs/boundaries/windows.csv"))])
+def test_committed_edges_agree_with_direct_plans(site_id, kind, lo, hi):
+    """5 s inside and 5 s outside every committed window edge, a direct (cold) plan gives the
+    verdicts the chart says: SOLVED inside, not SOLVED outside."""
+    from tal_planner.planner import AbortPlanner
+    from tal_planner.propagate import nominal
+    pl, nom, site = AbortPlanner(), nominal(), get_site(site_id)
+    inside, outside = (hi + 5.0, lo - 5.0) if kind == "open" else (lo - 5.0, hi + 5.0)
+    for t, want in ((inside, True), (outside, False)):
+        if not 0.0 <= t <= 387.0:
+            continue
+        o = pl.plan(nom.state_at(t), site, spline_score=False)
+        assert o.feasible == want, (site_id, kind, t, o.status, o.reason[:200])

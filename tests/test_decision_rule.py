@@ -24,3 +24,15 @@ def test_decision_time_side_by_side():
     assert decision_time({"senegal": (4.0, True), "spain": (1.0, False)}, {"spain"}) == (4.0, {"senegal", "spain"})
     assert decision_time({"senegal": (4.0, False), "spain": (9.0, True)}, {"spain"}) == (9.0, {"senegal", "spain"})
     assert decision_time({}) == (0.0, set())
+
+
+def test_grace_after_the_first_feasible_plan():
+    assert decide_now(SITES, {"senegal": True}, since_feasible_s=2.0, grace_s=2.0)
+    assert not decide_now(SITES, {"senegal": True}, since_feasible_s=1.9, grace_s=2.0)
+    assert not decide_now(SITES, {"senegal": False}, since_feasible_s=9.0, grace_s=2.0)  # nothing feasible
+    answers = {"senegal": (1.5, True), "spain": (13.0, True), "dakar": (2.5, False)}
+    assert decision_time(answers, grace_s=2.0) == (3.5, {"senegal", "dakar"})
+    assert decision_time(answers, grace_s=20.0) == (13.0, set(SITES))
+    # answers inside the grace count; the first answer infeasible starts no grace
+    assert decision_time({"senegal": (4.0, False), "spain": (9.0, True), "dakar": (10.0, True)}, grace_s=2.0) == \
+        (10.0, set(SITES))

@@ -232,7 +232,7 @@ def readiness_msg(t, reachable: dict, why="infeasible: test"):
     ("waiting_asked_for", {"wait_for_unreachable": True}, T50 - 10.0, False, False),
 ])
 def test_unreachable_site_not_waited_for(decision, case, params, verdict_t, spain_ok, early):
-    node = decision(deadline_s=30.0, **params)
+    node = decision(deadline_s=30.0, decision_grace_s=30.0, **params)
     node._on_readiness(readiness_msg(verdict_t, {"senegal": True, "spain": spain_ok}))
     node._on_failure(failure_msg(7, T50))
     node._on_candidate(plan_msg("senegal", 7, cost=2.9))
@@ -249,11 +249,25 @@ def test_unreachable_site_not_waited_for(decision, case, params, verdict_t, spai
 @pytest.mark.parametrize("why", ["planner worker not running", "failed: hung (killed by the watchdog)"])
 def test_a_site_not_planned_at_readiness_is_still_waited_for(decision, why):
     """reachable=false without an infeasibility proof (worker down, solve killed) is no verdict."""
-    node = decision(deadline_s=30.0)
+    node = decision(deadline_s=30.0, decision_grace_s=30.0)
     node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": False}, why=why))
     node._on_failure(failure_msg(11, T50))
     node._on_candidate(plan_msg("senegal", 11, cost=2.9))
     assert decided(node, 11, timeout=1.0) is None and "spain" not in node.unreachable(T50)
+
+
+@pytest.mark.parametrize("grace", [0.5, 1.5])
+def test_a_reachable_site_is_waited_for_only_the_grace_after_a_feasible_plan(decision, grace):
+    node = decision(deadline_s=30.0, decision_grace_s=grace)
+    node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": True}))
+    node._on_failure(failure_msg(12, T50))
+    w = time.perf_counter()
+    node._on_candidate(plan_msg("senegal", 12, cost=2.9))
+    d = decided(node, 12, timeout=5.0)
+    dt = time.perf_counter() - w
+    assert d is not None and d.chosen_site_id == "senegal" and grace - 0.05 <= dt < grace + 1.0, (dt, d)
+    spain = next(c for c in d.candidates if c.site_id == "spain")
+    assert "decision_grace_s" in spain.reason and node.deadline_misses == 0
 
 
 def test_unreachable_site_waited_for_without_a_feasible_plan(decision):
@@ -281,7 +295,7 @@ def test_failure_event_after_the_candidate_decides(decision):
 
 
 def test_readiness_verdicts_dropped_at_new_flight(decision):
-    node = decision(deadline_s=30.0)
+    node = decision(deadline_s=30.0, decision_grace_s=30.0)
     node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": False}))
     node.trigger_deactivate()
     node.trigger_activate()

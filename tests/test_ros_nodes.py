@@ -186,17 +186,6 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
 
 
 @pytest.mark.slow  # a whole flight through the nodes (~90 s); `make test-all`
-def test_failure_75pct_reaches_taem(system):
-    reactivate(system, readiness_enabled=False)
-    sim = run_sim(system, failure_id=2, failure_pct=75.0, start_time_s=T75 - 2.0, rate=0.0, replan_at_s=[40.0])
-    d = system.probe.decision(2, 30)
-    assert d is not None and d.feasible, d
-    log.info("75 %% decision: %s; report %s", d.summary, sim.report)
-    assert any(e["what"] == "replan" and e["adopted"] for e in sim.events), sim.events
-    assert sim.report["inside"], sim.report
-
-
-@pytest.mark.slow  # a whole flight through the nodes (~90 s); `make test-all`
 def test_entry_replans_correct_perturbed_entry_aerodynamics(system):
     """50 % abort flown with entry CL x 0.95: the entry-only re-plans (every 150 s of the glide)
     bring the vehicle strictly closer to the TAEM box than the same plan flown without them
@@ -445,13 +434,19 @@ def test_node_flies_the_ros_free_closed_loop(system):
 
 
 @pytest.mark.slow  # a whole flight through the nodes (~90 s); `make test-all`
-def test_time_does_not_stop_for_planning(system):
-    """Default (hold_for_plan false), as fast as possible: sim time runs on while the plans are
-    computed (each adopted after its request, by at least its wall latency in sim time: at least
-    real time while one is pending), published state times never go back, and the flight lands."""
+def test_failure_75pct_reaches_taem_and_time_does_not_stop_for_planning(system):
+    """75 % failure, cold, as fast as possible, default hold_for_plan false: a feasible decision,
+    the ascent re-plan 40 s after the failure adopted, and the flight lands inside the TAEM
+    interface; sim time runs on while the plans are computed (each adopted after its request, by
+    at least its wall latency in sim time: at least real time while one is pending), and
+    published state times never go back. (One flight for what were two tests of the same case.)"""
     reactivate(system, readiness_enabled=False)
     sim = run_sim(system, failure_id=22, failure_pct=75.0, start_time_s=T75 - 2.0, rate=0.0, abort_rate=0.0,
                   replan_at_s=[40.0])
+    d = system.probe.decision(22, 30)
+    assert d is not None and d.feasible, d
+    log.info("75 %% decision: %s; report %s", d.summary, sim.report)
+    assert any(e["what"] == "replan" and e["adopted"] for e in sim.events), sim.events
     r = sim.report
     assert r["inside"], r
     plans = [p for p in sim.flight.plans if p["adopted"]]

@@ -6,8 +6,9 @@ The decision is made when every expected site (parameter ``sites``) has answered
 wall-clock ``deadline_s`` after the failure (or its first candidate), whichever comes
 first; and (``tal_planner.decision_rule``, unless ``wait_for_unreachable``) as soon as a
 feasible candidate is in and every site still missing was found unreachable by the latest
-readiness round (/abort/readiness, at most ``readiness_max_age_s`` before the failure):
-proving such a site infeasible takes 5-15 s late in the ascent. At the deadline, missing sites are listed as TIMEOUT; if no candidate is feasible
+readiness round (/abort/readiness, at most ``readiness_max_age_s`` before the failure), or
+``decision_grace_s`` after the first feasible candidate: proving a site infeasible takes
+13-20 s late in the ascent. At the deadline, missing sites are listed as TIMEOUT; if no candidate is feasible
 and ``readiness_fallback`` is on, the best *fresh* readiness plan of this flight (failure_id
 0 on /abort/candidates; its state at most ``readiness_max_age_s`` before the failure and
 within ``readiness_max_distance_m`` of the vehicle state at the failure) is chosen, marked
@@ -259,6 +260,8 @@ class DecisionNode(LifecycleNode):
                 self._reject(e, msg, why)
                 return
             e["candidates"][msg.site_id] = msg
+            if msg.status == msg.SOLVED and "first_feasible" not in e:
+                e["first_feasible"] = time.perf_counter()
             self._maybe_decide(fid)
 
     def unreachable(self, t_fail: float) -> set:
@@ -276,8 +279,13 @@ class DecisionNode(LifecycleNode):
             return
         answered = {s: m.status == m.SOLVED for s, m in e["candidates"].items()}
         unreachable = self.unreachable(e["t_failure"])
-        if decide_now(self.p["sites"], answered, unreachable):
-            e["not_waited_for"] = sorted(set(self.p["sites"]) - set(answered))
+        since = time.perf_counter() - e["first_feasible"] if "first_feasible" in e else None
+        if decide_now(self.p["sites"], answered, unreachable, since, self.p["decision_grace_s"]):
+            missing = sorted(set(self.p["sites"]) - set(answered))
+            e["not_waited_for"] = {s: ("unreachable at the latest readiness round, and a feasible plan was in"
+                                       if s in unreachable else
+                                       f"a feasible plan was in for {self.p['decision_grace_s']:.1f} s (decision_grace_s)")
+                                   for s in missing}
             self._decide(fid, deadline=False)
 
     def _reject(self, e, msg, why: str) -> None:
@@ -294,6 +302,8 @@ class DecisionNode(LifecycleNode):
                     for fid, e in list(self.pending.items()):
                         if now - e["wall"] >= self.p["deadline_s"]:
                             self._decide(fid, deadline=True)
+                        elif "first_feasible" in e:  # the grace after the first feasible plan
+                            self._maybe_decide(fid)
             except Exception as exc:  # noqa: BLE001 - the deadline thread never dies
                 self.errors_caught += 1
                 self.get_logger().error(f"deadline loop: {exc!r}\n{traceback.format_exc(limit=6)}")
@@ -360,9 +370,9 @@ class DecisionNode(LifecycleNode):
             c = AbortCandidate()
             c.site_id = sid
             m = cands.get(sid)
-            if m is None and sid in e.get("not_waited_for", ()):
+            if m is None and sid in e.get("not_waited_for", {}):
                 c.status, c.cost = AbortCandidate.TIMEOUT, math.nan
-                c.reason = "not waited for: unreachable at the latest readiness round, and a feasible plan was in"
+                c.reason = "not waited for: " + e["not_waited_for"][sid]
             elif m is None:
                 c.status, c.cost = AbortCandidate.TIMEOUT, math.nan
                 c.reason = f"no plan within the {self.p['deadline_s']:.1f} s deadline"

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from tal_planner.decision_rule import DEFAULT_GRACE_S
 from tal_planner.sites import DEFAULT_SITE_IDS
 
 
@@ -83,6 +84,8 @@ DECISION_PARAMS = [
     Param("wait_for_unreachable", False, "wait for every site's candidate even when a feasible one is in "
           "and the site was found infeasible at the latest readiness round (/abort/readiness, at most "
           "readiness_max_age_s before the failure; False: not waited for, tal_planner.decision_rule)"),
+    Param("decision_grace_s", DEFAULT_GRACE_S, "wall time to wait for the other sites once a feasible candidate "
+          "is in [s] (tal_planner.decision_rule; the deadline_s still bounds the whole wait)", 0.0, 3600.0),
 ]
 
 SIM_PARAMS = [
