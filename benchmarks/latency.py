@@ -132,6 +132,10 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
         return row
     w_dec, d = dec[0]
     row["latency_s"] = w_dec - sim.failure_wall
+    from tal_planner.ros import convert as C
+    prov = probe.timed(C.PROVISIONAL_PLAN, lambda m: m.failure_id == fid)
+    row["provisional_s"] = (prov[0][0] - sim.failure_wall) if prov else None
+    row["provisional_site"] = prov[0][1].site_id if prov else ""
     row["decision_latency_s"] = d.decision_latency_s
     row["chosen"] = d.chosen_site_id
     row["feasible"] = bool(d.feasible)
@@ -178,6 +182,8 @@ def print_row(r):
             f"{r.get('chosen', ''):<8}")
     if r.get("readiness_age_s") is not None:
         head += f" ready age {r['readiness_age_s']:>4.0f} s ({r['readiness_round_wall_s']:.1f} s wall)"
+    if r.get("provisional_s") is not None:
+        head += f"  provisional {r['provisional_site']} after {r['provisional_s'] * 1e3:.1f} ms"
     print(head, flush=True)
     for sid in SITES:
         c = s.get(sid)
@@ -315,6 +321,9 @@ def main():
     summary = {
         "failure_to_decision_s": med(r["latency_s"] for r in warm_rows),
         "cold_failure_to_decision_s": med(r["latency_s"] for r in cold_rows),
+        "failure_to_provisional_s": med(r.get("provisional_s") for r in warm_rows),
+        "failure_to_provisional_max_s": max((r["provisional_s"] for r in warm_rows if r.get("provisional_s") is not None),
+                                            default=None),
         "replan_s": med(rp["latency_s"] for rp in solved_rp),
         "ascent_replan_s": med(rp["latency_s"] for rp in solved_rp if rp["phase"] == "ascent"),
         "entry_replan_s": med(rp["latency_s"] for rp in solved_rp if rp["phase"] == "entry"),

@@ -1127,3 +1127,37 @@ def test_replan_request_states_by_phase_and_measured_aero(planner, monkeypatch, 
         assert st[k] == pytest.approx(v) if isinstance(v, float) else st[k] == v, (k, st)
     if "kl" not in want:
         assert "kl" not in st and "kd" not in st
+
+
+# -- the provisional plan at the failure instant
+
+@pytest.mark.parametrize("case,plan_t0,plan_state,params,want", [
+    ("fresh", T50 - 8.0, None, {}, "senegal"),
+    ("too_old", T50 - 20.0, None, {}, ""),            # provisional_max_age_s 15
+    ("too_far", T50 - 8.0, FAR, {}, ""),              # ~1200 km
+    ("off", T50 - 8.0, None, {"provisional_plan": False}, None),
+])
+def test_provisional_plan_at_the_failure_instant(decision, case, plan_t0, plan_state, params, want):
+    """At the failure, before any candidate: the fresh readiness plan is published at once as
+    the provisional plan (its age in the reason, milliseconds after the failure); a stale or
+    distant one never is, and the decision says which plan was provisional."""
+    node = decision(deadline_s=30.0, decision_grace_s=30.0, **params)
+    sent = []
+    node._pub_prov.publish = lambda m: sent.append(m)
+    node._on_candidate(plan_msg("senegal", 0, cost=2.8, t0=plan_t0, state=plan_state))
+    node._on_candidate(plan_msg("spain", 0, cost=3.5, t0=plan_t0, state=plan_state))
+    node._on_state(state_msg(t=T50))
+    node._on_failure(failure_msg(13, T50))
+    if want is None:
+        assert not sent and 13 not in node.provisional
+        return
+    if not want:
+        assert not sent and node.pending[13]["provisional"]["why_none"]
+        return
+    assert len(sent) == 1 and sent[0].site_id == want and sent[0].failure_id == 13 and sent[0].from_readiness
+    assert sent[0].reason.startswith("PROVISIONAL") and "8.0 s before the failure" in sent[0].reason
+    assert node.provisional[13]["latency_s"] < 0.05
+    node._on_candidate(plan_msg("senegal", 13, cost=2.9))
+    node._on_candidate(plan_msg("spain", 13, cost=3.4))
+    d = decided(node, 13)
+    assert d.chosen_site_id == "senegal" and "provisional plan to senegal" in d.summary

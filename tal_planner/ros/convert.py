@@ -24,6 +24,8 @@ from tal_msgs_py import pack_phase, unpack_phase
 # and of its final TAEM report
 REPLAN_REQUEST = "/abort/replan_request"
 TAEM_REPORT = "/vehicle/taem_report"
+# the decision node's provisional plan at the failure instant (tal_msgs/AbortPlan, from_readiness)
+PROVISIONAL_PLAN = "/abort/provisional_plan"
 
 STATUS_CODES = {"solved": 0, "infeasible": 1, "failed": 2, "timeout": 3}
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}

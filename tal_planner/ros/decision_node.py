@@ -99,7 +99,8 @@ class DecisionNode(LifecycleNode):
         install_validation(self, DECISION_PARAMS, self._apply_param)
         self._lock = threading.RLock()
         self._subs = []
-        self._pub_plan = self._pub_dec = self._pub_diag = None
+        self._pub_plan = self._pub_dec = self._pub_diag = self._pub_prov = None
+        self.provisional: dict[int, dict] = {}    # failure_id -> the provisional plan published (site, age, ...)
         self._diag_timer = None
         self.pending: dict[int, dict] = {}
         self.decided: dict[int, object] = {}     # failure_id -> AbortDecision (kept across flights)
@@ -127,6 +128,7 @@ class DecisionNode(LifecycleNode):
         from tal_msgs.msg import AbortDecision, AbortPlan
         self.p = values(self, DECISION_PARAMS)
         self._pub_plan = self.create_lifecycle_publisher(AbortPlan, T.ABORT_PLAN, T.qos_for_topic(T.ABORT_PLAN))
+        self._pub_prov = self.create_lifecycle_publisher(AbortPlan, C.PROVISIONAL_PLAN, T.qos_for_topic(T.ABORT_PLAN))
         self._pub_dec = self.create_lifecycle_publisher(AbortDecision, T.ABORT_DECISION,
                                                         T.qos_for_topic(T.ABORT_DECISION))
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
@@ -225,6 +227,7 @@ class DecisionNode(LifecycleNode):
 
     @guarded
     def _on_failure(self, msg) -> None:
+        w0 = time.perf_counter()
         with self._lock:
             fid = int(msg.failure_id)
             if fid == 0:
@@ -234,7 +237,35 @@ class DecisionNode(LifecycleNode):
                 return
             e = self._entry(fid)
             e["t_failure"] = float(msg.t_failure_s)
+            if self.p["provisional_plan"]:
+                self._publish_provisional(fid, e, w0)
             self._maybe_decide(fid)
+
+    def _publish_provisional(self, fid: int, e: dict, w0: float) -> None:
+        """The freshest feasible readiness plan of the cheapest site, at once, on
+        /abort/provisional_plan (from_readiness; its age and state distance in `reason`) — only
+        within provisional_max_age_s / provisional_max_distance_m; otherwise none, and why is
+        logged. Something to fly at the failure instant; the decision's plan replaces it."""
+        fresh, stale = self._fresh_readiness(e["t_failure"], self.p["provisional_max_age_s"],
+                                             self.p["provisional_max_distance_m"])
+        if not fresh:
+            e["provisional"] = {"site_id": "", "why_none": "; ".join(stale)}
+            self.get_logger().info(f"failure {fid}: no provisional plan ({'; '.join(stale)})")
+            return
+        cost, sid, rp, age, dist = fresh[0]
+        plan = copy.deepcopy(rp)
+        plan.failure_id, plan.from_readiness, plan.deadline_fallback = fid, True, False
+        plan.reason = (f"PROVISIONAL: readiness plan from t={plan.phase_boundary_times_s[0]:.1f} s, {age:.1f} s "
+                       f"before the failure, state {dist / 1e3:.0f} km from the failure state; replaced by the "
+                       f"decision's plan")
+        plan.header.stamp = C.now_stamp(self)
+        if self._pub_prov is not None:
+            self._pub_prov.publish(plan)
+        e["provisional"] = {"site_id": sid, "age_s": age, "distance_m": dist, "cost": cost,
+                            "latency_s": time.perf_counter() - w0}
+        self.provisional[fid] = e["provisional"]
+        self.get_logger().warning(f"failure {fid}: PROVISIONAL plan to {sid} (readiness plan {age:.1f} s old, "
+                                  f"{dist / 1e3:.0f} km) after {e['provisional']['latency_s'] * 1e3:.1f} ms")
 
     @guarded
     def _on_candidate(self, msg) -> None:
@@ -329,13 +360,16 @@ class DecisionNode(LifecycleNode):
         d.summary = f"failure {fid}: NO FEASIBLE ABORT SITE (decision error: {type(exc).__name__}: {exc})"
         return d
 
-    def _fresh_readiness(self, t_fail: float):
-        """[(cost, site, plan, age_s, distance_m)] of the readiness plans usable as a fallback, and
-        the reasons of those that are not (or of why none can be)."""
+    def _fresh_readiness(self, t_fail: float, max_age_s: float | None = None, max_distance_m: float | None = None):
+        """[(cost, site, plan, age_s, distance_m)] of the readiness plans usable as a fallback (or,
+        with the provisional limits, as the provisional plan), and the reasons of those that are
+        not (or of why none can be)."""
+        max_age = self.p["readiness_max_age_s"] if max_age_s is None else max_age_s
+        max_dist = self.p["readiness_max_distance_m"] if max_distance_m is None else max_distance_m
         if not math.isfinite(t_fail):
             return [], ["failure time unknown (no engine failure event received)"]
         before = [s for s in self.states if s[0] <= t_fail + 1e-6]
-        if not before or t_fail - before[-1][0] > self.p["readiness_max_age_s"]:
+        if not before or t_fail - before[-1][0] > max_age:
             return [], ["no vehicle state near the failure to check the readiness plans against"]
         ts, r, th, ph, _v = before[-1]
         ref = {"r": r, "theta": th, "phi": ph}
@@ -350,11 +384,11 @@ class DecisionNode(LifecycleNode):
             dist = state_distance_m(st, ref)
             if age < -1e-6:
                 why.append(f"{sid}: readiness plan from t={st['t']:.1f} s, after the failure")
-            elif age > self.p["readiness_max_age_s"]:
-                why.append(f"{sid}: readiness plan {age:.1f} s old (limit {self.p['readiness_max_age_s']:.0f} s)")
-            elif dist > self.p["readiness_max_distance_m"]:
+            elif age > max_age:
+                why.append(f"{sid}: readiness plan {age:.1f} s old (limit {max_age:.0f} s)")
+            elif dist > max_dist:
                 why.append(f"{sid}: readiness plan state {dist / 1e3:.0f} km from the state at the failure "
-                           f"(limit {self.p['readiness_max_distance_m'] / 1e3:.0f} km)")
+                           f"(limit {max_dist / 1e3:.0f} km)")
             else:
                 ok.append((C.plan_cost(rp), sid, rp, age, dist))
         if not self.readiness_plans:
@@ -419,6 +453,10 @@ class DecisionNode(LifecycleNode):
             if plan is None:
                 d.summary = (f"failure {fid}: NO FEASIBLE ABORT SITE" + (" by the deadline" if deadline else "")
                              + f" ({why}); candidates: {listing}")
+        prov = e.get("provisional")
+        if prov and prov.get("site_id"):
+            d.summary += (f"; provisional plan to {prov['site_id']} (readiness {prov['age_s']:.1f} s old) published "
+                          f"{prov['latency_s'] * 1e3:.1f} ms after the failure")
         if deadline and len(cands) < len(entries):
             self.deadline_misses += 1
         if plan is not None:

@@ -118,7 +118,8 @@ def record_topics():
     import tal_msgs_py as T
     from tal_planner.ros import convert as C
     topics = [(t, T.TOPIC_TYPES[t]) for t in T.TOPICS.values()]
-    return topics + [(C.REPLAN_REQUEST, "tal_msgs/msg/ReplanRequest"), (C.TAEM_REPORT, "std_msgs/msg/String")]
+    return topics + [(C.REPLAN_REQUEST, "tal_msgs/msg/ReplanRequest"), (C.TAEM_REPORT, "std_msgs/msg/String"),
+                     (C.PROVISIONAL_PLAN, "tal_msgs/msg/AbortPlan")]
 
 
 def summary_data(sys_: System, sim, fid=1) -> dict:

@@ -84,6 +84,12 @@ DECISION_PARAMS = [
     Param("wait_for_unreachable", False, "wait for every site's candidate even when a feasible one is in "
           "and the site was found infeasible at the latest readiness round (/abort/readiness, at most "
           "readiness_max_age_s before the failure; False: not waited for, tal_planner.decision_rule)"),
+    Param("provisional_plan", True, "at a failure, publish at once the freshest feasible readiness plan of "
+          "the cheapest site on /abort/provisional_plan (within provisional_max_age_s / _distance_m)"),
+    Param("provisional_max_age_s", 15.0, "a provisional plan's state is at most this much sim time before the "
+          "failure [s] (readiness every 10 s, a round ~1 s)", 0.0, 600.0),
+    Param("provisional_max_distance_m", 150.0e3, "... and within this distance of the vehicle state at the "
+          "failure [m] (15 s of ascent at up to 7.5 km/s is ~110 km)", 0.0, 5.0e6),
     Param("decision_grace_s", DEFAULT_GRACE_S, "wall time to wait for the other sites once a feasible candidate "
           "is in [s] (tal_planner.decision_rule; the deadline_s still bounds the whole wait)", 0.0, 3600.0),
 ]

@@ -8,7 +8,7 @@ import time
 
 
 class TopicProbe:
-    """Subscribes to /abort/candidates, /abort/plan, /abort/decision, /abort/readiness and
+    """Subscribes to /abort/candidates, /abort/plan, /abort/provisional_plan, /abort/decision, /abort/readiness and
     /vehicle/engine_failure; `pub_state` publishes on /vehicle/state."""
 
     def __init__(self, system, ctx, name: str = "probe"):
@@ -18,7 +18,8 @@ class TopicProbe:
         self.node = system.add_node(rclpy.create_node(name, context=ctx))
         self._msgs: dict = {}
         self._lock = threading.Lock()
-        for topic, cls in ((T.ABORT_CANDIDATES, AbortPlan), (T.ABORT_PLAN, AbortPlan),
+        from tal_planner.ros import convert as C
+        for topic, cls in ((T.ABORT_CANDIDATES, AbortPlan), (T.ABORT_PLAN, AbortPlan), (C.PROVISIONAL_PLAN, AbortPlan),
                            (T.ABORT_DECISION, AbortDecision), (T.ABORT_READINESS, SiteReachability),
                            (T.ENGINE_FAILURE, EngineFailure)):
             self.node.create_subscription(cls, topic, lambda m, t=topic: self._add(t, m), T.qos_for_topic(topic))
