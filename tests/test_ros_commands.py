@@ -286,18 +286,24 @@ def test_demo_yaml_as_params_file_sets_sim_time(ros, tmp_path):
     assert "log times: sim time" in rec.text()
 
 
+def _clock_and_state(t):
+    """A /clock at sim time t and a VehicleState of t stamped with it."""
+    from rosgraph_msgs.msg import Clock
+    from tal_msgs.msg import VehicleState
+    c = Clock()
+    c.clock = T.seconds_to_time(t)
+    s = VehicleState()
+    s.t_s, s.header.stamp = t, c.clock
+    return c, s
+
+
 def _state_bag(path, n):
     """A bag of n /clock + /vehicle/state pairs, 0.5 s apart from t = 100 s (log time = stamp)."""
-    from tal_msgs.msg import VehicleState
-    from rosgraph_msgs.msg import Clock
     from tal_planner.ros.recorder import write_bag
     msgs = []
     for i in range(n):
         t = 100.0 + 0.5 * i
-        c = Clock()
-        c.clock = T.seconds_to_time(t)
-        s = VehicleState()
-        s.t_s, s.header.stamp = t, c.clock
+        c, s = _clock_and_state(t)
         msgs += [(T.CLOCK, c, int(t * 1e9)), (T.VEHICLE_STATE, s, int(t * 1e9))]
     write_bag(path, msgs)
     return path
@@ -331,14 +337,8 @@ def test_replay_waits_for_subscribers(ros, tmp_path):
 
 def _publish_clock_and_states(pc, ps, pause_s, n=40):
     """n /clock + VehicleState pairs at sim times 500, 505, ... s, pause_s of wall apart."""
-    from rosgraph_msgs.msg import Clock
-    from tal_msgs.msg import VehicleState
     for i in range(n):
-        t = 500.0 + 5.0 * i
-        c = Clock()
-        c.clock = T.seconds_to_time(t)
-        st = VehicleState()
-        st.t_s, st.header.stamp = t, c.clock
+        c, st = _clock_and_state(500.0 + 5.0 * i)
         pc.publish(c)
         ps.publish(st)
         time.sleep(pause_s)
