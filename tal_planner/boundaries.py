@@ -69,8 +69,12 @@ def classify(veh, miss: dict) -> str:
 def verdict_at(planner, nominal, t: float, site, weights, warm=None, bisection=False):
     """(Verdict, warm start for the neighbours) of a failure at t to `site`."""
     from .planner import reach_miss
-    st = nominal.state_at(t)
-    o = planner.plan(st, site, weights, warm=warm, spline_score=False)
+    try:
+        st = nominal.state_at(t)
+        o = planner.plan(st, site, weights, warm=warm, spline_score=False)
+    except Exception as exc:  # noqa: BLE001 - one failed plan is a verdict, the scan goes on
+        return Verdict(float(t), site.id, "failed", math.nan, "solver failed", math.nan, math.nan, math.nan, 0, 0.0,
+                       bisection, f"{type(exc).__name__}: {exc}"[:200]), None
     sol = o.solution if o.status == "solved" else o.elastic
     binding, down, cross, margin = "", math.nan, math.nan, math.nan
     if sol is not None:
@@ -153,9 +157,11 @@ def _scan_task(site_id, times, weights, tol_s, out_dir):
     return res
 
 
-def grid_times(step_s: float, t_lo: float = SECOND_STAGE_S[0], t_hi: float = SECOND_STAGE_S[1]) -> list[float]:
-    """Failure times every step_s over the second stage, plus the thesis's five points."""
+def grid_times(step_s: float, t_lo: float = SECOND_STAGE_S[0], t_hi: float | None = None) -> list[float]:
+    """Failure times every step_s over the second stage (to its end, the thesis's 100 % point
+    386.988 s, where the nominal ascent ends), plus the thesis's five points."""
     from .thesis_cases import THESIS_PCTS, thesis_state
+    t_hi = float(thesis_state(100)["t0"]) if t_hi is None else t_hi
     n = max(1, int(math.floor((t_hi - t_lo) / step_s + 1e-9)))
     ts = {round(t_lo + k * (t_hi - t_lo) / n, 6) for k in range(n + 1)}
     ts |= {round(float(thesis_state(p)["t0"]), 6) for p in THESIS_PCTS}

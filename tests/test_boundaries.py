@@ -81,6 +81,15 @@ def test_windows_at_the_scan_ends_and_none():
     assert len(B.windows([v(0, True), v(10, False), v(20, True)])) == 2
 
 
+def test_a_plan_that_raises_is_a_failed_verdict_not_a_lost_scan():
+    pl = _WindowPlanner()
+    real = pl.plan
+    pl.plan = lambda st, *a, **k: (_ for _ in ()).throw(RuntimeError("boom")) if st["t0"] == 50.0 else real(st, *a, **k)
+    res = B.scan_site("senegal", [0.0, 50.0, 150.0], tol_s=200.0, planner=pl, nominal=_Nominal())
+    v = {x["t"]: x for x in res["verdicts"]}
+    assert v[50.0]["status"] == "failed" and "boom" in v[50.0]["reason"] and v[150.0]["status"] == "solved"
+
+
 def test_classify_crossrange():
     veh = load_vehicle()
     assert B.classify(veh, {"downrange_km": 20.0, "crossrange_km": 400.0}) == "crossrange"
@@ -90,7 +99,7 @@ def test_classify_crossrange():
 def test_grid_has_the_thesis_points():
     from tal_planner.thesis_cases import THESIS_PCTS, thesis_state
     ts = B.grid_times(10.0)
-    assert ts[0] == 0.0 and ts[-1] == pytest.approx(387.0)
+    assert ts[0] == 0.0 and ts[-1] == thesis_state(100)["t0"]  # the nominal ascent's end
     assert all(round(thesis_state(p)["t0"], 6) in ts for p in THESIS_PCTS)
 
 
