@@ -1,7 +1,8 @@
 """A planner worker stand-in for the fault tests (SiteWorkerPool(target=fake_worker_main)):
 builds in no time, answers every request from the state dict itself, so worker deaths, hangs
 and restarts can be tested without building NLPs. The state may carry test controls:
-``sleep_s`` (solve time; ``sleep_s_<site>`` for one site), ``crash`` (os._exit in the solve), ``hang`` (never answer)."""
+``sleep_s`` (solve time; ``sleep_s_<site>`` for one site), ``status_<site>`` (the answer's
+status, default infeasible), ``crash`` (os._exit in the solve), ``hang`` (never answer)."""
 import os
 import time
 
@@ -36,5 +37,5 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
             stopped = req["kind"] == "failure" and preempt is not None and preempt.value == 2
         res = failed_result(site_id, "pre-empted (fake worker)" if stopped else "fake worker", kind=req["kind"],
                             failure_id=req["failure_id"], request_id=req["request_id"], t0=float(st.get("t0", 0.0)))
-        res["status"] = "failed" if stopped else "infeasible"
+        res["status"] = "failed" if stopped else st.get(f"status_{site_id}", "infeasible")
         res_conn.send(("result", site_id, res))

@@ -821,6 +821,31 @@ def test_a_slow_site_does_not_stop_the_readiness_of_the_others(planner):
         planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("solve_timeout_s", value=2.0)])
 
 
+def test_callouts_once_per_crossing(planner):
+    """Readiness verdicts over four rounds (Spain reachable, then Senegal too, then Spain no
+    longer, then unchanged): "TAL SPAIN AVAILABLE", "TAL SENEGAL AVAILABLE", "NEGATIVE SPAIN",
+    each once, in order, with their times; a new flight starts over."""
+    from rclpy.parameter import Parameter
+    new_flight(planner)
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True),
+                                   Parameter("readiness_period_s", value=10.0)])[0].successful
+    try:
+        rounds = [("infeasible", "solved"), ("solved", "solved"), ("solved", "infeasible"), ("solved", "infeasible")]
+        for k, (sen, spa) in enumerate(rounds):
+            t = T50 + 10.0 * k
+            with planner._lock:
+                planner._maybe_readiness(dict(S50, t0=t, status_senegal=sen, status_spain=spa))
+            assert wait_for(lambda: all(planner.readiness_newest.get(s) == t for s in SITES), 5), t
+        got = [(c["text"], c["t_s"]) for c in planner.callouts]
+        assert got == [("TAL SPAIN AVAILABLE", T50), ("TAL SENEGAL AVAILABLE", T50 + 10.0),
+                       ("NEGATIVE SPAIN", T50 + 20.0)], got
+        assert planner.published.get(C.CALLOUTS, 0) >= 3
+        new_flight(planner)
+        assert planner.callouts == []
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False)])
+
+
 def test_new_flight_resets_worker_memory(planner, monkeypatch):
     sent = []
     real = planner.pool.submit

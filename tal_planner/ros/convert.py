@@ -26,6 +26,8 @@ REPLAN_REQUEST = "/abort/replan_request"
 TAEM_REPORT = "/vehicle/taem_report"
 # the decision node's provisional plan at the failure instant (tal_msgs/AbortPlan, from_readiness)
 PROVISIONAL_PLAN = "/abort/provisional_plan"
+# the planner node's abort call-outs (std_msgs/String, e.g. "TAL DAKAR AVAILABLE (t=103.5 s)")
+CALLOUTS = "/abort/callouts"
 
 STATUS_CODES = {"solved": 0, "infeasible": 1, "failed": 2, "timeout": 3}
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}

@@ -119,7 +119,7 @@ def record_topics():
     from tal_planner.ros import convert as C
     topics = [(t, T.TOPIC_TYPES[t]) for t in T.TOPICS.values()]
     return topics + [(C.REPLAN_REQUEST, "tal_msgs/msg/ReplanRequest"), (C.TAEM_REPORT, "std_msgs/msg/String"),
-                     (C.PROVISIONAL_PLAN, "tal_msgs/msg/AbortPlan")]
+                     (C.PROVISIONAL_PLAN, "tal_msgs/msg/AbortPlan"), (C.CALLOUTS, "std_msgs/msg/String")]
 
 
 def summary_data(sys_: System, sim, fid=1) -> dict:
@@ -128,6 +128,7 @@ def summary_data(sys_: System, sim, fid=1) -> dict:
     fail = next((e for e in sim.events if e["what"] == "failure"), None)
     return {"failure": {"engine": fail["engine"], "t_s": fail["t_s"]} if fail else None,
             "readiness": [dict(r) for r in sys_.planner.readiness_log],
+            "callouts": [f"{c['text']} (t={c['t_s']:.1f} s)" for c in sys_.planner.callouts],
             "decision": sys_.decision.decided.get(fid),
             "solves": {r["site_id"]: {"solve_time_s": r["solve_time_s"], "warm": r.get("warm")}
                        for r in sys_.planner.results if r["kind"] == "failure" and r["failure_id"] == fid},
@@ -143,7 +144,7 @@ def summary_data_from_bag(bag, fid=1) -> dict:
     import tal_msgs_py as T
     from tal_planner.ros import convert as C
     from tal_planner.ros.replay import read_bag
-    data = {"failure": None, "readiness": [], "decision": None, "solves": {}, "replans": [], "report": {}}
+    data = {"failure": None, "readiness": [], "callouts": [], "decision": None, "solves": {}, "replans": [], "report": {}}
     for topic, _type, m, _log, _pub in read_bag(bag):
         if topic == T.ENGINE_FAILURE and m.failure_id == fid and data["failure"] is None:
             data["failure"] = {"engine": int(m.engine), "t_s": float(m.t_failure_s)}
@@ -156,6 +157,8 @@ def summary_data_from_bag(bag, fid=1) -> dict:
             data["solves"].setdefault(m.site_id, {"solve_time_s": float(m.solve_time_s), "warm": None})
         elif topic == C.TAEM_REPORT:
             data["report"] = json.loads(m.data)
+        elif topic == C.CALLOUTS:
+            data["callouts"].append(m.data)
     data["replans"] = data["report"].pop("replan_events", [])
     data["report"].pop("published", None)
     return data
@@ -172,6 +175,8 @@ def format_summary(data: dict, rec_counts=None, bag=None) -> str:
     lines.append(f"readiness rounds    : {len(rl)} before the failure" + "".join(
         f"\n   t={r['t']:7.1f} s" + (f" ({r['wall_s']:.1f} s wall)" if r.get("wall_s") is not None else "") + ": "
         + ", ".join(f"{s} {'%.3f' % c if ok else 'unreachable'}" for s, (ok, c) in r["sites"].items()) for r in rl))
+    for c in data.get("callouts", []):
+        lines.append(f"call-out            : {c}")
     d = data["decision"]
     if d is not None:
         lines.append("candidates          :")

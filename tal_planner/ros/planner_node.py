@@ -49,7 +49,7 @@ class PlannerNode(LifecycleNode):
         self.unknown: dict = {}        # unknown id -> reason
         self._lock = threading.RLock()
         self._subs = []
-        self._pub_cand = self._pub_ready = self._pub_plan = None
+        self._pub_cand = self._pub_ready = self._pub_plan = self._pub_callout = None
         self.latest_msg = None           # last VehicleState received (valid or not)
         self.latest_state = None         # its planner dict, or None if invalid
         self.latest_invalid = ""         # why the last state was rejected
@@ -64,6 +64,8 @@ class PlannerNode(LifecycleNode):
         self.readiness_groups: dict[float, dict] = {}
         self.readiness_submitted: dict[str, float] = {}  # site -> state time of its latest readiness solve
         self.readiness_newest: dict[str, float] = {}     # site -> state time of its newest finished one
+        self.readiness_reachable: dict[str, bool] = {}   # site -> its latest readiness verdict (plan or proof)
+        self.callouts: list[dict] = []                   # {t_s, site_id, text} of this flight
         self.pending_replan: tuple | None = None
         self.last_replan_t = -math.inf
         self.readiness_log: list[dict] = []
@@ -116,6 +118,8 @@ class PlannerNode(LifecycleNode):
         self._pub_cand = self.create_lifecycle_publisher(*_pubargs(T.ABORT_CANDIDATES))
         self._pub_ready = self.create_lifecycle_publisher(*_pubargs(T.ABORT_READINESS))
         self._pub_plan = self.create_lifecycle_publisher(*_pubargs(T.ABORT_PLAN))
+        from std_msgs.msg import String
+        self._pub_callout = self.create_lifecycle_publisher(String, C.CALLOUTS, T.qos_profile("events"))
         self._make_diagnostics()
         return TransitionCallbackReturn.SUCCESS
 
@@ -142,6 +146,8 @@ class PlannerNode(LifecycleNode):
             self.active_failure, self.chosen_site = None, None
             self._drop_readiness()
             self.readiness_newest.clear()
+            self.readiness_reachable.clear()
+            self.callouts.clear()
             self.last_replan_t = -math.inf
             self.latest_msg = self.latest_state = self.latest_nominal = None
             self.pending_replan = None
@@ -164,11 +170,11 @@ class PlannerNode(LifecycleNode):
         with self._lock:
             self._active = False
         self._stop_pool()
-        for p in (self._pub_cand, self._pub_ready, self._pub_plan):
+        for p in (self._pub_cand, self._pub_ready, self._pub_plan, self._pub_callout):
             if p is not None:
                 self.destroy_lifecycle_publisher(p) if hasattr(self, "destroy_lifecycle_publisher") \
                     else self.destroy_publisher(p)
-        self._pub_cand = self._pub_ready = self._pub_plan = None
+        self._pub_cand = self._pub_ready = self._pub_plan = self._pub_callout = None
         if self._diag_timer is not None:
             self.destroy_timer(self._diag_timer)
             self._diag_timer = None
@@ -502,11 +508,29 @@ class PlannerNode(LifecycleNode):
                 r["pending"].discard(res["site_id"])
                 if res["status"] in ("solved", "infeasible"):  # a plan or a proof, not a killed or failed solve
                     self.readiness_newest[res["site_id"]] = max(res["t0"], self.readiness_newest.get(res["site_id"], -math.inf))
+                    self._callout(res["site_id"], res["status"] == "solved", res["t0"])
                 self._publish_result(res)
                 if not r["pending"]:
                     self._finish_readiness(r)
                 return
             self._publish_result(res)
+
+    def _callout(self, site: str, reachable: bool, t: float) -> None:
+        """Call out a crossed TAL boundary, once per crossing: "TAL <SITE> AVAILABLE" when a site's
+        readiness verdict becomes reachable, "NEGATIVE <SITE>" when it stops being (logged,
+        published on /abort/callouts, recorded)."""
+        prev = self.readiness_reachable.get(site)
+        self.readiness_reachable[site] = reachable
+        if (prev is None and not reachable) or prev == reachable:
+            return  # no crossing (a site never reachable yet is not called out)
+        name = site.upper().replace("_", " ")
+        text = f"TAL {name} AVAILABLE" if reachable else f"NEGATIVE {name}"
+        self.callouts.append({"t_s": float(t), "site_id": site, "text": text})
+        self.get_logger().warning(f"CALL-OUT: {text} (t={t:.1f} s)")
+        if self._pub_callout is not None and self._active:
+            from std_msgs.msg import String
+            self._pub_callout.publish(String(data=f"{text} (t={t:.1f} s)"))
+            self._count(C.CALLOUTS)
 
     def _finish_readiness(self, r: dict) -> None:
         """Publish the SiteReachability of a finished group: its sites, the sites whose worker was
