@@ -672,7 +672,6 @@ def test_failure_plans_not_needed_after_the_decision_are_stopped(planner):
     planner stops it at once (answered FAILED, pre-empted) instead of letting it take a core
     from Senegal's re-plans; the chosen site's solve is never stopped."""
     from rclpy.parameter import Parameter
-    from tal_msgs.msg import AbortDecision
     new_flight(planner)
     assert planner.set_parameters([Parameter("solve_timeout_s", value=60.0)])[0].successful  # no watchdog kill
     try:
