@@ -140,7 +140,11 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     assert set(cands) == set(SITES)
     assert cands["atlantis"].status == AbortPlan.FAILED and "unknown landing site" in cands["atlantis"].reason
     solved = {k: m for k, m in cands.items() if m.status == AbortPlan.SOLVED}
-    assert solved and d.chosen_site_id == min(solved, key=lambda k: solved[k].score_total)
+    # the cheapest of the candidates the decision had (decision_rule: a site later than the
+    # grace after the first feasible plan is not waited for)
+    had = {c.site_id: c.cost for c in d.candidates if c.status == AbortPlan.SOLVED}
+    assert solved and had and d.chosen_site_id == min(had, key=had.get)
+    assert all(solved[k].score_total == pytest.approx(v) for k, v in had.items())
     best = solved[d.chosen_site_id]
     assert len(best.score_terms) == 7 and len(best.phases) == 3 and len(best.phase_boundary_times_s) == 4
     assert [p.name for p in best.phases] == ["ascent", "oms", "entry"] and best.phases[0].segment_starts
