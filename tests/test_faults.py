@@ -1185,3 +1185,7 @@ def test_provisional_plan_at_the_failure_instant(decision, case, plan_t0, plan_s
     node._on_candidate(plan_msg("spain", 13, cost=3.4))
     d = decided(node, 13)
     assert d.chosen_site_id == "senegal" and "provisional plan to senegal" in d.summary
+    # a second failure in the same flight (one-engine abort, refused by the planner): a
+    # readiness plan of the nominal ascent is no plan for it
+    node._on_failure(failure_msg(14, T50 + 1.0))
+    assert len(sent) == 1 and "already in progress" in node.pending[14]["provisional"]["why_none"]

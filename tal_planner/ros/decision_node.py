@@ -101,6 +101,7 @@ class DecisionNode(LifecycleNode):
         self._subs = []
         self._pub_plan = self._pub_dec = self._pub_diag = self._pub_prov = None
         self.provisional: dict[int, dict] = {}    # failure_id -> the provisional plan published (site, age, ...)
+        self.flight_failures: list[int] = []      # failure ids of this flight (activation), in order
         self._diag_timer = None
         self.pending: dict[int, dict] = {}
         self.decided: dict[int, object] = {}     # failure_id -> AbortDecision (kept across flights)
@@ -143,6 +144,7 @@ class DecisionNode(LifecycleNode):
             self.pending.clear()
             self.readiness_plans.clear()
             self.readiness_verdicts.clear()
+            self.flight_failures.clear()
             self.states.clear()
             self.p = values(self, DECISION_PARAMS)
             self._active = True
@@ -246,6 +248,12 @@ class DecisionNode(LifecycleNode):
         /abort/provisional_plan (from_readiness; its age and state distance in `reason`) — only
         within provisional_max_age_s / provisional_max_distance_m; otherwise none, and why is
         logged. Something to fly at the failure instant; the decision's plan replaces it."""
+        earlier = [f for f in self.flight_failures if f != fid]
+        self.flight_failures.append(fid)
+        if earlier:  # a readiness plan is a plan for a first failure on the nominal ascent
+            e["provisional"] = {"site_id": "", "why_none": f"an abort is already in progress (failure {earlier[0]})"}
+            self.get_logger().info(f"failure {fid}: no provisional plan (abort for failure {earlier[0]} in progress)")
+            return
         fresh, stale = self._fresh_readiness(e["t_failure"], self.p["provisional_max_age_s"],
                                              self.p["provisional_max_distance_m"])
         if not fresh:
