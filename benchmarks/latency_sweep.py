@@ -14,7 +14,7 @@ deactivated and activated: no warm memory, no readiness verdicts). Modes:
 
 Per point: latency = the sim's EngineFailure publish -> the probe's reception of the
 AbortDecision (wall, one clock); each site's readiness age at the failure (sim s since the
-state of its newest finished readiness plan; inf = none); with --replan-at S > 0 the ascent
+state of its newest finished readiness plan; inf, null in the JSON = none); with --replan-at S > 0 the ascent
 re-plan S s after the failure (request -> plan, the sim's wall timer). Two site sets: the
 thesis's two sites and the six real TAL sites (dakar, banjul, ben_guerir, moron, zaragoza,
 istres), each on the same cores. Prints per-point rows, p50 / p95 / max per (sites, mode), and
@@ -202,7 +202,18 @@ def main():
         "table": table, "n": a.n, "lead_s": a.lead, "period_s": a.period, "configure_s": cfgs,
         "cpu_count": os.cpu_count(), "load_average_end": os.getloadavg(), "wall_s": time.perf_counter() - t0,
     }
-    print(json.dumps(summary))
+    print(json.dumps(_finite(summary), allow_nan=False))
+
+
+def _finite(x):
+    """JSON-safe: inf (no readiness plan finished) and nan (no value) become null."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 if __name__ == "__main__":
