@@ -156,7 +156,8 @@ class InProcessPlanner(PlannerPort):
     solves the sites in parallel workers and the decision node decides by `decision_rule`, so
     the latency is that decision's time: the slowest site's, except that once a feasible plan
     is in, a site the readiness plan found unreachable is not waited for, nor any site more than
-    decision_grace_s (nor chosen if later).
+    decision_grace_s (nor chosen if later). In-flight re-plans stop after replan_deadline_s of
+    wall (planner.REPLAN_DEADLINE_S, 15 s; 0 = none): answered "no plan", the vehicle flies on.
 
     readiness_period_s > 0 emulates the planner node's abort readiness: on the nominal ascent
     it plans to every site every period (from the nominal state at t = k * period), and a
@@ -170,7 +171,7 @@ class InProcessPlanner(PlannerPort):
 
     def __init__(self, sites=("senegal", "spain"), planner=None, veh=None, weights=(1.0, 1.0, 1.0),
                  readiness_period_s: float = 0.0, readiness_lag_s: float = 2.0, nominal=None,
-                 decision_grace_s: float = DEFAULT_GRACE_S):
+                 decision_grace_s: float = DEFAULT_GRACE_S, replan_deadline_s: float | None = None):
         from .planner import AbortPlanner
         from .sites import get_site
         self.planner = planner or AbortPlanner(veh)
@@ -178,6 +179,9 @@ class InProcessPlanner(PlannerPort):
         self.weights = weights
         self.readiness_period_s, self.readiness_lag_s = float(readiness_period_s), float(readiness_lag_s)
         self.decision_grace_s = float(decision_grace_s)
+        from .planner import REPLAN_DEADLINE_S
+        self.replan_deadline_s = float(REPLAN_DEADLINE_S if replan_deadline_s is None else replan_deadline_s)
+        self._t_dec = None
         if self.readiness_period_s > 0 and nominal is None:
             from .propagate import nominal as _nom
             nominal = _nom()
@@ -209,24 +213,22 @@ class InProcessPlanner(PlannerPort):
             self.readiness_unreachable.add(site.id)
         return warm
 
-    def request(self, kind, state, t, site_id=None):
-        from .sites import get_site
-        w = time.perf_counter()
+    def _plan_request(self, kind, state, t, site_id, get_site, stop):
+        """The plan for one request (None: none feasible); `stop` bounds in-flight re-plans."""
         if kind == "abort" and site_id is not None and self.warm is not None:
             # an ascent re-plan of the chosen site, warm from the plan being flown
-            best = self.planner.plan(state, get_site(site_id), self.weights, warm=self.warm, spline_score=False)
+            best = self.planner.plan(state, get_site(site_id), self.weights, warm=self.warm, spline_score=False,
+                                     should_stop=stop)
             self.outcomes.append(best)
-            if not best.feasible:
-                best = None
-        elif kind == "oms":
+            return best if best.feasible else None
+        if kind == "oms":
             # the orbiter after tank separation: the abort problem from a mated state with no
             # main-engine propellant (its ascent phase has zero length), warm from the plan flown
             best = self.planner.plan(oms_replan_state(state, self.planner.veh), get_site(site_id), self.weights,
-                                     warm=self.warm, spline_score=False)
+                                     warm=self.warm, spline_score=False, should_stop=stop)
             self.outcomes.append(best)
-            if not best.feasible:
-                best = None
-        elif kind == "abort":
+            return best if best.feasible else None
+        if kind == "abort":
             answers, outs = {}, {}
             self.readiness_unreachable = set()
             for s in self.sites:
@@ -239,20 +241,31 @@ class InProcessPlanner(PlannerPort):
             # node decides by decision_rule: latency is the time of that decision (at most the
             # slowest site's), not the sum this process spends on the sites one after another
             t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable, self.decision_grace_s)
-            best = min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
+            self._t_dec = t_dec
+            return min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
                        key=lambda o: o.cost, default=None)
-            w = time.perf_counter() - t_dec
-        else:
-            best = self.planner.plan(dict(state, phase="entry"), get_site(site_id), self.weights,
-                                     warm=self.warm, spline_score=False)
-            self.outcomes.append(best)
-            if not best.feasible:
-                best = None
+        best = self.planner.plan(dict(state, phase="entry"), get_site(site_id), self.weights,
+                                 warm=self.warm, spline_score=False, should_stop=stop)
+        self.outcomes.append(best)
+        return best if best.feasible else None
+
+    def request(self, kind, state, t, site_id=None):
+        from .sites import get_site
+        from .planner import PlanInterrupted, deadline
+        w = time.perf_counter()
+        self._t_dec, why = None, "no feasible plan"
+        stop = deadline(self.replan_deadline_s) if self.replan_deadline_s > 0 else None
+        try:
+            best = self._plan_request(kind, state, t, site_id, get_site, stop)
+        except PlanInterrupted:  # (failure plans have no deadline: the decision's rule bounds them)
+            best, why = None, f"stopped at the {self.replan_deadline_s:g} s re-plan deadline"
+        if self._t_dec is not None:  # the failure plan: latency = the decision's time
+            w = time.perf_counter() - self._t_dec
         if best is not None:
             self.warm = best.solution
         self._res = {"phases": dict(best.solution.phases) if best else None,
                      "site_id": best.site.id if best else site_id, "wall_s": time.perf_counter() - w,
-                     "reason": best.reason if best else "no feasible plan"}
+                     "reason": best.reason if best else why}
 
     def result(self, block=False):
         r, self._res = self._res, None

@@ -104,6 +104,19 @@ IPOPT_WARM = dict(IPOPT_FAST, warm_start_init_point="yes", mu_init=1e-6, warm_st
 IPOPT_SEQUENCE = dict(IPOPT_WARM)
 
 
+# In-flight re-plans (ascent catch-ups, OMS-phase and entry re-plans) stop after this much wall
+# time: the vehicle flies its current plan under guidance meanwhile, and a re-plan that late is
+# stale. Measured (Monte Carlo seed 1, afef6ea): entry re-plans 0.23 s median, 1.5 s p95; the
+# 68 that took 40-460 s were all infeasibility proofs. A quarter of the 60 s entry re-plan period.
+REPLAN_DEADLINE_S = 15.0
+
+
+def deadline(seconds: float):
+    """should_stop callable for AbortPlanner.plan: True once `seconds` of wall time have passed."""
+    t_end = time.perf_counter() + float(seconds)
+    return lambda: time.perf_counter() > t_end
+
+
 class PlanInterrupted(Exception):
     """Raised by AbortPlanner.plan when its should_stop callable asked to stop (e.g. a real
     failure pre-empting a readiness solve). Nothing was planned."""

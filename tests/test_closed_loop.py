@@ -349,3 +349,37 @@ def test_failure_decision_does_not_wait_for_a_site_readiness_found_unreachable(s
     assert r["site_id"] == want_site
     assert (r["wall_s"] >= 0.8) == slow, r["wall_s"]
     assert port.waited_for == ({"senegal", "spain"} if slow else {"senegal"})
+
+
+class _SlowProofPlanner:
+    """Stand-in whose every solve runs until its should_stop says stop (an endless proof)."""
+
+    veh = None
+
+    def __init__(self):
+        self.stops = []
+
+    def plan(self, state, site, weights, warm=None, spline_score=False, should_stop=None):
+        import time
+        from tal_planner.planner import PlanInterrupted
+        self.stops.append(should_stop)
+        t_end = time.perf_counter() + 5.0
+        while time.perf_counter() < t_end:
+            if should_stop is not None and should_stop():
+                raise PlanInterrupted("stopped")
+            time.sleep(0.01)
+        raise AssertionError("a re-plan ran past its deadline")
+
+
+def test_an_in_flight_re_plan_stops_at_its_deadline():
+    """An entry re-plan that would prove infeasibility for minutes (Monte Carlo seed 1: 40-460 s)
+    stops at the re-plan deadline and is answered 'no plan'; the vehicle flies on."""
+    import time
+    from tal_planner.closed_loop import InProcessPlanner
+    pl = _SlowProofPlanner()
+    port = InProcessPlanner(planner=pl, replan_deadline_s=0.3)
+    w = time.perf_counter()
+    port.request("entry", {"t0": 900.0}, 900.0, "senegal")
+    r = port.result()
+    assert 0.25 < time.perf_counter() - w < 2.0
+    assert r["phases"] is None and "0.3 s re-plan deadline" in r["reason"] and pl.stops[0] is not None

@@ -59,6 +59,8 @@ PLANNER_PARAMS = [
           "the failure time with the nominal three-engine controls", 0.0, 600.0),
     Param("worker_start_timeout_s", 180.0, "wall time allowed for the worker processes to build their "
           "NLPs at configure [s] (applied at the next configure)", 1.0, 3600.0, live=False),
+    Param("replan_deadline_s", 15.0, "an in-flight re-plan stops after this much wall time [s] (answered "
+          "FAILED; the vehicle flies its plan on; 0 = none; tal_planner.planner.REPLAN_DEADLINE_S)", 0.0, 3600.0),
     Param("solve_timeout_s", 90.0, "per-solve watchdog [s wall]: a worker that has not answered a "
           "request within this time is killed (FAILED 'hung') and restarted", 1.0, 3600.0),
     Param("taem_box_margin", 0.05, "plan to the TAEM box shrunk by this fraction of its half-width, so "

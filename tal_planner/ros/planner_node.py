@@ -485,7 +485,8 @@ class PlannerNode(LifecycleNode):
         self.get_logger().info(f"re-plan ({why}, {st.get('phase', 'abort')}) of failure {fid} to {site} from "
                                f"t={st['t0']:.1f} s (warm start: previous plan)")
         try:
-            self.pool.submit(site, "replan", st, failure_id=fid, weights=self.p["weights"])
+            self.pool.submit(site, "replan", st, failure_id=fid, weights=self.p["weights"],
+                             deadline_s=self.p["replan_deadline_s"])
         except (RuntimeError, OSError) as exc:
             self._publish_result(C.failed_result(site, f"planner worker for {site} is not running: {exc}",
                                                  kind="replan", failure_id=fid, weights=self.p["weights"],

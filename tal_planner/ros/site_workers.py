@@ -106,6 +106,9 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
             stop = lambda: preempt.value != 0  # noqa: E731
         elif preempt is not None and kind == "failure":
             stop = lambda: preempt.value == CANCEL  # noqa: E731
+        elif kind == "replan" and float(req.get("deadline_s", 0.0)) > 0:
+            from tal_planner.planner import deadline
+            stop = deadline(float(req["deadline_s"]))
         if preempt is not None and kind != "readiness":
             preempt.value = 0
         try:
@@ -118,7 +121,9 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
             elif out.status == "infeasible" and kind == "readiness" and out.elastic is not None:
                 memory["readiness"] = out.elastic  # lets the failure plan re-check infeasibility warm
         except PlanInterrupted as exc:
-            res = failed_result(site_id, f"pre-empted: {exc}", kind=kind, failure_id=fid,
+            why = (f"stopped at the {float(req['deadline_s']):g} s re-plan deadline: {exc}" if kind == "replan"
+                   else f"pre-empted: {exc}")
+            res = failed_result(site_id, why, kind=kind, failure_id=fid,
                                 site_name=site.name, weights=weights, request_id=rid, t0=t0)
         except ValueError as exc:
             res = failed_result(site_id, f"invalid state: {exc}", kind=kind, failure_id=fid,
@@ -269,7 +274,7 @@ class SiteWorkerPool:
 
     # ------------------------------------------------------------------ requests
     def submit(self, site_id: str, kind: str, state: dict, *, failure_id: int = 0,
-               weights=(1.0, 1.0, 1.0), use_warm: bool = True) -> int:
+               weights=(1.0, 1.0, 1.0), use_warm: bool = True, deadline_s: float = 0.0) -> int:
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}")
         rid = next(self._ids)
@@ -285,7 +290,7 @@ class SiteWorkerPool:
                 w.preempt.value = 1  # stop a readiness solve in progress for this site
             req = {"kind": kind, "request_id": rid, "failure_id": int(failure_id),
                    "state": dict(state), "weights": tuple(float(x) for x in weights),
-                   "use_warm": bool(use_warm)}
+                   "use_warm": bool(use_warm), "deadline_s": float(deadline_s)}
             w.outstanding[rid] = {k: v for k, v in req.items() if k != "state"} | {
                 "t0": float(state.get("t0", math.nan)), "submitted": time.monotonic()}
             try:
