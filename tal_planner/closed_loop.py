@@ -181,7 +181,6 @@ class InProcessPlanner(PlannerPort):
         self.decision_grace_s = float(decision_grace_s)
         from .planner import REPLAN_DEADLINE_S
         self.replan_deadline_s = float(REPLAN_DEADLINE_S if replan_deadline_s is None else replan_deadline_s)
-        self._t_dec = None
         if self.readiness_period_s > 0 and nominal is None:
             from .propagate import nominal as _nom
             nominal = _nom()
@@ -214,53 +213,51 @@ class InProcessPlanner(PlannerPort):
         return warm
 
     def _plan_request(self, kind, state, t, site_id, get_site, stop):
-        """The plan for one request (None: none feasible); `stop` bounds in-flight re-plans."""
-        if kind == "abort" and site_id is not None and self.warm is not None:
-            # an ascent re-plan of the chosen site, warm from the plan being flown
-            best = self.planner.plan(state, get_site(site_id), self.weights, warm=self.warm, spline_score=False,
-                                     should_stop=stop)
-            self.outcomes.append(best)
-            return best if best.feasible else None
-        if kind == "oms":
-            # the orbiter after tank separation: the abort problem from a mated state with no
-            # main-engine propellant (its ascent phase has zero length), warm from the plan flown
-            best = self.planner.plan(oms_replan_state(state, self.planner.veh), get_site(site_id), self.weights,
-                                     warm=self.warm, spline_score=False, should_stop=stop)
-            self.outcomes.append(best)
-            return best if best.feasible else None
-        if kind == "abort":
-            answers, outs = {}, {}
-            self.readiness_unreachable = set()
-            for s in self.sites:
-                warm = self.readiness_warm(s, t)
-                ws = time.perf_counter()
-                o = self.planner.plan(state, s, self.weights, warm=warm, spline_score=False)
-                answers[s.id], outs[s.id] = (time.perf_counter() - ws, o.feasible), o
-                self.outcomes.append(o)
-            # the planner node solves the sites side by side, one worker each, and the decision
-            # node decides by decision_rule: latency is the time of that decision (at most the
-            # slowest site's), not the sum this process spends on the sites one after another
-            t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable, self.decision_grace_s)
-            self._t_dec = t_dec
-            return min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
-                       key=lambda o: o.cost, default=None)
-        best = self.planner.plan(dict(state, phase="entry"), get_site(site_id), self.weights,
-                                 warm=self.warm, spline_score=False, should_stop=stop)
+        """(plan or None if none feasible, decision time [s] of a failure plan else None) of one
+        request; `stop` bounds the in-flight re-plans."""
+        if kind == "abort" and (site_id is None or self.warm is None):
+            return self._failure_plan(state, t)
+        # an in-flight re-plan of the chosen site, warm from the plan being flown: ascent
+        # ("abort"), from the orbiter after tank separation ("oms": the abort problem from a
+        # mated state with no main-engine propellant, its ascent phase of zero length), or the
+        # glide ("entry")
+        st = (state if kind == "abort" else oms_replan_state(state, self.planner.veh) if kind == "oms"
+              else dict(state, phase="entry"))
+        best = self.planner.plan(st, get_site(site_id), self.weights, warm=self.warm, spline_score=False,
+                                 should_stop=stop)
         self.outcomes.append(best)
-        return best if best.feasible else None
+        return (best if best.feasible else None), None
+
+    def _failure_plan(self, state, t):
+        """The failure plan to every site, decided as the decision node does: (plan, decision time)."""
+        answers, outs = {}, {}
+        self.readiness_unreachable = set()
+        for s in self.sites:
+            warm = self.readiness_warm(s, t)
+            ws = time.perf_counter()
+            o = self.planner.plan(state, s, self.weights, warm=warm, spline_score=False)
+            answers[s.id], outs[s.id] = (time.perf_counter() - ws, o.feasible), o
+            self.outcomes.append(o)
+        # the planner node solves the sites side by side, one worker each, and the decision
+        # node decides by decision_rule: latency is the time of that decision (at most the
+        # slowest site's), not the sum this process spends on the sites one after another
+        t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable, self.decision_grace_s)
+        best = min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
+                   key=lambda o: o.cost, default=None)
+        return best, t_dec
 
     def request(self, kind, state, t, site_id=None):
         from .sites import get_site
         from .planner import PlanInterrupted, deadline
         w = time.perf_counter()
-        self._t_dec, why = None, "no feasible plan"
+        t_dec, why = None, "no feasible plan"
         stop = deadline(self.replan_deadline_s) if self.replan_deadline_s > 0 else None
         try:
-            best = self._plan_request(kind, state, t, site_id, get_site, stop)
+            best, t_dec = self._plan_request(kind, state, t, site_id, get_site, stop)
         except PlanInterrupted:  # (failure plans have no deadline: the decision's rule bounds them)
             best, why = None, f"stopped at the {self.replan_deadline_s:g} s re-plan deadline"
-        if self._t_dec is not None:  # the failure plan: latency = the decision's time
-            w = time.perf_counter() - self._t_dec
+        if t_dec is not None:  # the failure plan: latency = the decision's time
+            w = time.perf_counter() - t_dec
         if best is not None:
             self.warm = best.solution
         self._res = {"phases": dict(best.solution.phases) if best else None,

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .lgl import barycentric_weights, lgl_nodes
+from .lgl import barycentric_interpolate, barycentric_weights, lgl_nodes
 
 
 @dataclass(frozen=True)
@@ -79,20 +79,13 @@ def _phase_dynamics_function(problem, phase):
 
 def _segment_rhs(f, pvec, tau, U, ta, tb):
     """(t, x) -> dynamics with the segment's Lagrange control interpolant (nodes tau on [-1, 1],
-    node controls U): the barycentric formula of `lgl.barycentric_interpolate` for one query,
-    without its per-call set-up (the integrator calls this ~10^4 times per plan)."""
+    node controls U), its barycentric weights computed once per segment, not per call (the
+    integrator calls this ~10^4 times per plan)."""
     lam = barycentric_weights(tau)
     scale = 2.0 / (tb - ta)
 
     def rhs(t, x):
-        d = (t - ta) * scale - 1.0 - tau
-        k = np.flatnonzero(d == 0.0)
-        if k.size:
-            u = U[k[0]]
-        else:
-            c = lam / d
-            u = (c @ U) / c.sum()
-        return f(x, u, pvec, t)
+        return f(x, barycentric_interpolate(tau, U, (t - ta) * scale - 1.0, lam), pvec, t)
     return rhs
 
 

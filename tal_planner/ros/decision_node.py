@@ -239,6 +239,7 @@ class DecisionNode(LifecycleNode):
                 return
             e = self._entry(fid)
             e["t_failure"] = float(msg.t_failure_s)
+            self.flight_failures.append(fid)
             if self.p["provisional_plan"]:
                 self._publish_provisional(fid, e, w0)
             self._maybe_decide(fid)
@@ -249,7 +250,6 @@ class DecisionNode(LifecycleNode):
         within provisional_max_age_s / provisional_max_distance_m; otherwise none, and why is
         logged. Something to fly at the failure instant; the decision's plan replaces it."""
         earlier = [f for f in self.flight_failures if f != fid]
-        self.flight_failures.append(fid)
         if earlier:  # a readiness plan is a plan for a first failure on the nominal ascent
             e["provisional"] = {"site_id": "", "why_none": f"an abort is already in progress (failure {earlier[0]})"}
             self.get_logger().info(f"failure {fid}: no provisional plan (abort for failure {earlier[0]} in progress)")
