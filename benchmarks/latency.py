@@ -4,8 +4,12 @@ All nodes in one process (tal_planner.ros.demo.System: planner with one worker p
 site, decision node, simulated vehicle, plus a probe subscriber), two thesis sites
 (senegal, spain), the five thesis failure points (sim parameter failure_pct). Three parts:
 
-  cold   readiness disabled, workers that never solved a readiness plan (the failure plan
-         starts from the automatic guess). Run first, right after configure.
+  cold   readiness disabled, workers that never solved a readiness plan: the failure plan
+         starts from the shipped warm-start table's nearest entry (tal_planner.abort_table; its
+         grid times are 1.5-5 s from the thesis's points), as on board. Run first, right after
+         configure.
+  cold-no-table  the same with the planner's warm_table = none: the automatic guess, then the
+         coarse mesh, then the planning mesh.
   warm   readiness enabled. Before each failure a readiness round is run on the nominal
          state `--readiness-age` s (sim) before the failure (the probe publishes that state,
          waits for the round's SiteReachability; at 0 % it is the pad state, age 0), then
@@ -85,7 +89,7 @@ def t_fail_of(pct):
     return float(np.interp(pct, THESIS_PCTS, [thesis_state(q)["t0"] for q in THESIS_PCTS]))
 
 
-def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=True):
+def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=True, table=True):
     from rclpy.parameter import Parameter
     from tal_planner.nominal_ascent import load_nominal_ascent
     T = probe.T
@@ -96,6 +100,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
         pl = system.planner
         pl.trigger_deactivate()
         pl.trigger_cleanup()
+        pl.set_parameters([Parameter("warm_table", value="shipped" if table else "none")])
         t = time.perf_counter()
         pl.trigger_configure()
         cfg_s = time.perf_counter() - t
@@ -124,7 +129,8 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
                           name=f"sim_lat_{fid}")
     sim.start()
     dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
-    row = {"pct": pct, "mode": "warm" if warm else "cold", "failure_id": fid, "t_failure_s": t_fail,
+    row = {"pct": pct, "mode": "warm" if warm else ("cold" if table else "cold-no-table"), "failure_id": fid,
+           "t_failure_s": t_fail,
            "readiness_age_s": ready_age, "readiness_round_wall_s": ready_wall, "configure_s": cfg_s}
     if not dec:
         row.update(latency_s=math.nan, status="no decision")
@@ -147,6 +153,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
                             "solve_s": m.solve_time_s, "iterations": int(m.iterations),
                             "terms567": [float(x) for x in m.score_terms[4:7]] if len(m.score_terms) == 7 else [],
                             "cost": m.score_total, "warm": bool(res.get("warm", False)),
+                            "warm_source": res.get("warm_source", ""),
                             "on_time": w <= w_dec + 1e-3, "received_after_failure_s": w - sim.failure_wall,
                             "nodes": sum(len(p.t_s) for p in m.phases), "reason": m.reason[:100]}
     row["sites"] = sites
@@ -178,7 +185,7 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
 
 def print_row(r):
     s = r.get("sites", {})
-    head = (f"{r['mode']:<5}{r['pct']:>4} % {r['latency_s']:>8.3f} {r.get('decision_latency_s', math.nan):>8.3f}  "
+    head = (f"{r['mode']:<13}{r['pct']:>4} % {r['latency_s']:>8.3f} {r.get('decision_latency_s', math.nan):>8.3f}  "
             f"{r.get('chosen', ''):<8}")
     if r.get("readiness_age_s") is not None:
         head += f" ready age {r['readiness_age_s']:>4.0f} s ({r['readiness_round_wall_s']:.1f} s wall)"
@@ -190,7 +197,7 @@ def print_row(r):
         if c:
             t = ",".join(f"{x:.4f}" for x in c["terms567"]) if c["terms567"] else "-"
             print(f"        {sid:<8} {c['status']:<10} solve {c['solve_s']:6.3f} s  {c['iterations']:>4} it  "
-                  f"{'warm' if c['warm'] else 'cold'}  terms5-7 {t}  nodes {c['nodes']}"
+                  f"from {c['warm_source'] or '?'}  terms5-7 {t}  nodes {c['nodes']}"
                   + (f"  [{c['reason']}]" if c["status"] != "SOLVED" and c["reason"] else ""), flush=True)
     for k, rp in enumerate(r.get("replans", [])):
         t = ",".join(f"{x:.4f}" for x in rp["terms567"]) if rp["terms567"] else "-"
@@ -203,12 +210,12 @@ def print_row(r):
 
 
 def breakdown(pct=50, site_id="senegal", age=10.0):
-    """One cold and one warm failure plan in-process: guess / NLP solves / scoring times."""
+    """One cold (no table) and one warm failure plan in-process: guess / NLP solves / scoring times."""
     from tal_planner.nominal_ascent import load_nominal_ascent
     from tal_planner.planner import AbortPlanner
     from tal_planner.sites import get_site
     t = time.perf_counter()
-    pl = AbortPlanner()
+    pl = AbortPlanner(warm_table=None)  # cold = the automatic guess (the table is a warm start)
     build = time.perf_counter() - t
     tr = pl.transcription(pl.meshes)
     asc = load_nominal_ascent()
@@ -253,6 +260,7 @@ def main():
                     help="sim s between the readiness state and the failure (period 10 s, lag >= 2 s -> mean 7 s)")
     ap.add_argument("--replan-at", type=float, default=20.0, help="sim s after the failure (0 = no re-plan)")
     ap.add_argument("--no-cold", action="store_true")
+    ap.add_argument("--no-table-runs", action="store_true", help="skip the cold-no-table points")
     ap.add_argument("--reuse-workers", action="store_true",
                     help="keep the worker processes between points (later points then reuse the CasADi "
                          "solvers built at earlier failures; default: new workers per point = a new flight)")
@@ -280,12 +288,12 @@ def main():
         print(f"{'mode':<5}{'pct':>6} {'latency':>8} {'dec_lat':>8}  chosen   (latency = sim failure publish -> "
               f"probe receives AbortDecision; dec_lat = decision node's own)", flush=True)
         rows, fid = [], 100
-        modes = ([] if a.no_cold else [False]) + [True]
-        for warm in modes:
+        modes = ([] if a.no_cold else [(False, True)] + ([] if a.no_table_runs else [(False, False)])) + [(True, True)]
+        for warm, table in modes:
             for pct in pcts:
                 fid += 1
                 r = run_point(system, probe, fid, pct, warm=warm, readiness_age=a.readiness_age,
-                              replan_at=a.replan_at, fresh=not a.reuse_workers)
+                              replan_at=a.replan_at, fresh=not a.reuse_workers, table=table)
                 rows.append(r)
                 print_row(r)
     finally:
@@ -311,6 +319,7 @@ def main():
 
     warm_rows = [r for r in rows if r["mode"] == "warm"]
     cold_rows = [r for r in rows if r["mode"] == "cold"]
+    bare_rows = [r for r in rows if r["mode"] == "cold-no-table"]
     on_time = [(r, c) for r in rows for c in r.get("sites", {}).values() if c["status"] == "SOLVED" and c["on_time"]]
     replans = [rp for r in warm_rows for rp in r.get("replans", [])]
     solved_rp = [rp for rp in replans if rp["status"] == "solved"]
@@ -321,6 +330,10 @@ def main():
     summary = {
         "failure_to_decision_s": med(r["latency_s"] for r in warm_rows),
         "cold_failure_to_decision_s": med(r["latency_s"] for r in cold_rows),
+        "cold_max_s": max((r["latency_s"] for r in cold_rows), default=None),
+        "warm_max_s": max((r["latency_s"] for r in warm_rows), default=None),
+        "cold_no_table_failure_to_decision_s": med(r["latency_s"] for r in bare_rows),
+        "cold_no_table_max_s": max((r["latency_s"] for r in bare_rows), default=None),
         "failure_to_provisional_s": med(r.get("provisional_s") for r in warm_rows),
         "failure_to_provisional_max_s": max((r["provisional_s"] for r in warm_rows if r.get("provisional_s") is not None),
                                             default=None),
@@ -337,7 +350,7 @@ def main():
                         | {"terms567_max": max(rp["terms567"]) if rp["terms567"] else None}
                         for rp in r.get("replans", [])],
             "sites": {k: {"status": c["status"], "solve_s": round(c["solve_s"], 4), "iterations": c["iterations"],
-                          "warm": c["warm"], "terms567_max": max(c["terms567"]) if c["terms567"] else None}
+                          "warm": c["warm"], "warm_source": c["warm_source"], "terms567_max": max(c["terms567"]) if c["terms567"] else None}
                       for k, c in r.get("sites", {}).items()}} for r in rows},
         "terms567_ok": bool(terms_ok), "terms567_worst": worst,
         "nlp_variables": bd["nlp_variables"] if bd else None,

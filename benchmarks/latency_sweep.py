@@ -10,7 +10,8 @@ deactivated and activated: no warm memory, no readiness verdicts). Modes:
              at the demo's rate (--demo-rate, 4x real time).
   warm-afap  the same with the ascent replayed as fast as possible (rate 0): readiness must
              keep up with a vehicle that does not wait for it.
-  cold       readiness off: the failure plan from the automatic guess.
+  cold       readiness off: the failure plan from the shipped warm-start table's nearest entry
+             (tal_planner.abort_table), or with --warm-table none from the automatic guess.
 
 Per point: latency = the sim's EngineFailure publish -> the probe's reception of the
 AbortDecision (wall, one clock); each site's readiness age at the failure (sim s since the
@@ -22,6 +23,7 @@ ends with one JSON line (`warm_max_s`, `cold_max_s`, `replan_max_s`, `warm_p95_s
 
     .venv/bin/python benchmarks/latency_sweep.py [--n 40] [--site-sets thesis,six]
         [--modes warm-demo,warm-afap,cold] [--lead 25] [--period 10] [--replan-at 20]
+        [--warm-table shipped|none|PATH]
 """
 from __future__ import annotations
 
@@ -114,7 +116,8 @@ def run_site_set(name, sites, a, ctx):
     from rclpy.parameter import Parameter
     from tal_planner.ros.demo import System
     sp = [Parameter("sites", value=sites)]
-    system = System(ctx, planner_overrides=sp + [Parameter("readiness_enabled", value=False)],
+    system = System(ctx, planner_overrides=sp + [Parameter("readiness_enabled", value=False),
+                                                 Parameter("warm_table", value=a.warm_table)],
                     decision_overrides=sp + [Parameter("deadline_s", value=300.0)])
     rows = []
     try:
@@ -149,6 +152,7 @@ def main():
     ap.add_argument("--period", type=float, default=10.0, help="readiness_period_s [sim s]")
     ap.add_argument("--demo-rate", type=float, default=4.0)
     ap.add_argument("--replan-at", type=float, default=20.0, help="ascent re-plan this many sim s after the failure (0 = none)")
+    ap.add_argument("--warm-table", default="shipped", help="planner warm_table: shipped, none or a path")
     ap.add_argument("--out", default=None, help="write the rows as JSON lines here")
     ap.add_argument("--domain-id", type=int, default=None)
     a = ap.parse_args()
@@ -199,7 +203,7 @@ def main():
         "replan_max_s": worst("replan", lambda k: True),
         "warm_p95_six_sites_s": worst("decision", lambda k: k.startswith("six/warm"), "p95"),
         "readiness_age_max_s": {k: t["readiness_age_max_s"] for k, t in table.items() if "/warm" in k},
-        "table": table, "n": a.n, "lead_s": a.lead, "period_s": a.period, "configure_s": cfgs,
+        "table": table, "warm_table": a.warm_table, "n": a.n, "lead_s": a.lead, "period_s": a.period, "configure_s": cfgs,
         "cpu_count": os.cpu_count(), "load_average_end": os.getloadavg(), "wall_s": time.perf_counter() - t0,
     }
     print(json.dumps(_finite(summary), allow_nan=False))

@@ -124,7 +124,7 @@ def scan_site(site_id: str, times, weights=(1.0, 1.0, 1.0), tol_s: float = 2.0, 
     from .propagate import nominal as _nominal
     from .sites import get_site
     w0 = time.perf_counter()
-    planner = planner or AbortPlanner()
+    planner = planner or AbortPlanner(warm_table=None)  # warm-chained along the grid itself
     nom, site = nominal or _nominal(), get_site(site_id)
     say = log or (lambda s: None)
     warm, got, sols = None, [], {}

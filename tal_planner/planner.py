@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -207,11 +208,15 @@ class AbortPlanner:
 
     def __init__(self, veh: VehicleConfig | None = None, meshes: dict[str, Mesh] | None = None,
                  max_refinements: int = 2, prebuild: bool = True, box_margin: float = BOX_MARGIN,
-                 mesh_sequencing: bool = True):
+                 mesh_sequencing: bool = True, warm_table="shipped"):
         """box_margin: plan to the TAEM box shrunk by this fraction of its half-width (0 = the
         thesis's box, whose optimal plans end on its corner and fly out of it by round-off).
         mesh_sequencing: a cold plan solves the coarsened mesh (Mesh.coarsened) from the guess
-        first, then the planning mesh from that (False: the planning mesh from the guess)."""
+        first, then the planning mesh from that (False: the planning mesh from the guess).
+        warm_table: warm starts for failure plans along the nominal ascent (`abort_table`):
+        "shipped" (data/abort_table.npz, when it was built for this NLP; else none, with a
+        warning), a path, an AbortTable, or None (every plan without a warm start is cold, e.g.
+        the study's thesis re-run). `table_note` says which."""
         if not 0.0 <= box_margin < 0.5:
             raise ValueError(f"box_margin must be in [0, 0.5), got {box_margin}")
         frac = 1.0 - box_margin
@@ -241,6 +246,47 @@ class AbortPlanner:
                 if coarse is not None:
                     coarse.prepare(IPOPT_FAST, interruptible=True)
                 playback.prepare(veh, self.kinds[kind].meshes, ACCEPT_RTOL)
+        self.table, self.table_note = self._load_table(warm_table)
+
+    def _load_table(self, spec):
+        """(AbortTable or None, note) for the warm_table argument."""
+        from .abort_table import DEFAULT_PATH, AbortTable, TableIncompatible, structure_digest
+        if spec is None:
+            return None, "no warm-start table (disabled)"
+        tr = self.transcription(self.meshes, "abort")
+        if isinstance(spec, AbortTable):
+            if spec.digest != structure_digest(tr):
+                raise TableIncompatible("abort table built for another NLP structure")
+            return spec, f"warm-start table {spec!r}"
+        path = DEFAULT_PATH if spec == "shipped" else spec
+        if spec == "shipped" and not DEFAULT_PATH.exists():
+            return None, "no warm-start table (none shipped)"
+        if spec == "shipped" and {n: m.key() for n, m in self.meshes.items()} != \
+                {n: m.key() for n, m in DEFAULT_MESHES.items()}:
+            return None, "no warm-start table (the shipped one is for the default meshes)"
+        try:
+            table = AbortTable.load(path, tr)
+        except TableIncompatible as exc:
+            if spec != "shipped":
+                raise
+            warnings.warn(f"{exc}; failure plans without a warm start are cold", RuntimeWarning, stacklevel=3)
+            return None, f"no warm-start table ({exc})"
+        return table, f"warm-start table {path} {table!r}"
+
+    def nearer_warm_start(self, state: dict, site: Site, warm):
+        """(warm start, table time or None): the table's entry for a failure at `state` to `site`
+        when it is nearer in failure time than `warm` (a Solution from the same flight, e.g. a
+        readiness plan, wins a tie) or there is no warm start; else `warm`. Entry re-plans and
+        Guess warm starts are left as they are."""
+        if self.table is None or state.get("phase") == "entry" or not (warm is None or isinstance(warm, Solution)):
+            return warm, None
+        hit = self.table.nearest(site.id, state)
+        if hit is None:
+            return warm, None
+        t0 = float(state.get("t0", 0.0))
+        if warm is not None and "ascent" in warm.phases and abs(warm.phases["ascent"].t0 - t0) <= abs(hit[1] - t0):
+            return warm, None
+        return self.table.solution(site.id, hit[0], self.transcription(self.meshes, "abort")), hit[1]
 
     def transcription(self, meshes: dict[str, Mesh], kind: str = "abort") -> Transcription:
         key = (kind,) + tuple((n, m.key()) for n, m in sorted(meshes.items()))
@@ -298,9 +344,16 @@ class AbortPlanner:
         spline_score=False skips the thesis-style cubic-spline score (not needed on board).
         should_stop: checked every IPOPT iteration; True raises PlanInterrupted.
         INFEASIBLE against the shrunk box is re-checked against the full box (warm, from the
-        elastic solution) before it is the verdict."""
+        elastic solution) before it is the verdict. A failure plan without a warm start nearer
+        in time than the warm-start table's entry starts from that entry (`nearer_warm_start`;
+        the attempts then begin with {"step": "table", "t_s": entry time})."""
+        t_tab = time.perf_counter()
+        warm, t_entry = self.nearer_warm_start(state, site, warm)
+        lookup = {"step": "table", "t_s": t_entry, "time_s": time.perf_counter() - t_tab}
         out = self._plan(state, site, weights, warm, e_nom, progress, spline_score, should_stop,
                          1.0 - self.box_margin)
+        if t_entry is not None:
+            out.attempts.insert(0, lookup)
         if out.status != "infeasible" or self.box_margin == 0.0:
             return out
         full = self._plan(state, site, weights, out.elastic, e_nom, progress, spline_score, should_stop, 1.0)

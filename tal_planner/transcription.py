@@ -289,6 +289,7 @@ class Transcription:
         self.structure_key = (signature, tuple((n, m.key()) for n, m in self.meshes.items()),
                               str(defects), names_digest)
         self._terms_fn = ca.Function("terms", [self.w, self.P], [terms])
+        self._g_fn: ca.Function | None = None  # constraint rows, built on first use (solution_from_vectors)
         self._nlp = {"x": self.w, "p": self.P, "f": self.f, "g": self.g}
         self._solvers: dict[str, ca.Function] = {}
         self._derivatives: dict[str, ca.Function] = {}  # nlpsol option -> the first solver's function
@@ -540,6 +541,28 @@ class Transcription:
         if src.structure_key == self.structure_key:
             return src.lam_x, src.lam_g
         return _by_name(self.x_names, src._x_names, src.lam_x), _by_name(self.g_names, src._g_names, src.lam_g)
+
+    def solution_from_vectors(self, x, params: dict | np.ndarray, lam_x=None, lam_g=None,
+                              status: str = "stored") -> Solution:
+        """A Solution of this NLP from its raw (scaled) decision vector, multipliers and
+        parameters (a dict by name or the vector of `param_vector`), e.g. a plan stored on disk:
+        constraint rows and objective terms are evaluated here, so its violations are its own."""
+        x = np.asarray(x, dtype=float).ravel()
+        if x.size != self.w.numel():
+            raise ValueError(f"decision vector has {x.size} entries; this NLP has {self.w.numel()}")
+        pvec = params if isinstance(params, np.ndarray) else self.param_vector(params)
+        if self._g_fn is None:
+            self._g_fn = ca.Function("g", [self.w, self.P], [self.g])
+        g = np.asarray(self._g_fn(x, pvec)).ravel()
+        f = float(np.sum(np.asarray(self._terms_fn(x, pvec))))
+        zx, zg = np.zeros(x.size), np.zeros(g.size)
+        res = {"x": x, "g": g, "f": f,
+               "lam_x": zx if lam_x is None else np.asarray(lam_x, dtype=float).ravel(),
+               "lam_g": zg if lam_g is None else np.asarray(lam_g, dtype=float).ravel()}
+        if res["lam_x"].size != x.size or res["lam_g"].size != g.size:
+            raise ValueError("multipliers do not match this NLP's variables / rows")
+        return self._make_solution(res, pvec, {"return_status": status, "success": False, "iter_count": 0}, 0.0,
+                                   (self.lbx, self.ubx))
 
     def _make_solution(self, res, pvec, stats, wall, xbounds) -> Solution:
         w = np.asarray(res["x"]).ravel()

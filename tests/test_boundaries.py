@@ -136,7 +136,7 @@ def test_committed_edges_agree_with_direct_plans(site_id, kind, lo, hi):
     verdicts the chart says: SOLVED inside, not SOLVED outside."""
     from tal_planner.planner import AbortPlanner
     from tal_planner.propagate import nominal
-    pl, nom, site = AbortPlanner(), nominal(), get_site(site_id)
+    pl, nom, site = AbortPlanner(warm_table=None), nominal(), get_site(site_id)
     inside, outside = (hi + 5.0, lo - 5.0) if kind == "open" else (lo - 5.0, hi + 5.0)
     for t, want in ((inside, True), (outside, False)):
         if not 0.0 <= t <= 387.0:

@@ -27,7 +27,7 @@ def veh():
 
 @pytest.fixture(scope="module")
 def planner():
-    return AbortPlanner()
+    return AbortPlanner(warm_table=None)  # the thesis-case plans as the study solves them: cold
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from tal_planner.thesis_cases import thesis_state
 
 @pytest.fixture(scope="module")
 def planner():
-    return AbortPlanner()
+    return AbortPlanner(warm_table=None)  # the retry ladder from cold (the table: test_abort_table.py)
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +142,7 @@ def test_mesh_sequenced_cold_solve_matches_the_direct_one(planner, plan50):
     assert steps == ["guess", "coarse", "hard"]
     coarse, fine = plan50.attempts[1], plan50.attempts[2]
     assert coarse["nodes"] < fine["nodes"] == sum(len(p.t) for p in plan50.solution.phases.values())
-    direct = AbortPlanner(mesh_sequencing=False, prebuild=False).plan(
+    direct = AbortPlanner(mesh_sequencing=False, prebuild=False, warm_table=None).plan(
         thesis_state(50, planner.veh), get_site("senegal"), spline_score=False)
     assert [a["step"] for a in direct.attempts] == ["guess", "hard"]
     # with the mated-stack limits the two starts end within 0.4 % of each other in J (measured:

@@ -130,7 +130,8 @@ def summary_data(sys_: System, sim, fid=1) -> dict:
             "readiness": [dict(r) for r in sys_.planner.readiness_log],
             "callouts": [f"{c['text']} (t={c['t_s']:.1f} s)" for c in sys_.planner.callouts],
             "decision": sys_.decision.decided.get(fid),
-            "solves": {r["site_id"]: {"solve_time_s": r["solve_time_s"], "warm": r.get("warm")}
+            "solves": {r["site_id"]: {"solve_time_s": r["solve_time_s"], "warm": r.get("warm"),
+                                      "warm_source": r.get("warm_source")}
                        for r in sys_.planner.results if r["kind"] == "failure" and r["failure_id"] == fid},
             "replans": [e for e in sim.events if e["what"] == "replan"],
             "report": dict(sim.report)}
@@ -183,7 +184,10 @@ def format_summary(data: dict, rec_counts=None, bag=None) -> str:
         for c in d.candidates:
             st = T.PLAN_STATUS_NAMES.get(c.status, str(c.status))
             r = data["solves"].get(c.site_id)
-            extra = f", solve {r['solve_time_s']:.1f} s{' (warm from readiness)' if r.get('warm') else ''}" if r else ""
+            src = {"readiness": " (warm from readiness)", "plan": " (warm from the previous plan)",
+                   "table": " (warm from the shipped table)"}.get(r.get("warm_source", "readiness" if r.get("warm") else ""),
+                                                                 " (cold)") if r else ""
+            extra = f", solve {r['solve_time_s']:.1f} s{src}" if r else ""
             lines.append(f"   {c.site_id:10s} {st:10s} cost {c.cost:8.4f}{extra}" + (f"  [{c.reason[:120]}]" if c.reason else ""))
         lines.append(f"chosen site         : {d.chosen_site_id or 'NONE'} (feasible={d.feasible})")
         lines.append(f"failure -> decision : {d.decision_latency_s:.2f} s wall")

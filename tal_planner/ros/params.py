@@ -66,6 +66,9 @@ PLANNER_PARAMS = [
     Param("taem_box_margin", 0.05, "plan to the TAEM box shrunk by this fraction of its half-width, so "
           "the residual errors of the flown trajectory stay inside the box (0 = the thesis's box)",
           0.0, 0.4, read_only=True),
+    Param("warm_table", "shipped", "warm starts for failure plans with no nearer readiness plan "
+          "(tal_planner.abort_table): 'shipped' (tal_planner/data/abort_table.npz, when it was built for "
+          "this NLP), a path to a tal-abort-table file, or 'none' (applied at the next configure)", live=False),
     Param("start_method", "spawn", "multiprocessing start method of the workers (spawn: no forked "
           "DDS/rclpy state in the children)", read_only=True),
 ]

@@ -85,7 +85,7 @@ class PlannerNode(LifecycleNode):
         """Accepted parameter change: live ones take effect now (read-only/configure ones later)."""
         with self._lock:
             if self.p and name in self.p and name not in ("sites", "taem_box_margin", "start_method",
-                                                          "worker_start_timeout_s"):
+                                                          "worker_start_timeout_s", "warm_table"):
                 self.p[name] = value
                 if name == "solve_timeout_s" and self.pool is not None:
                     self.pool.solve_timeout_s = float(value)
@@ -108,7 +108,9 @@ class PlannerNode(LifecycleNode):
         self.pool = SiteWorkerPool(list(self.sites), self._on_result, start_method=self.p["start_method"],
                                    log=lambda m: self.get_logger().error(m), on_event=self._on_worker_event,
                                    solve_timeout_s=self.p["solve_timeout_s"], target=self.worker_target,
-                                   planner_kwargs=self.worker_kwargs or {"box_margin": float(self.p["taem_box_margin"])})
+                                   planner_kwargs=self.worker_kwargs or {
+                                       "box_margin": float(self.p["taem_box_margin"]),
+                                       "warm_table": None if self.p["warm_table"] in ("", "none") else self.p["warm_table"]})
         self.pool.start(self.p["worker_start_timeout_s"])
         for s, err in self.pool.errors.items():
             self.get_logger().error(f"worker for {s}: {err}")
@@ -582,7 +584,7 @@ class PlannerNode(LifecycleNode):
             self.get_logger().info(
                 f"{kind} plan, failure {res['failure_id']} -> {res['site_id']}: {res['status']}"
                 + (f", cost {res['score_total']:.4f}" if res["status"] == "solved" else f" ({res['reason'][:160]})")
-                + f", {res['solve_time_s']:.1f} s" + (", warm" if res.get("warm") else ""))
+                + f", {res['solve_time_s']:.1f} s, warm start: {res.get('warm_source', 'none')}")
 
 
 def _pubargs(topic: str):

@@ -116,6 +116,11 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
                                spline_score=False)
             res = outcome_to_result(out, kind=kind, request_id=rid, failure_id=fid, t0=t0)
             res["warm"] = warm is not None
+            # where the first solve started: this flight's readiness / previous plan, the shipped
+            # warm-start table (a nearer failure time), or the automatic guess
+            res["warm_source"] = ("table" if out.attempts and out.attempts[0]["step"] == "table"
+                                  else ("plan" if kind == "replan" and warm is memory.get("plan") else "readiness")
+                                  if warm is not None else "none")
             if out.status == "solved":
                 memory["readiness" if kind == "readiness" else "plan"] = out.solution
             elif out.status == "infeasible" and kind == "readiness" and out.elastic is not None:

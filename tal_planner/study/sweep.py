@@ -34,7 +34,7 @@ def planner():
     global _PLANNER
     if _PLANNER is None:
         from ..planner import AbortPlanner
-        _PLANNER = AbortPlanner()
+        _PLANNER = AbortPlanner(warm_table=None)  # the thesis re-run: every case cold, from the automatic guess
     return _PLANNER
 
 

@@ -141,4 +141,36 @@ MUTATIONS = [
         "new": "                p.send_signal(signal.SIGKILL)\n",
         "tests": ["tests/test_ros_commands.py", "-k", "signal_mid_flight"],  # ~15 s
     },
+    {
+        "name": "table-nearest-picks-the-farthest-entry",
+        "what": "the warm-start table hands out its entry farthest in failure time",
+        "file": "tal_planner/abort_table.py",
+        "old": "i = int(np.argmin(np.abs(e.t - t0)))",
+        "new": "i = int(np.argmax(np.abs(e.t - t0)))",
+        "tests": ["tests/test_abort_table.py", "-k", "nearest or nearer"],
+    },
+    {
+        "name": "table-beats-the-flights-own-plan-on-a-tie",
+        "what": "a readiness plan as near in failure time as the table's entry is replaced by the entry",
+        "file": "tal_planner/planner.py",
+        "old": 'abs(warm.phases["ascent"].t0 - t0) <= abs(hit[1] - t0)',
+        "new": 'abs(warm.phases["ascent"].t0 - t0) < abs(hit[1] - t0)',
+        "tests": ["tests/test_abort_table.py", "-k", "nearer"],
+    },
+    {
+        "name": "table-of-another-nlp-loaded",
+        "what": "the shipped warm-start table is loaded without checking the NLP it was built for",
+        "file": "tal_planner/planner.py",
+        "old": "            table = AbortTable.load(path, tr)\n",
+        "new": "            table = AbortTable.load(path)\n",
+        "tests": ["tests/test_abort_table.py", "-k", "refused"],
+    },
+    {
+        "name": "table-from-another-vehicle",
+        "what": "the table is stale: today's external tank is 1 % heavier than the one it was built for",
+        "file": "tal_planner/data/vehicle.toml",
+        "old": "[mass.et_dry_mass]\nvalue = 66000.0",
+        "new": "[mass.et_dry_mass]\nvalue = 66660.0",
+        "tests": ["tests/test_abort_table.py", "-k", "converged"],
+    },
 ]
