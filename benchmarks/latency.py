@@ -28,7 +28,9 @@ find it (--reuse-workers keeps the workers; later points then profit from earlie
 Latency = wall time from the sim's EngineFailure publish (sim.failure_wall, perf_counter
 right after publish) to the probe's reception of the AbortDecision (same process, same
 clock). The decision's own decision_latency_s (decision node's reception of the failure ->
-its publish) is printed next to it. A breakdown (guess / NLP / scoring per attempt, from
+its publish) is printed next to it. Failure -> provisional plan (warm points): published (the
+decision node's publish, same clock) and received (the probe's callback, behind the shared
+in-process executor). A breakdown (guess / NLP / scoring per attempt, from
 AbortPlanner.plan's attempts) of one cold and one warm plan is measured in-process at the
 end, after the ROS system is shut down.
 
@@ -96,6 +98,8 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
     t_fail = t_fail_of(pct)
     ready_wall = ready_age = None
     cfg_s = None
+    system.decision.trigger_deactivate()  # a new flight for the decision node (its activation): no
+    system.decision.trigger_activate()    # earlier failure in progress, no readiness plans held
     if fresh:  # a new flight: new worker processes, no warm memory, no CasADi solver built yet
         pl = system.planner
         pl.trigger_deactivate()
@@ -142,6 +146,11 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
     prov = probe.timed(C.PROVISIONAL_PLAN, lambda m: m.failure_id == fid)
     row["provisional_s"] = (prov[0][0] - sim.failure_wall) if prov else None
     row["provisional_site"] = prov[0][1].site_id if prov else ""
+    # published by the decision node (its own clock = the sim's: one process); the probe's
+    # reception above adds the in-process executor's queue (the planner node's failure work
+    # holds the GIL meanwhile; measured 9-115 ms), which a vehicle in its own process does not see
+    pub = system.decision.provisional.get(fid, {}).get("published_wall")
+    row["provisional_published_s"] = (pub - sim.failure_wall) if pub is not None else None
     row["decision_latency_s"] = d.decision_latency_s
     row["chosen"] = d.chosen_site_id
     row["feasible"] = bool(d.feasible)
@@ -190,7 +199,8 @@ def print_row(r):
     if r.get("readiness_age_s") is not None:
         head += f" ready age {r['readiness_age_s']:>4.0f} s ({r['readiness_round_wall_s']:.1f} s wall)"
     if r.get("provisional_s") is not None:
-        head += f"  provisional {r['provisional_site']} after {r['provisional_s'] * 1e3:.1f} ms"
+        head += (f"  provisional {r['provisional_site']} published after {r['provisional_published_s'] * 1e3:.1f} ms, "
+                 f"received after {r['provisional_s'] * 1e3:.1f} ms")
     print(head, flush=True)
     for sid in SITES:
         c = s.get(sid)
@@ -335,6 +345,9 @@ def main():
         "cold_no_table_failure_to_decision_s": med(r["latency_s"] for r in bare_rows),
         "cold_no_table_max_s": max((r["latency_s"] for r in bare_rows), default=None),
         "failure_to_provisional_s": med(r.get("provisional_s") for r in warm_rows),
+        "failure_to_provisional_published_s": med(r.get("provisional_published_s") for r in warm_rows),
+        "failure_to_provisional_published_max_s": max((r["provisional_published_s"] for r in warm_rows
+                                                       if r.get("provisional_published_s") is not None), default=None),
         "failure_to_provisional_max_s": max((r["provisional_s"] for r in warm_rows if r.get("provisional_s") is not None),
                                             default=None),
         "replan_s": med(rp["latency_s"] for rp in solved_rp),

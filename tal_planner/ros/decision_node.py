@@ -269,8 +269,9 @@ class DecisionNode(LifecycleNode):
         plan.header.stamp = C.now_stamp(self)
         if self._pub_prov is not None:
             self._pub_prov.publish(plan)
+        w1 = time.perf_counter()
         e["provisional"] = {"site_id": sid, "age_s": age, "distance_m": dist, "cost": cost,
-                            "latency_s": time.perf_counter() - w0}
+                            "latency_s": w1 - w0, "published_wall": w1}  # perf_counter, this process
         self.provisional[fid] = e["provisional"]
         self.get_logger().warning(f"failure {fid}: PROVISIONAL plan to {sid} (readiness plan {age:.1f} s old, "
                                   f"{dist / 1e3:.0f} km) after {e['provisional']['latency_s'] * 1e3:.1f} ms")
