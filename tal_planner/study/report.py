@@ -319,11 +319,33 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
                          f"{' / '.join(_f(t) for t in ts[4:])} |")
     L.append("")
 
+    L += _entry_loads(recs, pcts, sites)
     if figs:
         L += ["## Figures", ""] + [f"* `{f}`" for f in figs] + [""]
 
     L.append(DIFFERENCES)
     return "\n".join(L) + "\n"
+
+
+def _entry_loads(recs, pcts, sites) -> list[str]:
+    """Markdown: per solved k = (1, 1, 1) case, the entry's peak sensed acceleration (from Eq. 7.1
+    term 4 = max a^2 / a_max^2) and the phase-2 coast and entry durations: the entry loads are
+    soft (normalisers, not limits), so this is where an optimiser's short, hard entry shows."""
+    from ..vehicle.config import load_vehicle
+    from .sweep import wkey
+    veh = load_vehicle()
+    L = ["## Entry loads (k = (1, 1, 1); soft in the thesis's problem)", "",
+         "| case | entry peak sensed acceleration | Eq. 7.1 term 4 | phase 2 (OMS) | entry |", "|---|---|---|---|---|"]
+    for p in pcts:
+        for s in sites:
+            r = recs.get((p, s, wkey((1.0, 1.0, 1.0))))
+            if not r or r.get("status") != "solved" or not r.get("terms") or not r.get("phase_times"):
+                continue
+            g = math.sqrt(max(r["terms"][3], 0.0)) * veh.a_max / veh.g0
+            pt = r["phase_times"]
+            L.append(f"| {p} % {s} | {g:.2f} g | {r['terms'][3]:.3f} | {pt['oms'][1] - pt['oms'][0]:.0f} s | "
+                     f"{pt['entry'][1] - pt['entry'][0]:.0f} s |")
+    return L + [""]
 
 
 DIFFERENCES = """## Where we differ from the thesis and why
@@ -356,14 +378,13 @@ and `tal_planner/data/vehicle.toml`.
   inside the real box (optimal plans end on the corner of the box they aim at). The sweep in
   docs/study was run with the acceptance wanting 2 % of a half-width (`planner.FLOWN_MARGIN`;
   a plan short of it is re-aimed against its flown drift). The thesis plans to the full box.
-* **Entry loads are soft, as in the thesis — and 100 % → Senegal shows what that allows.** a_max,
-  Qdot_max and q_max appear only as normalisers of J3 and of Eq. 7.1, not as path constraints.
-  The integral J3 rewards a short entry: at 100 % the optimum this sweep reaches coasts ~590 s in
-  phase 2 and then flies a 200 s entry whose sensed acceleration peaks at ≈ 8 g (term 4 ≈ 11,
-  i.e. 3.3 a_max) — an optimiser's artefact no crew would fly. Other starts of the same case
-  reach a 4.7 cost minimum (tal-plan, one revision earlier: 4.66; SPEC §7.6: several local minima).
-  Hard entry load limits are the fix;
-  they change the thesis's problem and are not in this revision.
+* **Entry loads are soft, as in the thesis.** a_max, Qdot_max and q_max appear only as
+  normalisers of J3 and of Eq. 7.1, not as path constraints, and the integral J3 rewards a short
+  entry: an optimiser may fly a short, hard entry (the table "Entry loads" above). The sweep of
+  2026-12-16 reached, at 100 % → Senegal, a minimum with a ~590 s coast and a 200 s entry peaking
+  near 8 g (term 4 ≈ 11); today's sweep reaches the 4.6 cost minimum, 4.2 g (SPEC §7.6: several
+  local minima; which one a sweep reaches depends on the start). Hard entry load limits would
+  rule the hard ones out; they change the thesis's problem and are not in this revision.
 * **Peaks by maximisation; vanished phases.** Terms 1–4 are the interpolant's peaks found by
   maximisation; a phase of zero duration scores 0 (at 100 % phase 1 vanishes).
 * **Rate-limited entry bank and smoothing.** Our entry bank angle is a state with a bounded rate
