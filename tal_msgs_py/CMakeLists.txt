@@ -64,6 +64,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AbortCandidate.msg"
   "msg/AbortDecision.msg"
   "msg/SiteReachability.msg"
+  "msg/AbortCapability.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

@@ -81,6 +81,21 @@ def test_demo_bag_has_every_topic_with_the_recorded_counts(demo):
         topics = {c.topic: c.msgcount for c in reader.connections}
     for t, _ in record_topics():
         assert t in topics, t
-    for t in ("/clock", "/vehicle/state", "/abort/decision", "/abort/plan", "/abort/candidates", "/abort/readiness"):
+    for t in ("/clock", "/vehicle/state", "/abort/decision", "/abort/plan", "/abort/candidates", "/abort/readiness",
+              "/abort/capability"):
         assert topics[t] > 0, t
     assert {k: v for k, v in topics.items() if v} == {k: v for k, v in counts.items() if v}
+    # the abort capability round-trips through the bag (decoded by an independent reader): one
+    # entry per site in every array, windows inside the second stage, edges ordered
+    with AnyReader([path]) as reader:
+        caps = [reader.deserialize(raw, c.msgtype) for c, _, raw in
+                reader.messages(connections=[c for c in reader.connections if c.topic == "/abort/capability"])]
+    assert caps and [m.t_s for m in caps] == sorted(m.t_s for m in caps)
+    for m in caps:
+        n = len(m.site_ids)
+        assert n >= 1 and all(len(getattr(m, f)) == n for f in (
+            "reachable_now", "verdict_t_s", "cost_now", "window_open_s", "window_open_uncertainty_s", "window_close_s",
+            "window_close_uncertainty_s", "time_to_close_s", "downrange_miss_km", "crossrange_miss_km", "binding"))
+        for lo, hi in zip(m.window_open_s, m.window_close_s):
+            assert (lo != lo and hi != hi) or 0.0 <= lo <= hi <= 387.0, (m.t_s, lo, hi)
+    assert any(any(m.reachable_now) for m in caps)

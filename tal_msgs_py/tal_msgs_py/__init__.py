@@ -16,6 +16,7 @@ from .topics import (
     ABORT_PLAN,
     ABORT_DECISION,
     ABORT_READINESS,
+    ABORT_CAPABILITY,
     CLOCK,
 )
 from .qos import QosSpec, QOS, qos_profile, qos_for_topic, qos_to_rosbag2_dict
@@ -33,7 +34,7 @@ from .conversions import (
 __all__ = [
     "TOPICS", "TOPIC_TYPES", "TOPIC_QOS",
     "VEHICLE_STATE", "ENGINE_FAILURE", "NAVSAT", "ABORT_CANDIDATES", "ABORT_PLAN",
-    "ABORT_DECISION", "ABORT_READINESS", "CLOCK",
+    "ABORT_DECISION", "ABORT_READINESS", "ABORT_CAPABILITY", "CLOCK",
     "QosSpec", "QOS", "qos_profile", "qos_for_topic", "qos_to_rosbag2_dict",
     "PhaseArrays", "pack_phase", "unpack_phase",
     "seconds_to_time", "time_to_seconds", "time_to_ns",

@@ -11,6 +11,7 @@ ABORT_CANDIDATES = "/abort/candidates"
 ABORT_PLAN = "/abort/plan"
 ABORT_DECISION = "/abort/decision"
 ABORT_READINESS = "/abort/readiness"
+ABORT_CAPABILITY = "/abort/capability"
 CLOCK = "/clock"
 
 #: short key -> topic name
@@ -22,6 +23,7 @@ TOPICS = {
     "abort_plan": ABORT_PLAN,
     "abort_decision": ABORT_DECISION,
     "abort_readiness": ABORT_READINESS,
+    "abort_capability": ABORT_CAPABILITY,
     "clock": CLOCK,
 }
 
@@ -36,6 +38,8 @@ TOPIC_TYPES = {
     ABORT_PLAN: "tal_msgs/msg/AbortPlan",
     ABORT_DECISION: "tal_msgs/msg/AbortDecision",
     ABORT_READINESS: "tal_msgs/msg/SiteReachability",
+    # per site: reachable now and the TAL window in failure time (predicted, moved by readiness)
+    ABORT_CAPABILITY: "tal_msgs/msg/AbortCapability",
     CLOCK: "rosgraph_msgs/msg/Clock",
 }
 
@@ -48,5 +52,6 @@ TOPIC_QOS = {
     ABORT_PLAN: "plans",
     ABORT_DECISION: "decisions",
     ABORT_READINESS: "readiness",
+    ABORT_CAPABILITY: "readiness",
     CLOCK: "clock",
 }

@@ -6,7 +6,8 @@ The decision is made when every expected site (parameter ``sites``) has answered
 wall-clock ``deadline_s`` after the failure (or its first candidate), whichever comes
 first; and (``tal_planner.decision_rule``, unless ``wait_for_unreachable``) as soon as a
 feasible candidate is in and every site still missing was found unreachable by the latest
-readiness round (/abort/readiness, at most ``readiness_max_age_s`` before the failure), or
+readiness round (/abort/readiness, at most ``readiness_max_age_s`` before the failure) or whose
+TAL window in the latest abort capability (/abort/capability) does not hold the failure time, or
 ``decision_grace_s`` after the first feasible candidate: proving a site infeasible takes
 13-20 s late in the ascent. At the deadline, missing sites are listed as TIMEOUT; if no candidate is feasible
 and ``readiness_fallback`` is on, the best *fresh* readiness plan of this flight (failure_id
@@ -107,6 +108,7 @@ class DecisionNode(LifecycleNode):
         self.decided: dict[int, object] = {}     # failure_id -> AbortDecision (kept across flights)
         self.readiness_plans: dict[str, object] = {}
         self.readiness_verdicts: dict[str, tuple] = {}  # site -> (t0 of its latest readiness plan, SOLVED?)
+        self.capability: dict[str, dict] = {}  # site -> its window from the latest AbortCapability (+ "t_s")
         self.rejected: list[tuple[str, str]] = []  # (site_id, reason) of rejected candidates
         self._seen: set[tuple] = set()            # (topic, failure_id, site_id, stamp ns) of every flight
         self.states: list = []                    # recent VehicleState (t_s, r, theta, phi, v)
@@ -139,11 +141,12 @@ class DecisionNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
-        from tal_msgs.msg import AbortPlan, EngineFailure, SiteReachability, VehicleState
+        from tal_msgs.msg import AbortCapability, AbortPlan, EngineFailure, SiteReachability, VehicleState
         with self._lock:  # a new flight
             self.pending.clear()
             self.readiness_plans.clear()
             self.readiness_verdicts.clear()
+            self.capability.clear()
             self.flight_failures.clear()
             self.states.clear()
             self.p = values(self, DECISION_PARAMS)
@@ -157,6 +160,8 @@ class DecisionNode(LifecycleNode):
                                      T.qos_for_topic(T.VEHICLE_STATE)),
             self.create_subscription(SiteReachability, T.ABORT_READINESS, self._on_readiness,
                                      T.qos_for_topic(T.ABORT_READINESS)),
+            self.create_subscription(AbortCapability, T.ABORT_CAPABILITY, self._on_capability,
+                                     T.qos_for_topic(T.ABORT_CAPABILITY)),
         ]
         self._stop.clear()
         self._thread = threading.Thread(target=self._deadline_loop, name="tal-decision-deadline", daemon=True)
@@ -226,6 +231,38 @@ class DecisionNode(LifecycleNode):
                 # not planned (worker down, solve killed or failed) has none and stays waited for
                 if ok or why.startswith("infeasible"):
                     self.readiness_verdicts[str(sid)] = (t, bool(ok))
+
+    @guarded
+    def _on_capability(self, msg) -> None:
+        """The planner's abort capability: per site, the TAL window holding (or next after) its t_s."""
+        n = len(msg.site_ids)
+        arrays = (msg.window_open_s, msg.window_open_uncertainty_s, msg.window_close_s, msg.window_close_uncertainty_s)
+        if not math.isfinite(msg.t_s) or any(len(a) != n for a in arrays):
+            self.get_logger().warning(f"malformed abort capability at t={msg.t_s}: ignored")
+            return
+        with self._lock:
+            if self._latched("capability", msg, (repr(float(msg.t_s)),)):
+                return
+            for sid, lo, dlo, hi, dhi in zip(msg.site_ids, *arrays):
+                self.capability[str(sid)] = {"t_s": float(msg.t_s), "open_s": lo, "open_unc_s": dlo,
+                                             "close_s": hi, "close_unc_s": dhi}
+
+    def window_closed(self, t_fail: float) -> dict:
+        """Sites whose TAL window (latest AbortCapability, from at most readiness_max_age_s before
+        the failure) does not hold t_fail beyond its edges' uncertainty: site -> why."""
+        out = {}
+        if self.p.get("wait_for_unreachable", False) or not math.isfinite(t_fail):
+            return out
+        for s, w in self.capability.items():
+            if not -1e-6 <= t_fail - w["t_s"] <= self.p["readiness_max_age_s"]:
+                continue
+            if not math.isfinite(w["open_s"]):
+                out[s] = f"no TAL window left after t={w['t_s']:.1f} s (abort capability)"
+            elif t_fail > w["close_s"] + w["close_unc_s"]:
+                out[s] = f"its TAL window closed at {w['close_s']:.1f} ± {w['close_unc_s']:.1f} s (abort capability)"
+            elif t_fail < w["open_s"] - w["open_unc_s"]:
+                out[s] = f"its TAL window opens at {w['open_s']:.1f} ± {w['open_unc_s']:.1f} s (abort capability)"
+        return out
 
     @guarded
     def _on_failure(self, msg) -> None:
@@ -319,11 +356,13 @@ class DecisionNode(LifecycleNode):
             return
         answered = {s: m.status == m.SOLVED for s, m in e["candidates"].items()}
         unreachable = self.unreachable(e["t_failure"])
+        closed = self.window_closed(e["t_failure"])
         since = time.perf_counter() - e["first_feasible"] if "first_feasible" in e else None
-        if decide_now(self.p["sites"], answered, unreachable, since, self.p["decision_grace_s"]):
+        if decide_now(self.p["sites"], answered, unreachable | set(closed), since, self.p["decision_grace_s"]):
             missing = sorted(set(self.p["sites"]) - set(answered))
             e["not_waited_for"] = {s: ("unreachable at the latest readiness round, and a feasible plan was in"
                                        if s in unreachable else
+                                       f"{closed[s]}, and a feasible plan was in" if s in closed else
                                        f"a feasible plan was in for {self.p['decision_grace_s']:.1f} s (decision_grace_s)")
                                    for s in missing}
             self._decide(fid, deadline=False)

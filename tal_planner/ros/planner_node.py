@@ -66,6 +66,8 @@ class PlannerNode(LifecycleNode):
         self.readiness_newest: dict[str, float] = {}     # site -> state time of its newest finished one
         self.readiness_reachable: dict[str, bool] = {}   # site -> its latest readiness verdict (plan or proof)
         self.callouts: list[dict] = []                   # {t_s, site_id, text} of this flight
+        self.capability = None                           # capability.CapabilityTracker (configure)
+        self._pub_cap = None
         self.pending_replan: tuple | None = None
         self.last_replan_t = -math.inf
         self.readiness_log: list[dict] = []
@@ -120,10 +122,53 @@ class PlannerNode(LifecycleNode):
         self._pub_cand = self.create_lifecycle_publisher(*_pubargs(T.ABORT_CANDIDATES))
         self._pub_ready = self.create_lifecycle_publisher(*_pubargs(T.ABORT_READINESS))
         self._pub_plan = self.create_lifecycle_publisher(*_pubargs(T.ABORT_PLAN))
+        self._pub_cap = self.create_lifecycle_publisher(*_pubargs(T.ABORT_CAPABILITY))
+        self.capability = self._make_capability()
         from std_msgs.msg import String
         self._pub_callout = self.create_lifecycle_publisher(String, C.CALLOUTS, T.qos_profile("events"))
         self._make_diagnostics()
         return TransitionCallbackReturn.SUCCESS
+
+    def _make_capability(self):
+        """The capability tracker of the known sites, predicted from the warm-start table the
+        workers use (warm_table; 'none': no prediction, windows from readiness alone)."""
+        from tal_planner.capability import CapabilityTracker, table_verdicts
+        spec = self.p["warm_table"]
+        predicted = {}
+        if spec not in ("", "none"):
+            from tal_planner.abort_table import DEFAULT_PATH, AbortTable
+            path = DEFAULT_PATH if spec == "shipped" else spec
+            try:
+                table = AbortTable.load(path)
+                predicted = table_verdicts(table)
+                self.get_logger().info(f"abort capability predicted from {path} (built {table.meta.get('built', '?')})")
+            except (OSError, ValueError, KeyError) as exc:
+                self.get_logger().error(f"abort capability: no prediction ({type(exc).__name__}: {exc}); "
+                                        "windows from readiness verdicts only")
+        return CapabilityTracker(list(self.sites) + list(self.unknown), predicted)  # unknown: never reachable
+
+    def _publish_capability(self, t_now: float) -> None:
+        """AbortCapability for state time t_now, and the "LAST <SITE>" call-outs due."""
+        if self.capability is None or self._pub_cap is None or not self._active:
+            return
+        from tal_msgs.msg import AbortCapability
+        rows = self.capability.snapshot(t_now)
+        m = AbortCapability()
+        m.header.stamp = C.now_stamp(self)
+        m.header.frame_id = "earth"
+        m.t_s = float(t_now)
+        m.site_ids = [r["site_id"] for r in rows]
+        m.reachable_now = [r["reachable_now"] for r in rows]
+        for field, key in (("verdict_t_s", "verdict_t_s"), ("cost_now", "cost_now"), ("window_open_s", "window_open_s"),
+                           ("window_open_uncertainty_s", "window_open_unc_s"), ("window_close_s", "window_close_s"),
+                           ("window_close_uncertainty_s", "window_close_unc_s"), ("time_to_close_s", "time_to_close_s"),
+                           ("downrange_miss_km", "downrange_miss_km"), ("crossrange_miss_km", "crossrange_miss_km")):
+            setattr(m, field, [float(r[key]) for r in rows])
+        m.binding = [r["binding"] for r in rows]
+        self._pub_cap.publish(m)
+        self._count(T.ABORT_CAPABILITY)
+        for site, text in self.capability.callouts(t_now):
+            self._emit_callout(site, text, t_now)
 
     def _make_diagnostics(self):
         from diagnostic_msgs.msg import DiagnosticArray
@@ -150,6 +195,8 @@ class PlannerNode(LifecycleNode):
             self.readiness_newest.clear()
             self.readiness_reachable.clear()
             self.callouts.clear()
+            if self.capability is not None:
+                self.capability.reset()
             self.last_replan_t = -math.inf
             self.latest_msg = self.latest_state = self.latest_nominal = None
             self.pending_replan = None
@@ -158,7 +205,10 @@ class PlannerNode(LifecycleNode):
                 self.pool.reset_memory()
             self._active = True
         self.get_logger().info("active")
-        return super().on_activate(state)
+        ret = super().on_activate(state)
+        with self._lock:  # the prediction, for subscribers before the first readiness round
+            self._publish_capability(0.0)
+        return ret
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         with self._lock:
@@ -512,6 +562,10 @@ class PlannerNode(LifecycleNode):
                 if res["status"] in ("solved", "infeasible"):  # a plan or a proof, not a killed or failed solve
                     self.readiness_newest[res["site_id"]] = max(res["t0"], self.readiness_newest.get(res["site_id"], -math.inf))
                     self._callout(res["site_id"], res["status"] == "solved", res["t0"])
+                    if self.capability is not None:
+                        self.capability.observe(res["site_id"], res["t0"], res["status"] == "solved",
+                                                cost=res.get("score_total", math.nan), miss=res.get("reach_miss"),
+                                                binding=res.get("binding", ""))
                 self._publish_result(res)
                 if not r["pending"]:
                     self._finish_readiness(r)
@@ -521,13 +575,15 @@ class PlannerNode(LifecycleNode):
     def _callout(self, site: str, reachable: bool, t: float) -> None:
         """Call out a crossed TAL boundary, once per crossing: "TAL <SITE> AVAILABLE" when a site's
         readiness verdict becomes reachable, "NEGATIVE <SITE>" when it stops being (logged,
-        published on /abort/callouts, recorded)."""
+        published on /abort/callouts, recorded). "LAST <SITE>": `_publish_capability`."""
         prev = self.readiness_reachable.get(site)
         self.readiness_reachable[site] = reachable
         if (prev is None and not reachable) or prev == reachable:
             return  # no crossing (a site never reachable yet is not called out)
         name = site.upper().replace("_", " ")
-        text = f"TAL {name} AVAILABLE" if reachable else f"NEGATIVE {name}"
+        self._emit_callout(site, f"TAL {name} AVAILABLE" if reachable else f"NEGATIVE {name}", t)
+
+    def _emit_callout(self, site: str, text: str, t: float) -> None:
         self.callouts.append({"t_s": float(t), "site_id": site, "text": text})
         self.get_logger().warning(f"CALL-OUT: {text} (t={t:.1f} s)")
         if self._pub_callout is not None and self._active:
@@ -564,6 +620,7 @@ class PlannerNode(LifecycleNode):
         self.readiness_log.append({"t": r["t"], "wall_s": wall, "sites": dict(zip(ids, zip(reach, cost)))})
         self.get_logger().info(f"readiness t={r['t']:.1f} s ({wall:.1f} s wall): " + ", ".join(
             f"{s} {'OK %.3f' % c if ok else 'NO'}" for s, ok, c in zip(ids, reach, cost)))
+        self._publish_capability(r["t"])
 
     def _count(self, topic: str) -> None:
         self.published[topic] = self.published.get(topic, 0) + 1

@@ -121,6 +121,13 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
             res["warm_source"] = ("table" if out.attempts and out.attempts[0]["step"] == "table"
                                   else ("plan" if kind == "replan" and warm is memory.get("plan") else "readiness")
                                   if warm is not None else "none")
+            if out.status == "infeasible" and out.elastic is not None and kind != "replan":
+                # what the closest reachable plan misses (the capability's margin, km)
+                from tal_planner.boundaries import classify
+                from tal_planner.planner import reach_miss
+                miss = reach_miss(planner.veh, state, site, out.elastic)
+                res["reach_miss"] = {k: miss[k] for k in ("downrange_km", "crossrange_km")}
+                res["binding"] = classify(planner.veh, miss)
             if out.status == "solved":
                 memory["readiness" if kind == "readiness" else "plan"] = out.solution
             elif out.status == "infeasible" and kind == "readiness" and out.elastic is not None:

@@ -173,4 +173,28 @@ MUTATIONS = [
         "new": "[mass.et_dry_mass]\nvalue = 66660.0",
         "tests": ["tests/test_abort_table.py", "-k", "converged"],
     },
+    {
+        "name": "decision-ignores-closed-windows",
+        "what": "the decision node waits for a site whose TAL window (abort capability) closed before the failure",
+        "file": "tal_planner/ros/decision_node.py",
+        "old": "decide_now(self.p[\"sites\"], answered, unreachable | set(closed), since,",
+        "new": "decide_now(self.p[\"sites\"], answered, unreachable, since,",
+        "tests": ["tests/test_faults.py", "-k", "window_does_not_hold"],
+    },
+    {
+        "name": "last-callout-every-round",
+        "what": "\"LAST <SITE>\" called out at every readiness round before the close, not once",
+        "file": "tal_planner/capability.py",
+        "old": 'if w["close_s"] - t_now <= self.last_lead_s and sid not in self._last_called:',
+        "new": 'if w["close_s"] - t_now <= self.last_lead_s:',
+        "tests": ["tests/test_capability.py", "tests/test_faults.py", "-k", "last"],
+    },
+    {
+        "name": "capability-ignores-readiness",
+        "what": "the TAL windows stay the pre-flight prediction: readiness verdicts never move them",
+        "file": "tal_planner/capability.py",
+        "old": "        if not self.observed:\n            return list(self.predicted)",
+        "new": "        if True:\n            return list(self.predicted)",
+        "tests": ["tests/test_capability.py"],
+    },
 ]

@@ -1,0 +1,183 @@
+"""Abort capability on board: per site, reachable now, and its TAL window in failure time.
+
+A *window* is an interval of failure times (sim s of the second stage) in which a TAL to the
+site is feasible. Its edges come from verdicts at known failure times — a plan (reachable) or an
+infeasibility proof (not) — each edge bracketed by the two neighbouring verdicts that differ,
+placed at the bracket's midpoint, with half its width as the uncertainty.
+
+Where the verdicts come from:
+* **before flight** (the prediction): the shipped warm-start table (`abort_table`): a verdict
+  every 10 s along the nominal ascent, planned on the ground with the onboard planner;
+* **in flight**: every abort-readiness verdict (a plan or a proof from the vehicle's own nominal
+  state, every readiness period). The past is what readiness found; the future is what the
+  table predicts: the verdicts in use are the table's before the first readiness verdict, the
+  readiness verdicts, then the table's after the newest one. A readiness verdict that
+  disagrees with the prediction therefore moves the edge (its bracket is then the readiness
+  time and the next predicted time), as a bisection step would, at no extra solve.
+
+Call-outs (`CapabilityTracker.callouts`): "LAST <SITE>" once per window, when the time left to
+its predicted close is at most `LAST_LEAD_S` while the site is reachable now (the last
+readiness period in which a TAL there is still available); "TAL <SITE> AVAILABLE" and
+"NEGATIVE <SITE>" are the planner node's, on each crossing of the readiness verdict.
+
+ROS-free; the planner node publishes `CapabilityTracker.snapshot` as tal_msgs/AbortCapability.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+__all__ = ["LAST_LEAD_S", "Point", "windows", "SiteCapability", "CapabilityTracker", "table_verdicts"]
+
+LAST_LEAD_S = 10.0  # one readiness period: "LAST" is the last round before the predicted close
+T_END_S = 386.988   # end of the second stage on the nominal ascent (the thesis's 100 % point)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One verdict: failure time [s], reachable?, and where it came from ("table" | "readiness")."""
+    t: float
+    reachable: bool
+    source: str = "table"
+
+
+def windows(points, t_lo: float = 0.0, t_hi: float = T_END_S) -> list[dict]:
+    """Reachable intervals of failure time from verdicts (any order): [{open_s, open_unc_s,
+    close_s, close_unc_s}], an edge at its bracket's midpoint with half its width as the
+    uncertainty; a window reachable at the first (last) verdict opens at t_lo (closes at t_hi)
+    with uncertainty 0 (nothing is known outside the verdicts: the second stage's ends)."""
+    ps = sorted(points, key=lambda p: p.t)
+    out, cur = [], None
+    for a, b in zip([None] + ps, ps):
+        if b.reachable and (a is None or not a.reachable):
+            cur = ({"open_s": t_lo, "open_unc_s": 0.0} if a is None else
+                   {"open_s": 0.5 * (a.t + b.t), "open_unc_s": 0.5 * (b.t - a.t)})
+        if a is not None and a.reachable and not b.reachable:
+            cur.update(close_s=0.5 * (a.t + b.t), close_unc_s=0.5 * (b.t - a.t))
+            out.append(cur)
+            cur = None
+    if cur is not None:
+        cur.update(close_s=t_hi, close_unc_s=0.0)
+        out.append(cur)
+    return out
+
+
+@dataclass
+class SiteCapability:
+    """One site: the predicted verdicts, the readiness verdicts seen, the latest one's figures."""
+    site_id: str
+    predicted: list[Point] = field(default_factory=list)
+    observed: list[Point] = field(default_factory=list)
+    cost_now: float = math.nan
+    miss: dict = field(default_factory=dict)   # unreachable now: planner.reach_miss of the proof
+    binding: str = ""
+
+    def observe(self, t: float, reachable: bool, cost: float = math.nan, miss: dict | None = None,
+                binding: str = "") -> None:
+        """A readiness verdict at state time t (a plan or an infeasibility proof; not a failed
+        solve). Verdicts older than the newest are kept for the past but do not move 'now'."""
+        self.observed = [p for p in self.observed if abs(p.t - t) > 1e-6] + [Point(float(t), bool(reachable), "readiness")]
+        self.observed.sort(key=lambda p: p.t)
+        if float(t) >= self.observed[-1].t - 1e-6:
+            self.cost_now = float(cost) if reachable else math.nan
+            self.miss = {} if reachable else dict(miss or {})
+            self.binding = "" if reachable else binding
+
+    @property
+    def now(self) -> Point | None:
+        """The newest readiness verdict (None before the first)."""
+        return self.observed[-1] if self.observed else None
+
+    def points(self) -> list[Point]:
+        """Verdicts in use: predicted before the first readiness verdict, readiness, predicted after the newest."""
+        if not self.observed:
+            return list(self.predicted)
+        lo, hi = self.observed[0].t, self.observed[-1].t
+        return ([p for p in self.predicted if p.t < lo - 1e-6] + self.observed
+                + [p for p in self.predicted if p.t > hi + 1e-6])
+
+    def window_for(self, t: float) -> dict | None:
+        """The window holding failure time t, else the next one after t, else None."""
+        ws = windows(self.points())
+        for w in ws:
+            if w["close_s"] >= t:
+                return w
+        return None
+
+    def closed_for(self, t: float) -> bool:
+        """True when a failure at t is outside every window by more than the edges' uncertainty
+        (the decision need not wait for this site)."""
+        ws = windows(self.points())
+        if not ws and not self.points():
+            return False  # nothing known: not closed
+        for w in ws:
+            if w["open_s"] - w["open_unc_s"] <= t <= w["close_s"] + w["close_unc_s"]:
+                return False
+        return True
+
+
+def table_verdicts(table) -> dict[str, list[Point]]:
+    """Per site, the shipped warm-start table's verdicts as predicted points (solved = reachable,
+    infeasible = not; a grid time not stored, e.g. a failed plan, is no verdict)."""
+    from .abort_table import STATUS
+    return {sid: [Point(float(t), STATUS[int(s)] == "solved") for t, s in zip(e.t, e.status)]
+            for sid, e in table.sites.items()}
+
+
+class CapabilityTracker:
+    """Capability of a set of sites along one flight (planner node state; ROS-free)."""
+
+    def __init__(self, site_ids, predicted: dict[str, list[Point]] | None = None, last_lead_s: float = LAST_LEAD_S):
+        predicted = predicted or {}
+        self.sites = {s: SiteCapability(s, list(predicted.get(s, []))) for s in site_ids}
+        self.last_lead_s = float(last_lead_s)
+        self._last_called: set[str] = set()  # sites called "LAST" in their current window
+
+    def reset(self) -> None:
+        """A new flight: forget the readiness verdicts and call-outs (the prediction stays)."""
+        for c in self.sites.values():
+            c.observed, c.cost_now, c.miss, c.binding = [], math.nan, {}, ""
+        self._last_called.clear()
+
+    def observe(self, site_id: str, t: float, reachable: bool, **kw) -> None:
+        """A readiness verdict for site_id (SiteCapability.observe); unreachable ends its window
+        (a later window gets its own "LAST")."""
+        if site_id in self.sites:
+            self.sites[site_id].observe(t, reachable, **kw)
+            if not self.sites[site_id].now.reachable:
+                self._last_called.discard(site_id)
+
+    def callouts(self, t_now: float) -> list[tuple[str, str]]:
+        """'LAST <SITE>' for every site reachable now whose window (not the second stage's end)
+        closes within last_lead_s of t_now, once per window: (site_id, text), in site order."""
+        out = []
+        for sid, c in self.sites.items():
+            now = c.now
+            if now is None or not now.reachable:
+                continue
+            w = c.window_for(t_now)
+            if w is None or w["close_s"] >= T_END_S - 1e-6 or w["open_s"] > t_now:
+                continue
+            if w["close_s"] - t_now <= self.last_lead_s and sid not in self._last_called:
+                self._last_called.add(sid)
+                out.append((sid, f"LAST {sid.upper().replace('_', ' ')}"))
+        return out
+
+    def snapshot(self, t_now: float) -> list[dict]:
+        """Per site (in order): reachable now, verdict time, cost now, the window holding t_now
+        or the next one (open/close with uncertainty, time to close), and for an unreachable site
+        what its closest reachable plan misses (downrange + long / crossrange + left, km)."""
+        rows = []
+        for sid, c in self.sites.items():
+            now, w = c.now, c.window_for(t_now)
+            nan = math.nan
+            rows.append({
+                "site_id": sid, "reachable_now": bool(now.reachable) if now else False,
+                "verdict_t_s": now.t if now else nan, "cost_now": c.cost_now,
+                "window_open_s": w["open_s"] if w else nan, "window_open_unc_s": w["open_unc_s"] if w else nan,
+                "window_close_s": w["close_s"] if w else nan, "window_close_unc_s": w["close_unc_s"] if w else nan,
+                "time_to_close_s": (w["close_s"] - t_now) if w else nan,
+                "downrange_miss_km": float(c.miss.get("downrange_km", nan)),
+                "crossrange_miss_km": float(c.miss.get("crossrange_km", nan)), "binding": c.binding,
+                "predicted": bool(c.predicted)})
+        return rows

@@ -1,0 +1,104 @@
+"""Abort capability (tal_planner/capability.py): windows from verdicts, the prediction moved by
+readiness verdicts, "LAST" call-outs; the shipped prediction against tal-boundaries' windows."""
+import csv
+import math
+from pathlib import Path
+
+import pytest
+
+from tal_planner.abort_table import DEFAULT_PATH, AbortTable
+from tal_planner.capability import T_END_S, CapabilityTracker, Point, SiteCapability, table_verdicts, windows
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def pts(spec, source="table"):
+    """'10R 20R 30N 40R' -> points."""
+    return [Point(float(w[:-1]), w[-1] == "R", source) for w in spec.split()]
+
+
+def test_windows_edges_are_bracket_midpoints_with_half_widths():
+    ws = windows(pts("10R 20R 30N 40N 50R 60N"))
+    assert ws == [{"open_s": 0.0, "open_unc_s": 0.0, "close_s": 25.0, "close_unc_s": 5.0},
+                  {"open_s": 45.0, "open_unc_s": 5.0, "close_s": 55.0, "close_unc_s": 5.0}]
+    assert windows(pts("10N 20N")) == []
+    assert windows(pts("10N 30R")) == [{"open_s": 20.0, "open_unc_s": 10.0, "close_s": T_END_S, "close_unc_s": 0.0}]
+    assert windows(list(reversed(pts("10R 20N")))) == windows(pts("10R 20N"))  # any order
+
+
+def test_readiness_verdicts_replace_the_prediction_where_they_are_and_move_the_edge():
+    c = SiteCapability("spain", pts("335R 345R 355N 365N"))
+    assert c.window_for(340.0)["close_s"] == 350.0 and c.window_for(340.0)["close_unc_s"] == 5.0
+    c.observe(347.0, True, cost=2.9)
+    # past: readiness; future: the prediction after 347 s -> the edge in (347, 355)
+    assert [(p.t, p.source) for p in c.points()] == [(335.0, "table"), (345.0, "table"), (347.0, "readiness"),
+                                                     (355.0, "table"), (365.0, "table")]
+    w = c.window_for(347.0)
+    assert (w["close_s"], w["close_unc_s"]) == (351.0, 4.0)
+    c.observe(352.0, False, miss={"downrange_km": 10.0, "crossrange_km": -900.0}, binding="crossrange")
+    w = c.window_for(340.0)
+    assert (w["close_s"], w["close_unc_s"]) == (349.5, 2.5)
+    assert c.window_for(352.0) is None  # none left
+    assert c.closed_for(353.0) and not c.closed_for(351.0)  # 351 is inside 349.5 +- 2.5
+    assert math.isnan(c.cost_now) and c.binding == "crossrange" and c.miss["crossrange_km"] == -900.0
+    # an older verdict arriving late joins the past but does not move "now"
+    c.observe(343.0, True, cost=2.8)
+    assert c.now.t == 352.0 and not c.now.reachable and c.binding == "crossrange"
+
+
+def test_a_readiness_verdict_against_the_prediction_opens_what_was_predicted_closed():
+    c = SiteCapability("moron", pts("355R 365R 375N 385N"))
+    c.observe(378.0, True, cost=3.0)  # reachable after the predicted close: the window goes on
+    w = c.window_for(378.0)
+    assert (w["close_s"], w["close_unc_s"]) == (381.5, 3.5)
+
+
+def test_last_callout_once_per_window_and_never_for_a_window_open_to_the_end():
+    tr = CapabilityTracker(["spain", "senegal"], {"spain": pts("335R 345R 355N"), "senegal": pts("345R 385R")})
+    for t in (330.0, 335.0):
+        tr.observe("spain", t, True, cost=2.9)
+        tr.observe("senegal", t, True, cost=2.7)
+        assert tr.callouts(t) == []  # 15 s, 20 s to the close: not yet
+    got = []
+    for t in (341.0, 344.0, 346.0):
+        tr.observe("spain", t, True, cost=2.9)
+        tr.observe("senegal", t, True, cost=2.7)
+        got += tr.callouts(t)
+    assert got == [("spain", "LAST SPAIN")]  # once; Senegal's window is open to the end
+    tr.observe("spain", 351.0, False)
+    assert tr.callouts(351.0) == []  # not reachable now: no LAST (NEGATIVE is the node's)
+    tr.reset()
+    tr.observe("spain", 342.0, True, cost=2.9)
+    assert tr.callouts(342.0) == [("spain", "LAST SPAIN")]  # a new flight calls it again
+
+
+def test_snapshot_fields():
+    tr = CapabilityTracker(["spain", "nowhere"], {"spain": pts("335R 345R 355N")})
+    rows = tr.snapshot(0.0)
+    sp, nw = rows
+    assert sp["site_id"] == "spain" and not sp["reachable_now"] and math.isnan(sp["verdict_t_s"])  # prediction only
+    assert (sp["window_open_s"], sp["window_close_s"], sp["time_to_close_s"]) == (0.0, 350.0, 350.0)
+    assert nw["predicted"] is False and math.isnan(nw["window_open_s"])  # nothing known
+    tr.observe("spain", 340.0, True, cost=2.9)
+    sp = tr.snapshot(340.0)[0]
+    assert sp["reachable_now"] and sp["cost_now"] == 2.9 and sp["time_to_close_s"] == pytest.approx(10.0)
+
+
+def test_shipped_prediction_agrees_with_the_committed_abort_region_chart():
+    """Two computations: the table's verdicts every 10 s (each the better of a warm-chained and
+    a cold plan) and tal-boundaries' bisected edges (docs/boundaries/windows.csv, another warm
+    chain). Every chart edge must lie inside the table's bracket, widened by the chart's own
+    bracket (2 s)."""
+    pred = table_verdicts(AbortTable.load(DEFAULT_PATH))
+    with open(ROOT / "docs" / "boundaries" / "windows.csv") as f:
+        chart = {r["site_id"]: r for r in csv.DictReader(f)}
+    assert set(chart) == set(pred)
+    for sid, row in chart.items():
+        ws = windows(pred[sid])
+        assert len(ws) == 1, (sid, ws)  # one window per site, as in the chart
+        w, close = ws[0], float(row["close_s"])
+        assert w["open_s"] == 0.0 == float(row["open_s"])
+        if close >= 386.0:
+            assert w["close_s"] == T_END_S, sid
+        else:
+            assert abs(w["close_s"] - close) <= w["close_unc_s"] + 2.0, (sid, w, close)
