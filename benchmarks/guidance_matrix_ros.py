@@ -14,7 +14,6 @@ Prints one line per flight and `inside K/N`; exit 0 when all are inside.
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import subprocess
 import sys
@@ -32,9 +31,11 @@ OFFS = re.compile(r"lon/lat offset from \w+: ([-+\d.]+) / ([-+\d.]+)")
 LAT = re.compile(r"^failure -> decision : ([\d.]+) s wall", re.M)
 
 
-def fly(pct, site, cl, cd, afap, domain, out_dir):
+def fly(pct, site, cl, cd, afap, out_dir):
+    # no --domain-id: tal-demo claims a free DDS domain under the host-wide lock (ros.domains),
+    # as the tests do, so a test run beside the matrix never shares a domain with a flight
     cmd = [str(BIN / "tal-demo"), "--failure-pct", str(pct), "--sites", site, "--cl-scale", str(cl),
-           "--cd-scale", str(cd), "--domain-id", str(domain), "--out", out_dir, "--no-figure"]
+           "--cd-scale", str(cd), "--out", out_dir, "--no-figure"]
     if afap:
         cmd += ["--rate", "0", "--abort-rate", "0"]
     w = time.perf_counter()
@@ -62,11 +63,10 @@ def main(argv=None):
         cases = [c for c in CASES if c in want]
     aero = [tuple(float(v) for v in s.split(":")) for s in a.aero.split(",")] if a.aero else AERO
     rows = []
-    base = 100 + os.getpid() % 100  # private domain ids, away from tal-demo's default range
     with tempfile.TemporaryDirectory(prefix="tal-matrix-") as bags:
-        for i, (pct, site) in enumerate(cases):
-            for j, (cl, cd) in enumerate(aero):
-                row = fly(pct, site, cl, cd, a.afap, (base + 5 * i + j) % 200 + 20, bags)
+        for pct, site in cases:
+            for cl, cd in aero:
+                row = fly(pct, site, cl, cd, a.afap, bags)
                 rows.append(row)
                 print(f"{pct:3d}% {site:8s} CL x{cl} CD x{cd}: {'INSIDE' if row['inside'] else 'miss  '} "
                       f"dv {row['v_err_mps']} m/s dgamma {row['gamma_err_deg']} deg lon/lat {row['lon_hw']}/"

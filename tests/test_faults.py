@@ -30,7 +30,7 @@ from tal_planner.ros.params import DECISION_PARAMS, PLANNER_PARAMS, SIM_PARAMS, 
 from tal_planner.ros.runner import wait_for  # noqa: E402
 from tal_planner.thesis_cases import thesis_state  # noqa: E402
 
-from conftest import tagged_processes  # noqa: E402
+from conftest import private_domain_id, tagged_processes  # noqa: E402
 from fake_worker import fake_worker_main  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,9 +43,9 @@ _names = itertools.count(1)
 
 
 @pytest.fixture(scope="module")
-def ctx():
+def ctx(domain_id):
     c = rclpy.Context()
-    rclpy.init(context=c, domain_id=100 + (os.getpid() + 71) % 100)
+    rclpy.init(context=c, domain_id=domain_id)
     yield c
     rclpy.shutdown(context=c)
 
@@ -268,6 +268,42 @@ def test_a_reachable_site_is_waited_for_only_the_grace_after_a_feasible_plan(dec
     assert d is not None and d.chosen_site_id == "senegal" and grace - 0.05 <= dt < grace + 1.0, (dt, d)
     spain = next(c for c in d.candidates if c.site_id == "spain")
     assert "decision_grace_s" in spain.reason and node.deadline_misses == 0
+
+
+def capability_msg(t, windows: dict):
+    """AbortCapability at t: site -> (open, open_unc, close, close_unc)."""
+    from tal_msgs.msg import AbortCapability
+    m = AbortCapability()
+    m.header.stamp = T.seconds_to_time(5000.0 + next(_stamps))
+    m.t_s = float(t)
+    m.site_ids = list(windows)
+    m.window_open_s, m.window_open_uncertainty_s, m.window_close_s, m.window_close_uncertainty_s = (
+        [float(w[k]) for w in windows.values()] for k in range(4))
+    return m
+
+
+@pytest.mark.parametrize("case,spain_window,cap_t,early", [
+    ("window_closed", (0.0, 0.0, T50 - 5.0, 2.0), T50 - 10.0, True),
+    ("no_window_left", (math.nan, math.nan, math.nan, math.nan), T50 - 10.0, True),
+    ("inside_the_uncertainty", (0.0, 0.0, T50 - 1.0, 2.0), T50 - 10.0, False),
+    ("window_open", (0.0, 0.0, T50 + 20.0, 5.0), T50 - 10.0, False),
+    ("capability_too_old", (0.0, 0.0, T50 - 55.0, 2.0), T50 - 60.0, False),   # readiness_max_age_s 45
+])
+def test_a_site_whose_window_does_not_hold_the_failure_is_not_waited_for(decision, case, spain_window, cap_t, early):
+    """Spain reachable at the latest readiness round, but its TAL window (abort capability)
+    closes before the failure: not waited for once a feasible plan is in."""
+    node = decision(deadline_s=30.0, decision_grace_s=30.0)
+    node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": True}))
+    node._on_capability(capability_msg(cap_t, {"senegal": (0.0, 0.0, 386.988, 0.0), "spain": spain_window}))
+    node._on_failure(failure_msg(31, T50))
+    node._on_candidate(plan_msg("senegal", 31, cost=2.9))
+    d = decided(node, 31, timeout=1.0)
+    if not early:
+        assert d is None and 31 in node.pending, (case, d)
+        return
+    assert d is not None and d.chosen_site_id == "senegal", d
+    spain = next(c for c in d.candidates if c.site_id == "spain")
+    assert spain.status == AbortPlan.TIMEOUT and "abort capability" in spain.reason, spain.reason
 
 
 def test_unreachable_site_waited_for_without_a_feasible_plan(decision):
@@ -845,6 +881,41 @@ def test_callouts_once_per_crossing(planner):
         planner.set_parameters([Parameter("readiness_enabled", value=False)])
 
 
+def test_abort_capability_windows_and_the_last_callout(planner, monkeypatch):
+    """The planner node publishes AbortCapability at activation (the shipped prediction: Spain's
+    window closes 350 +- 5 s) and after every readiness round, moved by the verdicts; "LAST
+    SPAIN" once, 10 s or less before the close while Spain is reachable, then "NEGATIVE SPAIN"."""
+    import types
+    from rclpy.parameter import Parameter
+    got = []
+    new_flight(planner)
+    assert planner.published.get(T.ABORT_CAPABILITY, 0) >= 1  # at activation
+    monkeypatch.setattr(planner, "_pub_cap", types.SimpleNamespace(publish=got.append))
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True),
+                                   Parameter("readiness_period_s", value=1.0)])[0].successful
+    try:
+        for t, spa in ((336.0, "solved"), (342.0, "solved"), (346.0, "solved"), (352.0, "infeasible")):
+            with planner._lock:
+                planner._maybe_readiness(dict(S50, t0=t, status_senegal="solved", status_spain=spa))
+            assert wait_for(lambda: all(planner.readiness_newest.get(s) == t for s in SITES), 5), t
+        texts = [c["text"] for c in planner.callouts]
+        assert texts.count("LAST SPAIN") == 1 and texts.index("LAST SPAIN") < texts.index("NEGATIVE SPAIN"), texts
+        assert "LAST SENEGAL" not in texts  # its window is open to the end of the second stage
+        assert [c["t_s"] for c in planner.callouts if c["text"] == "LAST SPAIN"] == [342.0]
+        m = got[-1]
+        i = list(m.site_ids).index("spain")
+        assert m.t_s == 352.0 and not m.reachable_now[i] and m.verdict_t_s[i] == 352.0
+        assert math.isnan(m.window_open_s[i])  # no window left after 352 s
+        first = got[0]  # after the 336 s round: the prediction, moved by a reachable verdict
+        assert first.reachable_now[i] and first.window_close_s[i] == pytest.approx(350.0)
+        near_close = got[2]  # after 346 s: the edge in (346, 355)
+        assert near_close.window_close_s[i] == pytest.approx(350.5) and near_close.window_close_uncertainty_s[i] == 4.5
+        a = list(m.site_ids).index("atlantis")  # unknown site: nothing predicted, never reachable
+        assert not m.reachable_now[a] and math.isnan(m.window_open_s[a])
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False)])
+
+
 def test_new_flight_resets_worker_memory(planner, monkeypatch):
     sent = []
     real = planner.pool.submit
@@ -1008,7 +1079,7 @@ def test_sigkilled_recorder_leaves_a_recoverable_bag(tmp_path, n):
     bag = tmp_path / "killed.mcap"
     script = tmp_path / "rec.py"
     script.write_text(RECORDER_SCRIPT)
-    p = subprocess.Popen([PY, str(script), str(bag), str(100 + (os.getpid() + 13 + n) % 100), str(n)],
+    p = subprocess.Popen([PY, str(script), str(bag), str(private_domain_id()), str(n)],
                          stdout=subprocess.PIPE, text=True, cwd=REPO)
     try:
         line = p.stdout.readline()
@@ -1079,7 +1150,7 @@ def test_demo_finishes_the_bag_and_exits_0_on_a_signal(tmp_path, sig):
     finished (rosbags reads it), exit code 0, no worker left behind."""
     out = tmp_path / "bags"
     p = subprocess.Popen([PY, "-m", "tal_planner.ros.demo", "--sites", "senegal", "--out", str(out),
-                          "--domain-id", str(100 + (os.getpid() + 29 + sig) % 100)], cwd=tmp_path,
+                          "--domain-id", str(private_domain_id())], cwd=tmp_path,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines = []
     try:
