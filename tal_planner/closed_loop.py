@@ -147,6 +147,7 @@ class PlannerPort:
 # planner -> {(site, t_r, weights): (warm start, feasible?)}: per planner object, not per id()
 # (an id is reused once its object is gone)
 _READINESS_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_PREDICTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # warm-start table -> capability.table_verdicts
 
 
 class InProcessPlanner(PlannerPort):
@@ -155,8 +156,9 @@ class InProcessPlanner(PlannerPort):
     call blocks; its wall time is the measured latency. For the failure plan the planner node
     solves the sites in parallel workers and the decision node decides by `decision_rule`, so
     the latency is that decision's time: the slowest site's, except that once a feasible plan
-    is in, a site the readiness plan found unreachable is not waited for, nor any site more than
-    decision_grace_s (nor chosen if later). In-flight re-plans stop after replan_deadline_s of
+    is in, a site the readiness plan found unreachable, or whose TAL window (the abort
+    capability: the warm-start table's prediction moved by that readiness verdict) does not hold
+    the failure, is not waited for, nor any site more than decision_grace_s (nor chosen if later). In-flight re-plans stop after replan_deadline_s of
     wall (planner.REPLAN_DEADLINE_S, 15 s; 0 = none): answered "no plan", the vehicle flies on.
 
     readiness_period_s > 0 emulates the planner node's abort readiness: on the nominal ascent
@@ -190,6 +192,8 @@ class InProcessPlanner(PlannerPort):
         self.outcomes: list = []
         self.readiness_used: dict = {}   # site id -> t_r of the readiness plan warm-starting the failure plan
         self.readiness_unreachable: set = set()  # sites that readiness plan was infeasible for
+        self.readiness_verdict: dict = {}  # site id -> (t_r, reachable) of the readiness plan used
+        self.window_closed_for: set = set()  # sites whose TAL window did not hold the last failure
         self.waited_for: set = set()     # sites the last failure decision waited for (decision_rule)
 
     def readiness_warm(self, site, t_request: float):
@@ -208,9 +212,26 @@ class InProcessPlanner(PlannerPort):
             cache[key] = (o.solution if o.status == "solved" else o.elastic, o.feasible)
         self.readiness_used[site.id] = t_r
         warm, reachable = cache[key]
+        self.readiness_verdict[site.id] = (t_r, bool(reachable))
         if not reachable:
             self.readiness_unreachable.add(site.id)
         return warm
+
+    def window_closed(self, site, t_fail: float) -> bool:
+        """Does the site's TAL window, as the planner node's abort capability has it (predicted
+        from the planner's warm-start table, moved by the readiness verdict used), not hold a
+        failure at t_fail? (False without a table: nothing predicted.)"""
+        from .capability import SiteCapability, table_verdicts
+        table = getattr(self.planner, "table", None)
+        if table is None:
+            return False
+        pred = _PREDICTED.get(table)
+        if pred is None:
+            pred = _PREDICTED[table] = table_verdicts(table)
+        c = SiteCapability(site.id, pred.get(site.id, []))
+        if site.id in self.readiness_verdict:
+            c.observe(*self.readiness_verdict[site.id])
+        return c.closed_for(float(t_fail))
 
     def _plan_request(self, kind, state, t, site_id, get_site, stop):
         """(plan or None if none feasible, decision time [s] of a failure plan else None) of one
@@ -231,7 +252,7 @@ class InProcessPlanner(PlannerPort):
     def _failure_plan(self, state, t):
         """The failure plan to every site, decided as the decision node does: (plan, decision time)."""
         answers, outs = {}, {}
-        self.readiness_unreachable = set()
+        self.readiness_unreachable, self.readiness_verdict = set(), {}
         for s in self.sites:
             warm = self.readiness_warm(s, t)
             ws = time.perf_counter()
@@ -241,7 +262,9 @@ class InProcessPlanner(PlannerPort):
         # the planner node solves the sites side by side, one worker each, and the decision
         # node decides by decision_rule: latency is the time of that decision (at most the
         # slowest site's), not the sum this process spends on the sites one after another
-        t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable, self.decision_grace_s)
+        self.window_closed_for = {s.id for s in self.sites if self.window_closed(s, t)}
+        t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable | self.window_closed_for,
+                                               self.decision_grace_s)
         best = min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
                    key=lambda o: o.cost, default=None)
         return best, t_dec

@@ -130,7 +130,8 @@ def run_flight(spec: dict, out_dir: str, sites=("senegal", "spain"), replan_peri
            "readiness_t_r": dict(port.readiness_used) if res else {},
            # the failure decision's sites (decision_rule: an unreachable one may not be waited for)
            "decision_waited_for": sorted(port.waited_for) if res else [],
-           "readiness_unreachable": sorted(port.readiness_unreachable) if res else []}
+           "readiness_unreachable": sorted(port.readiness_unreachable) if res else [],
+           "window_closed": sorted(port.window_closed_for) if res else []}
     if figure and res is not None:
         from .flight_figure import flight_figure
         try:

@@ -102,3 +102,21 @@ def test_shipped_prediction_agrees_with_the_committed_abort_region_chart():
             assert w["close_s"] == T_END_S, sid
         else:
             assert abs(w["close_s"] - close) <= w["close_unc_s"] + 2.0, (sid, w, close)
+
+
+def test_in_process_port_does_not_wait_for_a_site_whose_predicted_window_is_closed():
+    """The Monte Carlo's planner port applies the decision node's capability rule: Spain's
+    predicted window (the shipped table) closes 350 +- 5 s; a failure at 358 s is outside it, one
+    at 352 s inside its uncertainty; a readiness verdict at 356 s that finds Spain reachable
+    moves the edge past 358 s."""
+    from types import SimpleNamespace
+
+    from tal_planner.closed_loop import InProcessPlanner
+    from tal_planner.sites import get_site
+    port = InProcessPlanner(sites=("senegal", "spain"), planner=SimpleNamespace(table=AbortTable.load(DEFAULT_PATH)))
+    spain, senegal = get_site("spain"), get_site("senegal")
+    assert port.window_closed(spain, 358.0) and not port.window_closed(spain, 352.0)
+    assert not port.window_closed(senegal, 386.0)  # open to the end
+    port.readiness_verdict["spain"] = (356.0, True)
+    assert not port.window_closed(spain, 358.0)
+    assert not InProcessPlanner(planner=SimpleNamespace(table=None)).window_closed(spain, 380.0)  # nothing predicted
