@@ -11,9 +11,9 @@ import json
 import sys
 import time
 
-from tal_planner.mesh import Mesh
+from tal_planner.ocp.mesh import Mesh
 from tal_planner.ocp import Event, Phase, Problem
-from tal_planner.transcription import Transcription
+from tal_planner.ocp.transcription import Transcription
 
 
 def vdp_problem() -> Problem:

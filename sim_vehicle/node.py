@@ -131,7 +131,7 @@ def taem_report(veh, site, x_final, t_final: float, reached: bool = True) -> dic
 
 
 def _shift_phases(phases: dict, dt: float) -> dict:
-    from tal_planner.solution import PhaseSolution
+    from tal_planner.ocp.solution import PhaseSolution
     if abs(dt) < 1e-9:
         return phases
     return {n: PhaseSolution.from_arrays(n, p.t + dt, p.x, p.u, p.states, p.controls, p.seg_start)

@@ -24,7 +24,7 @@ import casadi as ca
 
 from . import actuators
 from . import dynamics as dyn
-from .mesh import Mesh
+from .ocp.mesh import Mesh
 from .ocp import Event, PathConstraint, Phase, Problem, StaticVariable
 from .vehicle import environment as env
 from .vehicle.config import VehicleConfig, load_vehicle

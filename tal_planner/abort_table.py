@@ -220,7 +220,7 @@ def _on_planning_mesh(tr, sol, status: str):
     that solve does not converge."""
     from .abort_problem import SLACKS
     from .planner import ACCEPT_VIOLATION, IPOPT_FAST
-    from .transcription import Guess
+    from .ocp.transcription import Guess
     hard = None if status == "infeasible" else {s: (0.0, 0.0) for s in SLACKS}
     out = tr.solve(sol.params, Guess.from_solution(sol), IPOPT_FAST, variable_bounds=hard)
     return out if out.max_violation <= ACCEPT_VIOLATION else None

@@ -41,7 +41,7 @@ from . import taem
 from .decision_rule import DEFAULT_GRACE_S, decision_time
 from .guidance import EntryGuidance, GuidanceConfig
 from .integrate import Arc, integrate_phase
-from .solution import PhaseSolution
+from .ocp.solution import PhaseSolution
 
 __all__ = ["Dispersion", "Plant", "InProcessPlanner", "ClosedLoop", "FlightResult", "fly_flight", "oms_replan_state"]
 

@@ -22,7 +22,7 @@ import numpy as np
 from . import dynamics as dyn
 from .geometry import central_angle, heading_to, wrap_pi
 from .integrate import integrate_phase
-from .transcription import Guess
+from .ocp.transcription import Guess
 from .vehicle import environment as env
 
 ALPHA_ENTRY_SCHEDULE = ((762.0, 2500.0, 4500.0), tuple(math.radians(a) for a in (15.0, 30.0, 40.0)))

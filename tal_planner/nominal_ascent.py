@@ -28,7 +28,7 @@ import numpy as np
 
 from . import dynamics as dyn
 from .integrate import integrate_phase
-from .lgl import barycentric_interpolate, barycentric_weights, lgl_nodes
+from .ocp.lgl import barycentric_interpolate, barycentric_weights, lgl_nodes
 from .thesis_cases import THESIS_PCTS, thesis_state
 from .vehicle.config import VehicleConfig, load_vehicle
 
@@ -296,7 +296,7 @@ def build_problem(veh: VehicleConfig, tolerances: dict | None = None, smoothing:
 
 
 def _guess(veh, pts):
-    from .transcription import Guess
+    from .ocp.transcription import Guess
     tmax = three_engine_thrust_max(veh)
     full = tmax / (veh.me_isp * veh.g0)
     data = {}
@@ -317,8 +317,8 @@ def _guess(veh, pts):
 def generate(veh: VehicleConfig | None = None, verbose: bool = True, tolerances: dict | None = None,
              mesh: tuple[int, int] = MESH, max_throttle: float | None = None) -> NominalAscent:
     """Solve the tracking OCP, then fly its controls with scipy from the 0 % state."""
-    from .mesh import Mesh
-    from .transcription import Transcription
+    from .ocp.mesh import Mesh
+    from .ocp.transcription import Transcription
     veh = veh or load_vehicle()
     say = print if verbose else (lambda *a, **k: None)
     problem, pts = build_problem(veh, tolerances, max_throttle=max_throttle)

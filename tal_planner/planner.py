@@ -38,11 +38,11 @@ from .abort_problem import (DEFAULT_MESHES, ENTRY_MESHES, SLACKS, abort_paramete
 from . import playback
 from .geometry import along_cross_track, central_angle
 from .guess import abort_guess, entry_guess
-from .mesh import Mesh, estimate_errors, refine_mesh
+from .ocp.mesh import Mesh, estimate_errors, refine_mesh
 from .scoring import Score, ascent_envelope, score_plan
 from .sites import Site
-from .solution import Solution
-from .transcription import Guess, PhaseGuess, Transcription
+from .ocp.solution import Solution
+from .ocp.transcription import Guess, PhaseGuess, Transcription
 from .vehicle.config import VehicleConfig, load_vehicle
 
 ACCEPT_VIOLATION = 1e-5  # scaled constraint violation (rows are O(1): r/Re, v/v_circ, m/1e5 kg ...)

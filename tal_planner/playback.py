@@ -25,7 +25,7 @@ import numpy as np
 from . import actuators
 from . import dynamics as dyn
 from .integrate import Arc
-from .lgl import lgl_nodes
+from .ocp.lgl import lgl_nodes
 
 _CACHE: dict[tuple, tuple[object, ca.Function]] = {}
 

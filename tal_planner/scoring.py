@@ -38,8 +38,8 @@ from . import dynamics as dyn
 from . import playback
 from . import taem
 from .integrate import Arc, integrate_phase
-from .lgl import barycentric_weights, lgl_nodes
-from .solution import PhaseSolution, Solution
+from .ocp.lgl import barycentric_weights, lgl_nodes
+from .ocp.solution import PhaseSolution, Solution
 from .vehicle import environment as env
 
 CONTROL_MODES = ("plan", "spline")

@@ -4,9 +4,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tal_planner.mesh import Mesh, estimate_errors
+from tal_planner.ocp.mesh import Mesh, estimate_errors
 from tal_planner.ocp import Event, PathConstraint, Phase, Problem
-from tal_planner.transcription import Guess, Transcription
+from tal_planner.ocp.transcription import Guess, Transcription
 
 # Betts (2010) constants, English units: lbf, ft, s, slug.
 TM = 193.044  # max thrust, lbf (= 2 m0 g)

@@ -134,7 +134,7 @@ class _Canned(PlannerPort):
 
 def _fake_plan(t0, dur):
     """A stand-in three-phase plan (constant controls) long enough for the loop's bookkeeping."""
-    from tal_planner.solution import PhaseSolution
+    from tal_planner.ocp.solution import PhaseSolution
 
     def ph(name, a, b, nx, u):
         t = np.linspace(a, b, 5)

@@ -13,7 +13,7 @@ from tal_planner.geometry import point_along
 from tal_planner.planner import BOX_MARGIN, AbortPlanner, PlanOutcome
 from tal_planner.scoring import VANISHED_S, fly_plan, path_excess, plan_load_terms, score_plan
 from tal_planner.sites import get_site
-from tal_planner.solution import PhaseSolution
+from tal_planner.ocp.solution import PhaseSolution
 from tal_planner.thesis_cases import thesis_state
 from tal_planner.vehicle import aero_ascent, load_vehicle
 

@@ -18,7 +18,7 @@ from tal_planner import guidance as G
 from tal_planner.closed_loop import ClosedLoop, Dispersion, PlannerPort
 from tal_planner.scoring import fly_plan
 from tal_planner.sites import get_site
-from tal_planner.solution import PhaseSolution
+from tal_planner.ocp.solution import PhaseSolution
 from tal_planner.taem import judge
 from tal_planner.vehicle.config import load_vehicle
 

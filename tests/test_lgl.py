@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tal_planner.lgl import (barycentric_interpolate, barycentric_weights, lgl_diff_matrix,
+from tal_planner.ocp.lgl import (barycentric_interpolate, barycentric_weights, lgl_diff_matrix,
                              lgl_integration_matrix, lgl_nodes, lgl_weights)
 
 

@@ -30,7 +30,7 @@ from tal_planner.geometry import inclination
 from tal_planner.planner import AbortPlanner
 from tal_planner.scoring import plan_load_terms, score_plan
 from tal_planner.sites import get_site
-from tal_planner.solution import PhaseSolution
+from tal_planner.ocp.solution import PhaseSolution
 from tal_planner.thesis_cases import THESIS_PCTS, thesis_state
 from tal_planner.vehicle import aero_ascent, load_vehicle
 

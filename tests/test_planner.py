@@ -13,7 +13,7 @@ from tal_planner.guess import abort_guess
 from tal_planner.planner import ACCEPT_TERM, AbortPlanner
 from tal_planner.scoring import fly_plan, score_plan
 from tal_planner.sites import get_site
-from tal_planner.solution import PhaseSolution
+from tal_planner.ocp.solution import PhaseSolution
 from tal_planner.thesis_cases import thesis_state
 
 
@@ -245,7 +245,7 @@ def test_a_vanished_phase_never_lasts_less_than_zero():
     site (benchmarks/latency.py, failure at MECO: NO FEASIBLE ABORT SITE)."""
     import numpy as np
     from tal_planner.abort_problem import DEFAULT_MESHES, build_abort_problem
-    from tal_planner.transcription import Transcription
+    from tal_planner.ocp.transcription import Transcription
     tr = Transcription(build_abort_problem(), DEFAULT_MESHES)
     w = tr.x0_default.copy()
     w[tr._vars["ascent"]["offset"]] = -1e-8  # the ascent's duration variable, as IPOPT returned it

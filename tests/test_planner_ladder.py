@@ -12,7 +12,7 @@ import re
 
 import pytest
 
-from tal_planner.mesh import Mesh
+from tal_planner.ocp.mesh import Mesh
 from tal_planner.planner import AbortPlanner, PlanInterrupted
 from tal_planner.sites import get_site
 from tal_planner.thesis_cases import thesis_state

@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from tal_planner.mesh import Mesh, estimate_errors, refine_mesh, solve_with_refinement
+from tal_planner.ocp.mesh import Mesh, estimate_errors, refine_mesh
+from tal_planner.ocp.refinement import solve_with_refinement
 from tal_planner.ocp import Event, PathConstraint, Phase, Problem
-from tal_planner.transcription import Guess, Transcription
+from tal_planner.ocp.transcription import Guess, Transcription
 
 
 # --- x' = u, min 1/2 ∫ (x^2 + u^2) dt on [0, T], x(0) = 1, x(T) free -----------------------
@@ -310,7 +311,7 @@ def test_solvers_of_one_transcription_share_its_derivatives(monkeypatch):
                    lagrange={"q": lambda n: 0.5 * (n.x["x"] ** 2 + n.u["u"] ** 2)})
         return Problem([ph], [Event("x0", lambda b: b.initial("a")["x"], 1.5, 1.5)])
     import casadi as ca
-    import tal_planner.transcription as TR
+    import tal_planner.ocp.transcription as TR
     opts = {"mu_strategy": "monotone", "tol": 1e-10}
     alone = Transcription(problem(), {"a": Mesh.uniform(3, 6)}).solve(ipopt_options=opts)
     tr = Transcription(problem(), {"a": Mesh.uniform(3, 6)})

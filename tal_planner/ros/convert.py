@@ -200,7 +200,7 @@ def result_to_plan_msg(res: dict, stamp=None, *, from_readiness: bool = False,
 
 def plan_msg_to_phases(msg) -> dict:
     """{phase name: PhaseSolution} from an AbortPlan (core state/control names)."""
-    from tal_planner.solution import PhaseSolution
+    from tal_planner.ocp.solution import PhaseSolution
     out = {}
     for ph in msg.phases:
         a = unpack_phase(ph)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .lgl import lgl_diff_matrix, lgl_integration_matrix, lgl_nodes, lgl_weights
 from .mesh import Mesh
-from .ocp import Boundary, NodeVars, Phase, Problem
+from .problem import Boundary, NodeVars, Phase, Problem
 from .solution import PhaseSolution, Solution
 
 # nlpsol options that take the NLP's derivative functions, and the names a solver gives them
