@@ -71,3 +71,16 @@ def test_readme_example_reaches_the_analytic_optimum():
     assert sol.status == "Solve_Succeeded" and abs(sol.objective - 12.0) < 1e-8
     t = np.linspace(0.0, 1.0, 9)
     assert np.allclose(sol.phases["move"].interpolate(t)[1].ravel(), 6.0 - 12.0 * t, atol=1e-8)
+
+
+def test_study_blobs_written_before_the_move_still_load():
+    """A tal-study case blob pickled when the engine's modules were tal_planner.mesh / .solution
+    loads (study.sweep.load_blob maps the old module names)."""
+    import pickle
+
+    from tal_planner.ocp import Mesh
+    from tal_planner.study.sweep import load_blob
+    old = pickle.dumps({"mesh": Mesh([0.5, 0.5], [4, 6])}, protocol=0).replace(
+        b"tal_planner.ocp.mesh\n", b"tal_planner.mesh\n")
+    assert b"tal_planner.mesh\n" in old
+    assert load_blob(old)["mesh"].key() == Mesh([0.5, 0.5], [4, 6]).key()

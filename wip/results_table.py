@@ -5,7 +5,7 @@ and site, the k = (1, 1, 1) case's status and cost, its flown TAEM margin and ph
     .venv/bin/python wip/results_table.py out/study_full
 """
 import json
-import pickle
+from tal_planner.study.sweep import load_blob
 import sys
 from pathlib import Path
 
@@ -23,7 +23,7 @@ for pct in (0, 25, 50, 75, 100):
         if j["status"] != "solved":
             row.append(f"{j['status']}: {j['reason']}")
             continue
-        d = pickle.loads((out / f"p{pct:03d}_{site}_k1-1-1.pkl").read_bytes())
+        d = load_blob((out / f"p{pct:03d}_{site}_k1-1-1.pkl").read_bytes())
         arc = d["arcs"][-1]  # the flown entry (a dict of arrays), cut at the h_TAEM crossing
         xf = arc["x"][-1]
         jd = taem.judge(veh, get_site(site), xf, float(arc["t"][-1]),

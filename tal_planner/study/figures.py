@@ -12,7 +12,6 @@ own interpolant) and its independent integration (solid: DOP853 with that interp
 from __future__ import annotations
 
 import math
-import pickle
 from pathlib import Path
 
 import numpy as np
@@ -29,9 +28,9 @@ def _plt():
 
 
 def _blob(out: Path, pct, site, k):
-    from .sweep import case_key
+    from .sweep import case_key, load_blob
     p = Path(out) / "cases" / f"{case_key(pct, site, k)}.pkl"
-    return pickle.loads(p.read_bytes()) if p.exists() else None
+    return load_blob(p.read_bytes()) if p.exists() else None
 
 
 def _dense_plan(ps, per_seg=10):

@@ -30,6 +30,22 @@ QUICK_WEIGHTS = ((1.0, 1.0, 1.0), (1.0, 1.0, 2.0), (1.0, 1.0, 3.0))
 _PLANNER = None  # one AbortPlanner per worker process (the NLP is built once)
 
 
+# case blobs written before the engine became tal_planner.ocp (e1a9a42) name the old modules
+_MOVED_MODULES = {"tal_planner.solution": "tal_planner.ocp.solution", "tal_planner.mesh": "tal_planner.ocp.mesh",
+                  "tal_planner.transcription": "tal_planner.ocp.transcription"}
+
+
+class _Unpickler(pickle.Unpickler):
+    def find_class(self, module, name):
+        return super().find_class(_MOVED_MODULES.get(module, module), name)
+
+
+def load_blob(data: bytes):
+    """A case blob (`cases/*.pkl`), also one written before the engine moved to tal_planner.ocp."""
+    import io
+    return _Unpickler(io.BytesIO(data)).load()
+
+
 def planner():
     global _PLANNER
     if _PLANNER is None:
@@ -152,7 +168,7 @@ def run_task(task: dict, out_dir: str, perturbations=(-10, -5, 5, 10), max_solve
                 base_status = rec["status"]
             if rec["status"] == "solved" and ppath.exists():
                 try:
-                    solved[k] = pickle.loads(ppath.read_bytes())["solution"]
+                    solved[k] = load_blob(ppath.read_bytes())["solution"]
                 except Exception:  # a damaged blob only costs the warm start
                     pass
             continue
