@@ -224,6 +224,21 @@ def readiness_msg(t, reachable: dict, why="infeasible: test"):
     return m
 
 
+def _senegal_in_spain_missing(node, fid, case, early):
+    """Failure fid at T50 and Senegal's feasible plan in: Spain's TIMEOUT candidate when the
+    decision is taken at once (`early`), else None (the decision waits for Spain)."""
+    node._on_failure(failure_msg(fid, T50))
+    node._on_candidate(plan_msg("senegal", fid, cost=2.9))
+    d = decided(node, fid, timeout=1.0)
+    if not early:
+        assert d is None and fid in node.pending, (case, d)
+        return None
+    assert d is not None and d.feasible and d.chosen_site_id == "senegal", d
+    spain = next(c for c in d.candidates if c.site_id == "spain")
+    assert spain.status == AbortPlan.TIMEOUT
+    return spain
+
+
 @pytest.mark.parametrize("case,params,verdict_t,spain_ok,early", [
     ("unreachable", {}, T50 - 10.0, False, True),
     ("reachable", {}, T50 - 10.0, True, False),
@@ -234,16 +249,9 @@ def readiness_msg(t, reachable: dict, why="infeasible: test"):
 def test_unreachable_site_not_waited_for(decision, case, params, verdict_t, spain_ok, early):
     node = decision(deadline_s=30.0, decision_grace_s=30.0, **params)
     node._on_readiness(readiness_msg(verdict_t, {"senegal": True, "spain": spain_ok}))
-    node._on_failure(failure_msg(7, T50))
-    node._on_candidate(plan_msg("senegal", 7, cost=2.9))
-    d = decided(node, 7, timeout=1.0)
-    if not early:
-        assert d is None and 7 in node.pending, (case, d)
-        return
-    assert d is not None and d.feasible and d.chosen_site_id == "senegal", d
-    spain = next(c for c in d.candidates if c.site_id == "spain")
-    assert spain.status == AbortPlan.TIMEOUT and "not waited for" in spain.reason
-    assert node.deadline_misses == 0
+    spain = _senegal_in_spain_missing(node, 7, case, early)
+    if spain is not None:
+        assert "not waited for" in spain.reason and node.deadline_misses == 0
 
 
 @pytest.mark.parametrize("why", ["planner worker not running", "failed: hung (killed by the watchdog)"])
@@ -295,15 +303,9 @@ def test_a_site_whose_window_does_not_hold_the_failure_is_not_waited_for(decisio
     node = decision(deadline_s=30.0, decision_grace_s=30.0)
     node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": True}))
     node._on_capability(capability_msg(cap_t, {"senegal": (0.0, 0.0, 386.988, 0.0), "spain": spain_window}))
-    node._on_failure(failure_msg(31, T50))
-    node._on_candidate(plan_msg("senegal", 31, cost=2.9))
-    d = decided(node, 31, timeout=1.0)
-    if not early:
-        assert d is None and 31 in node.pending, (case, d)
-        return
-    assert d is not None and d.chosen_site_id == "senegal", d
-    spain = next(c for c in d.candidates if c.site_id == "spain")
-    assert spain.status == AbortPlan.TIMEOUT and "abort capability" in spain.reason, spain.reason
+    spain = _senegal_in_spain_missing(node, 31, case, early)
+    if spain is not None:
+        assert "abort capability" in spain.reason, spain.reason
 
 
 def test_unreachable_site_waited_for_without_a_feasible_plan(decision):
