@@ -129,6 +129,8 @@ def summary_data(sys_: System, sim, fid=1) -> dict:
     return {"failure": {"engine": fail["engine"], "t_s": fail["t_s"]} if fail else None,
             "readiness": [dict(r) for r in sys_.planner.readiness_log],
             "callouts": [f"{c['text']} (t={c['t_s']:.1f} s)" for c in sys_.planner.callouts],
+            "capability": (_capability_rows(sys_.planner.capability.snapshot(fail["t_s"]), fail["t_s"])
+                           if fail and sys_.planner.capability is not None else None),
             "decision": sys_.decision.decided.get(fid),
             "solves": {r["site_id"]: {"solve_time_s": r["solve_time_s"], "warm": r.get("warm"),
                                       "warm_source": r.get("warm_source")}
@@ -145,7 +147,9 @@ def summary_data_from_bag(bag, fid=1) -> dict:
     import tal_msgs_py as T
     from tal_planner.ros import convert as C
     from tal_planner.ros.replay import read_bag
-    data = {"failure": None, "readiness": [], "callouts": [], "decision": None, "solves": {}, "replans": [], "report": {}}
+    data = {"failure": None, "readiness": [], "callouts": [], "decision": None, "solves": {}, "replans": [], "report": {},
+            "capability": None}
+    last_cap = None
     for topic, _type, m, _log, _pub in read_bag(bag):
         if topic == T.ENGINE_FAILURE and m.failure_id == fid and data["failure"] is None:
             data["failure"] = {"engine": int(m.engine), "t_s": float(m.t_failure_s)}
@@ -160,9 +164,36 @@ def summary_data_from_bag(bag, fid=1) -> dict:
             data["report"] = json.loads(m.data)
         elif topic == C.CALLOUTS:
             data["callouts"].append(m.data)
+        elif topic == T.ABORT_CAPABILITY and data["failure"] is None:  # the latest before the failure
+            last_cap = m
+    if last_cap is not None:
+        data["capability"] = _capability_rows(
+            [{"site_id": s, "reachable_now": bool(ok), "window_open_s": lo, "window_close_s": hi,
+              "window_close_unc_s": dhi} for s, ok, lo, hi, dhi in
+             zip(last_cap.site_ids, last_cap.reachable_now, last_cap.window_open_s, last_cap.window_close_s,
+                 last_cap.window_close_uncertainty_s)], float(last_cap.t_s))
     data["replans"] = data["report"].pop("replan_events", [])
     data["report"].pop("published", None)
     return data
+
+
+def _capability_rows(rows, t_s: float) -> dict:
+    """{"t_s", "sites": [text per site]} for the summary from capability snapshot rows."""
+    out = []
+    for r in rows:
+        lo, hi, dhi = r["window_open_s"], r["window_close_s"], r.get("window_close_unc_s", 0.0)
+        if lo != lo:  # NaN: no window left
+            out.append(f"{r['site_id']} no TAL window left")
+        elif hi >= 386.9:
+            out.append(f"{r['site_id']} {'reachable' if r['reachable_now'] else 'not reachable now'}, open to the end")
+        else:
+            out.append(f"{r['site_id']} {'reachable' if r['reachable_now'] else 'not reachable now'}, window "
+                       f"{lo:.1f}-{hi:.1f} s (close +- {dhi:.1f} s)")
+    return {"t_s": float(t_s), "sites": out}
+
+
+_WARM_NOTE = {"readiness": " (warm from readiness)", "plan": " (warm from the previous plan)",
+              "table": " (warm from the shipped table)", "none": " (cold)"}
 
 
 def format_summary(data: dict, rec_counts=None, bag=None) -> str:
@@ -178,16 +209,18 @@ def format_summary(data: dict, rec_counts=None, bag=None) -> str:
         + ", ".join(f"{s} {'%.3f' % c if ok else 'unreachable'}" for s, (ok, c) in r["sites"].items()) for r in rl))
     for c in data.get("callouts", []):
         lines.append(f"call-out            : {c}")
+    cap = data.get("capability")
+    if cap:
+        lines.append(f"abort capability    : at t = {cap['t_s']:.1f} s: " + "; ".join(cap["sites"]))
     d = data["decision"]
     if d is not None:
         lines.append("candidates          :")
         for c in d.candidates:
             st = T.PLAN_STATUS_NAMES.get(c.status, str(c.status))
             r = data["solves"].get(c.site_id)
-            src = {"readiness": " (warm from readiness)", "plan": " (warm from the previous plan)",
-                   "table": " (warm from the shipped table)"}.get(r.get("warm_source", "readiness" if r.get("warm") else ""),
-                                                                 " (cold)") if r else ""
-            extra = f", solve {r['solve_time_s']:.1f} s{src}" if r else ""
+            # where the solve started; unknown from a bag (the warm start is not on the wire)
+            src = r.get("warm_source") or {True: "readiness", False: "none"}.get(r.get("warm")) if r else None
+            extra = f", solve {r['solve_time_s']:.1f} s{_WARM_NOTE.get(src, '')}" if r else ""
             lines.append(f"   {c.site_id:10s} {st:10s} cost {c.cost:8.4f}{extra}" + (f"  [{c.reason[:120]}]" if c.reason else ""))
         lines.append(f"chosen site         : {d.chosen_site_id or 'NONE'} (feasible={d.feasible})")
         lines.append(f"failure -> decision : {d.decision_latency_s:.2f} s wall")
