@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["AbortTable", "TableIncompatible", "GRID_S", "DEFAULT_PATH", "structure_digest", "build_site",
+__all__ = ["AbortTable", "TableIncompatible", "NO_TABLE", "table_path", "GRID_S", "DEFAULT_PATH", "structure_digest", "build_site",
            "build_table", "main"]
 
 FORMAT = 1
@@ -53,6 +53,17 @@ STATUS = ("solved", "infeasible", "failed")
 STATE_KEYS = ("t0", "r", "theta", "phi", "v", "gamma", "chi", "m1", "m2")
 F16_TOP = 3.0e4  # the largest stored |multiplier| maps here (float16 tops out at 65504)
 _FIELDS = ("t", "status", "x", "lam_x", "lam_g", "lam_scale", "p", "s0")
+
+
+NO_TABLE = ("", "none")  # warm_table values (node parameter) that mean no table
+
+
+def table_path(spec) -> Path | None:
+    """The file a warm_table spec names: "shipped" -> DEFAULT_PATH, "" / "none" / None -> None,
+    anything else is a path."""
+    if spec is None or spec in NO_TABLE:
+        return None
+    return DEFAULT_PATH if spec == "shipped" else Path(spec)
 
 
 class TableIncompatible(ValueError):

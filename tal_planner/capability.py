@@ -31,6 +31,9 @@ __all__ = ["LAST_LEAD_S", "Point", "windows", "SiteCapability", "CapabilityTrack
 
 LAST_LEAD_S = 10.0  # one readiness period: "LAST" is the last round before the predicted close
 T_END_S = 386.988   # end of the second stage on the nominal ascent (the thesis's 100 % point)
+# the float fields of a snapshot row (= tal_msgs/AbortCapability's float arrays)
+SNAPSHOT_FIELDS = ("verdict_t_s", "cost_now", "window_open_s", "window_open_uncertainty_s", "window_close_s",
+                   "window_close_uncertainty_s", "time_to_close_s", "downrange_miss_km", "crossrange_miss_km")
 
 
 @dataclass(frozen=True)
@@ -164,7 +167,7 @@ class CapabilityTracker:
         return out
 
     def snapshot(self, t_now: float) -> list[dict]:
-        """Per site (in order): reachable now, verdict time, cost now, the window holding t_now
+        """Per site (in order; keys = the fields of tal_msgs/AbortCapability, SNAPSHOT_FIELDS): reachable now, verdict time, cost now, the window holding t_now
         or the next one (open/close with uncertainty, time to close), and for an unreachable site
         what its closest reachable plan misses (downrange + long / crossrange + left, km)."""
         rows = []
@@ -174,8 +177,8 @@ class CapabilityTracker:
             rows.append({
                 "site_id": sid, "reachable_now": bool(now.reachable) if now else False,
                 "verdict_t_s": now.t if now else nan, "cost_now": c.cost_now,
-                "window_open_s": w["open_s"] if w else nan, "window_open_unc_s": w["open_unc_s"] if w else nan,
-                "window_close_s": w["close_s"] if w else nan, "window_close_unc_s": w["close_unc_s"] if w else nan,
+                "window_open_s": w["open_s"] if w else nan, "window_open_uncertainty_s": w["open_unc_s"] if w else nan,
+                "window_close_s": w["close_s"] if w else nan, "window_close_uncertainty_s": w["close_unc_s"] if w else nan,
                 "time_to_close_s": (w["close_s"] - t_now) if w else nan,
                 "downrange_miss_km": float(c.miss.get("downrange_km", nan)),
                 "crossrange_miss_km": float(c.miss.get("crossrange_km", nan)), "binding": c.binding,

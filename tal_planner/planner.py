@@ -250,7 +250,7 @@ class AbortPlanner:
 
     def _load_table(self, spec):
         """(AbortTable or None, note) for the warm_table argument."""
-        from .abort_table import DEFAULT_PATH, AbortTable, TableIncompatible, structure_digest
+        from .abort_table import DEFAULT_PATH, AbortTable, TableIncompatible, structure_digest, table_path
         if spec is None:
             return None, "no warm-start table (disabled)"
         tr = self.transcription(self.meshes, "abort")
@@ -258,7 +258,7 @@ class AbortPlanner:
             if spec.digest != structure_digest(tr):
                 raise TableIncompatible("abort table built for another NLP structure")
             return spec, f"warm-start table {spec!r}"
-        path = DEFAULT_PATH if spec == "shipped" else spec
+        path = table_path(spec)
         if spec == "shipped" and not DEFAULT_PATH.exists():
             return None, "no warm-start table (none shipped)"
         if spec == "shipped" and {n: m.key() for n, m in self.meshes.items()} != \

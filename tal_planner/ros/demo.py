@@ -169,7 +169,7 @@ def summary_data_from_bag(bag, fid=1) -> dict:
     if last_cap is not None:
         data["capability"] = _capability_rows(
             [{"site_id": s, "reachable_now": bool(ok), "window_open_s": lo, "window_close_s": hi,
-              "window_close_unc_s": dhi} for s, ok, lo, hi, dhi in
+              "window_close_uncertainty_s": dhi} for s, ok, lo, hi, dhi in
              zip(last_cap.site_ids, last_cap.reachable_now, last_cap.window_open_s, last_cap.window_close_s,
                  last_cap.window_close_uncertainty_s)], float(last_cap.t_s))
     data["replans"] = data["report"].pop("replan_events", [])
@@ -181,7 +181,7 @@ def _capability_rows(rows, t_s: float) -> dict:
     """{"t_s", "sites": [text per site]} for the summary from capability snapshot rows."""
     out = []
     for r in rows:
-        lo, hi, dhi = r["window_open_s"], r["window_close_s"], r.get("window_close_unc_s", 0.0)
+        lo, hi, dhi = r["window_open_s"], r["window_close_s"], r.get("window_close_uncertainty_s", 0.0)
         if lo != lo:  # NaN: no window left
             out.append(f"{r['site_id']} no TAL window left")
         elif hi >= 386.9:

@@ -107,12 +107,13 @@ class PlannerNode(LifecycleNode):
         self.get_logger().info(f"configure: starting {len(self.sites)} planner worker process(es) "
                                f"({self.p['start_method']}): {', '.join(self.sites) or 'none'}")
         t = time.perf_counter()
+        from tal_planner.abort_table import NO_TABLE
         self.pool = SiteWorkerPool(list(self.sites), self._on_result, start_method=self.p["start_method"],
                                    log=lambda m: self.get_logger().error(m), on_event=self._on_worker_event,
                                    solve_timeout_s=self.p["solve_timeout_s"], target=self.worker_target,
                                    planner_kwargs=self.worker_kwargs or {
                                        "box_margin": float(self.p["taem_box_margin"]),
-                                       "warm_table": None if self.p["warm_table"] in ("", "none") else self.p["warm_table"]})
+                                       "warm_table": None if self.p["warm_table"] in NO_TABLE else self.p["warm_table"]})
         self.pool.start(self.p["worker_start_timeout_s"])
         for s, err in self.pool.errors.items():
             self.get_logger().error(f"worker for {s}: {err}")
@@ -133,11 +134,10 @@ class PlannerNode(LifecycleNode):
         """The capability tracker of the known sites, predicted from the warm-start table the
         workers use (warm_table; 'none': no prediction, windows from readiness alone)."""
         from tal_planner.capability import CapabilityTracker, table_verdicts
-        spec = self.p["warm_table"]
+        from tal_planner.abort_table import AbortTable, table_path
+        path = table_path(self.p["warm_table"])
         predicted = {}
-        if spec not in ("", "none"):
-            from tal_planner.abort_table import DEFAULT_PATH, AbortTable
-            path = DEFAULT_PATH if spec == "shipped" else spec
+        if path is not None:
             try:
                 table = AbortTable.load(path)
                 predicted = table_verdicts(table)
@@ -152,6 +152,7 @@ class PlannerNode(LifecycleNode):
         if self.capability is None or self._pub_cap is None or not self._active:
             return
         from tal_msgs.msg import AbortCapability
+        from tal_planner.capability import SNAPSHOT_FIELDS
         rows = self.capability.snapshot(t_now)
         m = AbortCapability()
         m.header.stamp = C.now_stamp(self)
@@ -159,11 +160,8 @@ class PlannerNode(LifecycleNode):
         m.t_s = float(t_now)
         m.site_ids = [r["site_id"] for r in rows]
         m.reachable_now = [r["reachable_now"] for r in rows]
-        for field, key in (("verdict_t_s", "verdict_t_s"), ("cost_now", "cost_now"), ("window_open_s", "window_open_s"),
-                           ("window_open_uncertainty_s", "window_open_unc_s"), ("window_close_s", "window_close_s"),
-                           ("window_close_uncertainty_s", "window_close_unc_s"), ("time_to_close_s", "time_to_close_s"),
-                           ("downrange_miss_km", "downrange_miss_km"), ("crossrange_miss_km", "crossrange_miss_km")):
-            setattr(m, field, [float(r[key]) for r in rows])
+        for field in SNAPSHOT_FIELDS:
+            setattr(m, field, [float(r[field]) for r in rows])
         m.binding = [r["binding"] for r in rows]
         self._pub_cap.publish(m)
         self._count(T.ABORT_CAPABILITY)
