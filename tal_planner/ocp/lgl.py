@@ -55,6 +55,11 @@ def lgl_weights(N: int) -> np.ndarray:
 
 def lgl_diff_matrix(N: int) -> np.ndarray:
     """(N+1)x(N+1) LGL differentiation matrix (SPEC §5): (D @ x)_k = dx/dtau at tau_k."""
+    return _diff(N).copy()
+
+
+@lru_cache(maxsize=None)
+def _diff(N: int) -> np.ndarray:
     tau = _nodes(N)
     p = legendre(N, tau)
     with np.errstate(divide="ignore"):
@@ -62,6 +67,7 @@ def lgl_diff_matrix(N: int) -> np.ndarray:
     np.fill_diagonal(D, 0.0)
     D[0, 0] = -N * (N + 1) / 4.0
     D[N, N] = N * (N + 1) / 4.0
+    D.setflags(write=False)
     return D
 
 
@@ -71,13 +77,22 @@ def lgl_integration_matrix(N: int) -> np.ndarray:
     (A @ f)_k = integral_{-1}^{tau_k} p(s) ds for the interpolant p of f (exact for degree <= N);
     the last row equals the quadrature weights. Used by the integral (Lobatto IIIA) defects.
     """
+    return _integration(N).copy()
+
+
+@lru_cache(maxsize=None)
+def _integration(N: int) -> np.ndarray:
+    # cached: a transcription asks for it once per segment (30 times for a 3 x 10-segment
+    # problem: 23 ms of a 58 ms graph build, measured)
     tau = _nodes(N)
     V = np.column_stack([legendre(m, tau) for m in range(N + 1)])  # V_km = P_m(tau_k)
     C = np.linalg.solve(V, np.eye(N + 1))  # Lagrange basis in Legendre coefficients
     # antiderivative of P_m vanishing at -1: (P_{m+1} - P_{m-1}) / (2m + 1); tau + 1 for m = 0
     Q = np.column_stack([tau + 1.0] + [(legendre(m + 1, tau) - legendre(m - 1, tau)) / (2 * m + 1)
                                       for m in range(1, N + 1)])
-    return Q @ C
+    A = Q @ C
+    A.setflags(write=False)
+    return A
 
 
 def barycentric_weights(nodes) -> np.ndarray:

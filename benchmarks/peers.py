@@ -1,0 +1,359 @@
+"""The same published optimal-control problems in our engine (`tal_planner.ocp`) and in an
+open-source peer (yapss, from PyPI), side by side in one run (issue 13).
+
+Per problem and side: the optimum found vs its published value, NLP build time (everything up
+to the first IPOPT iteration: the symbolic graph, the derivative functions and the solver
+object; for the core Transcription(...) + prepare(), i.e. nlpsol included) and IPOPT solve
+time (medians over --repeats fresh builds), IPOPT iterations, constraint-Jacobian nonzeros,
+and the ratios core/peer. Both sides: the same meshes (same node count per phase, LGL,
+segments of the same degree), the same initial guess, IPOPT with MUMPS, exact Hessian,
+tol 1e-8.
+
+The peer is installed into its own venv under --work (default out/peers/venv-yapss, created
+with `python -m venv` + pip, never into the project's venv) and its side runs in a
+subprocess of that venv: this same file with `--side yapss` (which imports nothing of
+tal_planner). The core side runs in this process.
+
+Usage:
+  .venv/bin/python benchmarks/peers.py [--repeats 5] [--problems brachistochrone,goddard]
+                                       [--write docs/peers] [--core KEY=VALUE ...]
+  --core passes Transcription options for the core side (e.g. --core defects=differential),
+  to measure an option against the peer in the same run.
+Prints a table and ends with one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+YAPSS_VERSION = "0.2.3"
+IPOPT_COMMON = {"tol": 1e-8, "linear_solver": "mumps", "max_iter": 1000}
+
+# ---------------------------------------------------------------------------------------------
+# The problems: published optimum, meshes (segments, LGL degree N per segment; yapss counts
+# N + 1 collocation points per segment), and the guess both sides start from.
+
+G_BRACH = 32.174  # ft/s^2 (the yapss example's constant)
+# Goddard rocket, Betts (2010) §4.14 constants (the yapss example's)
+TM, G, SIGMA, C, H0, M0, MF = 193.044, 32.174, 5.49153484923381010e-05, 1580.9425279876559, 23800.0, 3.0, 1.0
+
+PROBLEMS = {
+    "brachistochrone": dict(
+        # free final y, x(tf) = 1: the cycloid through the origin with a horizontal end,
+        # tf = sqrt(pi x_f / g) (Bryson & Ho, Applied Optimal Control, 1975, §2.? / §3.?)
+        published=math.sqrt(math.pi / G_BRACH), quantity="tf (s)", phases=1,
+        meshes={"arc": (20, 9)}, source="analytic: sqrt(pi/g), g = 32.174 ft/s^2 (cycloid)",
+    ),
+    "goddard": dict(
+        published=18550.872, quantity="h_f (ft)", phases=3,
+        meshes={"boost": (10, 9), "singular": (10, 9), "coast": (10, 9)},
+        source="Betts 2010, Practical Methods for Optimal Control, 2nd ed., §4.14",
+    ),
+}
+
+
+def mesh_label(name: str) -> str:
+    m = PROBLEMS[name]["meshes"]
+    parts = [f"{s}x(N={n})" for s, n in m.values()]
+    nodes = sum(s * n + 1 for s, n in m.values())
+    return f"{' + '.join(parts)} LGL, {nodes} nodes"
+
+
+def _median(xs):
+    return float(statistics.median(xs))
+
+
+# ---------------------------------------------------------------------------------------------
+# Peer side: yapss (runs in the peer's venv; imports nothing of tal_planner)
+
+
+def _yapss_problem(name: str):
+    if name == "brachistochrone":
+        from yapss.examples import brachistochrone as ex
+        ocp = ex.setup(wall=False)  # the example's hand-written first and second derivatives
+    elif name == "goddard":
+        from yapss.examples import goddard_problem_3_phase as ex
+        ocp = ex.setup()  # CasADi-generated derivatives ("auto"), the example's choice
+    else:
+        raise KeyError(name)
+    for p, (segs, N) in enumerate(PROBLEMS[name]["meshes"].values()):
+        ocp.mesh.phase[p].collocation_points = segs * [N + 1]
+        ocp.mesh.phase[p].fraction = segs * [1.0 / segs]
+    ocp.spectral_method = "lgl"
+    ocp.ipopt_options.print_level = 0
+    for k, v in IPOPT_COMMON.items():
+        setattr(ocp.ipopt_options, k, v)
+    return ocp
+
+
+def _yapss_value(name: str, sol) -> float:
+    if name == "brachistochrone":
+        return float(sol.phase[0].final_time)
+    return float(sol.phase[2].state[0][-1])
+
+
+def run_yapss(names: list[str], repeats: int) -> dict:
+    import yapss
+    from yapss._private import solver as ysolver
+    from yapss._private import nlp as ynlp
+
+    marks: dict = {}
+    inner = ysolver._solve_ipopt_problem
+
+    def timed_solve(*a, **k):  # the IPOPT call itself; everything before it is the build
+        marks["t_ipopt0"] = time.perf_counter()
+        out = inner(*a, **k)
+        marks["t_ipopt1"] = time.perf_counter()
+        return out
+
+    ysolver._solve_ipopt_problem = timed_solve
+    jac_struct = ynlp.NLP.jacobianstructure
+
+    def counting_structure(self):
+        rows, cols = jac_struct(self)
+        marks["jac_nnz"] = len(rows)
+        return rows, cols
+
+    ynlp.NLP.jacobianstructure = counting_structure
+    cb = yapss.Problem._intermediate_cb
+
+    def counting_cb(self, alg_mod, iter_count, *rest):  # IPOPT's iteration callback
+        marks["iter"] = max(marks["iter"], int(iter_count))
+        return cb(self, alg_mod, iter_count, *rest)
+
+    yapss.Problem._intermediate_cb = counting_cb
+    out = {"peer": "yapss", "version": yapss.__version__, "problems": {}}
+    for name in names:
+        builds, solves, runs = [], [], []
+        for _ in range(repeats + 1):  # the first run also loads IPOPT: dropped
+            ocp = _yapss_problem(name)
+            marks["iter"] = 0
+            t0 = time.perf_counter()
+            sol = ocp.solve()
+            t1 = time.perf_counter()
+            runs.append(dict(value=_yapss_value(name, sol), iterations=marks["iter"],
+                             status=int(sol.nlp_info.ipopt_status), total_s=t1 - t0))
+            builds.append(marks["t_ipopt0"] - t0)
+            solves.append(marks["t_ipopt1"] - marks["t_ipopt0"])
+        builds, solves, runs = builds[1:], solves[1:], runs[1:]
+        out["problems"][name] = dict(
+            value=runs[-1]["value"], iterations=runs[-1]["iterations"], status=runs[-1]["status"],
+            success=runs[-1]["status"] == 0, build_s=_median(builds), solve_s=_median(solves),
+            total_s=_median([r["total_s"] for r in runs]), jac_nnz=marks["jac_nnz"],
+            builds=builds, solves=solves)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Core side: tal_planner.ocp
+
+
+def _core_problem(name: str):
+    import casadi as ca
+    import numpy as np
+    from tal_planner.ocp import Event, Guess, Mesh, PathConstraint, Phase, Problem
+
+    meshes = {p: Mesh.uniform(s, N) for p, (s, N) in PROBLEMS[name]["meshes"].items()}
+    if name == "brachistochrone":
+        ph = Phase("arc", ["x", "y", "v"], ["u"],
+                   lambda n: {"x": n.x["v"] * ca.cos(n.u["u"]), "y": n.x["v"] * ca.sin(n.u["u"]),
+                              "v": G_BRACH * ca.sin(n.u["u"])},
+                   state_bounds={"x": (0.0, math.inf), "y": (0.0, math.inf), "v": (0.0, math.inf)},
+                   control_bounds={"u": (-math.pi / 2, math.pi / 2)}, duration_bounds=(0.0, math.inf))
+        events = [Event(f"x0.{s}", (lambda b, s=s: b.initial("arc")[s])) for s in ("x", "y", "v")]
+        events.append(Event("xf", lambda b: b.final("arc")["x"], 1.0, 1.0))
+        pr = Problem([ph], events, mayer={"tf": lambda b: b.tf("arc")})
+        guess = Guess.from_arrays({"arc": (np.array([0.0, 1.0]), np.array([[0, 0, 0], [1.0, 1.0, 5.0]]),
+                                         np.zeros((2, 1)))})
+        return pr, meshes, guess, (lambda sol: sol.phases["arc"].tf)
+    if name == "goddard":
+        states = ["h", "v", "m"]
+
+        def drag(x):
+            return SIGMA * x["v"] ** 2 * ca.exp(-x["h"] / H0)
+
+        def rocket(thrust):
+            return lambda n: {"h": n.x["v"], "v": (thrust(n) - drag(n.x)) / n.x["m"] - G, "m": -thrust(n) / C}
+
+        common = dict(states=states, state_bounds={"h": (0.0, 20000.0), "v": (0.0, 10000.0), "m": (MF, M0)},
+                      scales={"h": 1e4, "v": 1e3, "m": 1.0, "T": 100.0}, duration_bounds=(0.0, 100.0))
+        phases = [
+            Phase("boost", controls=[], dynamics=rocket(lambda n: TM), **common),
+            Phase("singular", controls=["T"], dynamics=rocket(lambda n: n.u["T"]), control_bounds={"T": (0.01 * TM, 0.99 * TM)},
+                  path=[PathConstraint("switching", lambda n: n.x["m"] * G - (1 + n.x["v"] / C) * drag(n.x),
+                                       0.0, 0.0, scale=100.0)], **common),
+            Phase("coast", controls=[], dynamics=rocket(lambda n: 0.0), **common),
+        ]
+        sc = common["scales"]
+        events = [Event(f"start.{s}", (lambda b, s=s: b.initial("boost")[s]), v, v, sc[s])
+                  for s, v in (("h", 0.0), ("v", 0.0), ("m", M0))]
+        for a, b in (("boost", "singular"), ("singular", "coast")):
+            events += [Event(f"link.{a}.{b}.{s}", (lambda bd, a=a, b=b, s=s: bd.initial(b)[s] - bd.final(a)[s]),
+                             0.0, 0.0, sc[s]) for s in states]
+        events.append(Event("final.m", lambda b: b.final("coast")["m"], MF, MF))
+        pr = Problem(phases, events, mayer={"altitude": lambda b: -b.final("coast")["h"] / 1e4}, time_unit=10.0)
+        data = {}
+        for k in range(3):
+            t = np.array([15.0 * k, 15.0 * (k + 1)])
+            X = np.array([[6000.0 * k, 500.0, 3 - 2 / 3 * k], [6000.0 * (k + 1), 500.0, 3 - 2 / 3 * (k + 1)]])
+            data[["boost", "singular", "coast"][k]] = (t, X, np.full((2, 1), TM / 2) if k == 1 else None)
+        return pr, meshes, Guess.from_arrays(data), (lambda sol: sol.phases["coast"].state("h")[-1])
+    raise KeyError(name)
+
+
+def run_core(names: list[str], repeats: int, core_opts: dict) -> dict:
+    import casadi as ca
+    from tal_planner.ocp import Transcription
+
+    out = {"side": "core", "casadi": ca.__version__, "options": core_opts, "problems": {}}
+    ipopt = dict(IPOPT_COMMON)
+    ipopt.update(core_opts.pop("ipopt", {}))
+    for name in names:
+        graphs, nlpsols, solves, runs = [], [], [], []
+        for _ in range(repeats + 1):  # the first run also loads the IPOPT plugin: dropped
+            pr, meshes, guess, value = _core_problem(name)
+            t0 = time.perf_counter()
+            tr = Transcription(pr, meshes, **core_opts)
+            t1 = time.perf_counter()
+            tr.prepare(ipopt)
+            t2 = time.perf_counter()
+            sol = tr.solve(guess=guess, ipopt_options=ipopt)
+            graphs.append(t1 - t0)
+            nlpsols.append(t2 - t1)
+            solves.append(sol.wall_time_s)
+            runs.append(dict(value=float(value(sol)), iterations=sol.iterations, status=sol.status,
+                             success=sol.success, max_violation=sol.max_violation))
+        graphs, nlpsols, solves, runs = graphs[1:], nlpsols[1:], solves[1:], runs[1:]
+        nnz = int(ca.jacobian_sparsity(tr.g, tr.w).nnz())
+        builds = [a + b for a, b in zip(graphs, nlpsols)]
+        out["problems"][name] = dict(
+            value=runs[-1]["value"], iterations=runs[-1]["iterations"], status=runs[-1]["status"],
+            success=runs[-1]["success"], max_violation=runs[-1]["max_violation"],
+            build_s=_median(builds), graph_s=_median(graphs), nlpsol_s=_median(nlpsols),
+            solve_s=_median(solves), jac_nnz=nnz, n_variables=tr.n_variables,
+            n_constraints=tr.n_constraints, builds=builds, solves=solves)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Driver
+
+
+def ensure_peer_venv(work: Path) -> Path:
+    """The peer's own venv (created once; pip from PyPI). Returns its python."""
+    venv = work / "venv-yapss"
+    py = venv / "bin" / "python"
+    stamp = venv / f".yapss-{YAPSS_VERSION}"
+    if not stamp.exists():
+        if not py.exists():
+            subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+        subprocess.run([str(py), "-m", "pip", "install", "-q", f"yapss=={YAPSS_VERSION}"], check=True)
+        stamp.touch()
+    return py
+
+
+def _parse_core(items: list[str]) -> dict:
+    opts: dict = {}
+    for it in items:
+        k, v = it.split("=", 1)
+        try:
+            v = json.loads(v)
+        except json.JSONDecodeError:
+            pass
+        if k.startswith("ipopt."):
+            opts.setdefault("ipopt", {})[k[6:]] = v
+        else:
+            opts[k] = v
+    return opts
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--side", choices=["yapss"], help=argparse.SUPPRESS)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--problems", default=",".join(PROBLEMS))
+    ap.add_argument("--work", default=str(ROOT / "out" / "peers"))
+    ap.add_argument("--write", default=None, help="folder for results.md / results.json (e.g. docs/peers)")
+    ap.add_argument("--core", nargs="*", default=[], help="Transcription options KEY=VALUE (ipopt.KEY=VALUE)")
+    args = ap.parse_args(argv)
+    names = [n for n in args.problems.split(",") if n]
+    if args.side == "yapss":
+        print(json.dumps(run_yapss(names, args.repeats)))
+        return 0
+
+    py = ensure_peer_venv(Path(args.work))
+    cmd = [str(py), str(Path(__file__).resolve()), "--side", "yapss", "--repeats", str(args.repeats),
+           "--problems", ",".join(names)]
+    env = dict(os.environ, PYTHONPATH="")  # nothing of this checkout on the peer's path
+    peer_run = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(args.work))
+    if peer_run.returncode != 0:
+        sys.stderr.write(peer_run.stderr)
+        raise SystemExit(f"peer side failed ({peer_run.returncode})")
+    peer = json.loads(peer_run.stdout.strip().splitlines()[-1])
+    core_opts = _parse_core(args.core)
+    core = run_core(names, args.repeats, dict(core_opts))
+
+    rows = []
+    hdr = (f"{'problem':<16} {'side':<6} {'value':>14} {'published':>12} {'rel.err':>9} {'build s':>8} "
+           f"{'solve s':>8} {'iter':>5} {'jac nnz':>8}")
+    print(hdr)
+    for name in names:
+        pub = PROBLEMS[name]["published"]
+        c, p = core["problems"][name], peer["problems"][name]
+        for side, r in (("core", c), ("yapss", p)):
+            r["rel_err"] = abs(r["value"] - pub) / abs(pub)
+            print(f"{name:<16} {side:<6} {r['value']:>14.8g} {pub:>12.8g} {r['rel_err']:>9.1e} "
+                  f"{r['build_s']:>8.4f} {r['solve_s']:>8.4f} {r['iterations']:>5} {r['jac_nnz']:>8}")
+        ratio = dict(build=c["build_s"] / p["build_s"], solve=c["solve_s"] / p["solve_s"])
+        print(f"{'':<16} {'ratio':<6} core/yapss: build {ratio['build']:.2f}x, solve {ratio['solve']:.2f}x "
+              f"(core build = graph {c['graph_s']:.4f} + nlpsol {c['nlpsol_s']:.4f} s); mesh {mesh_label(name)}")
+        rows.append(dict(problem=name, published=pub, quantity=PROBLEMS[name]["quantity"],
+                         source=PROBLEMS[name]["source"], mesh=mesh_label(name),
+                         core={k: v for k, v in c.items() if k not in ("builds", "solves")},
+                         yapss={k: v for k, v in p.items() if k not in ("builds", "solves")},
+                         ratio_build=ratio["build"], ratio_solve=ratio["solve"]))
+    result = {"benchmark": "peers", "repeats": args.repeats, "core_options": core_opts,
+              "casadi_core": core["casadi"], "peer": f"yapss {peer['version']}", "ipopt": IPOPT_COMMON,
+              "rows": rows}
+    if args.write:
+        write_results(Path(args.write), result, argv if argv is not None else sys.argv[1:])
+    print(json.dumps(result))
+    return 0
+
+
+def write_results(folder: Path, result: dict, argv: list[str]) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "results.json").write_text(json.dumps(result, indent=1) + "\n")
+    cmd = ".venv/bin/python benchmarks/peers.py " + " ".join(argv)
+    lines = ["# Core (`tal_planner.ocp`) vs yapss on published problems", "",
+             f"Reproduce: `{cmd}` (2 cores; the peer in its own venv, {result['peer']}, "
+             f"from PyPI; core on CasADi {result['casadi_core']}). Medians over {result['repeats']} "
+             "fresh builds each. Build = graph + solver creation (nlpsol / the peer's IPOPT problem "
+             "object), i.e. everything before IPOPT's first iteration; solve = the IPOPT call. "
+             f"IPOPT on both sides: {result['ipopt']}, exact Hessian. Core options: "
+             f"`{result['core_options'] or 'defaults'}`.", "",
+             "| problem | mesh (both sides) | side | optimum | published | rel. error | build s | solve s "
+             "| IPOPT iter | Jacobian nnz |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        for side in ("core", "yapss"):
+            s = r[side]
+            lines.append(f"| {r['problem']} | {r['mesh']} | {side} | {s['value']:.8g} | {r['published']:.8g} "
+                         f"| {s['rel_err']:.1e} | {s['build_s']:.4f} | {s['solve_s']:.4f} | {s['iterations']} "
+                         f"| {s['jac_nnz']} |")
+        lines.append(f"| {r['problem']} | | core/yapss | | | | **{r['ratio_build']:.2f}x** | "
+                     f"**{r['ratio_solve']:.2f}x** | | |")
+    lines += ["", "Published values: " + "; ".join(f"{r['problem']}: {r['source']}" for r in result["rows"]), ""]
+    (folder / "results.md").write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
