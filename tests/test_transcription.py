@@ -22,7 +22,7 @@ def lq_problem(T, time_unit=1.0, a=0.0):
     return Problem([ph], [Event("x0", lambda b: b.initial("a")["x"], 1.0, 1.0)], time_unit=time_unit)
 
 
-@pytest.mark.parametrize("defects", ["differential", "integral"])
+@pytest.mark.parametrize("defects", ["differential", "integral", "integral-sparse"])
 @pytest.mark.parametrize("mesh", [Mesh.uniform(1, 14), Mesh([0.2, 0.3, 0.5], [6, 7, 8])],
                          ids=["dense", "3seg"])
 def test_lq_closed_form(mesh, defects):
@@ -348,3 +348,98 @@ def test_error_estimate_against_an_independent_integration():
     got = estimate_errors(pr, sol)["a"]
     assert np.min(want) > 1e-6
     assert np.allclose(got, want, rtol=1e-4), (got, want)
+
+
+def test_sparse_integral_rows_are_the_integral_rows_recombined():
+    """"integral-sparse" rows = A[1:, 1:]^-1 times the integral rows (x_k - x_0 - A f), as
+    matrices acting on (x, f) per segment, and each row holds f at two nodes only."""
+    from tal_planner.ocp.lgl import lgl_integration_matrix
+    from tal_planner.ocp.transcription import _sparse_integral_rows
+    for N in (1, 2, 5, 9, 12):
+        A, I = lgl_integration_matrix(N), np.eye(N + 1)
+        E = np.linalg.inv(A[1:, 1:])
+        lhs, rhs, rows = _sparse_integral_rows(N)
+        assert list(rows) == list(range(1, N + 1))
+        assert np.allclose(lhs[1:], E @ (I - I[[0]])[1:], atol=1e-9 * N ** 2)
+        assert np.allclose(rhs[1:], E @ A[1:], atol=1e-9 * N ** 2)
+        assert all(np.count_nonzero(np.abs(r) > 1e-12) <= 2 for r in rhs[1:])
+
+
+def _free_time_problem():
+    """Minimum time x'' = u, |u| <= 1, from rest at 0 to rest at 1 in two phases (switch
+    free): the optimum is 2 s exactly, u = +1 then -1."""
+    def ph(name, u):
+        return Phase(name, ["x", "v"], [], lambda n, u=u: {"x": n.x["v"], "v": u}, duration_bounds=(0.0, 5.0))
+    ev = [Event("x0", lambda b: b.initial("acc")["x"]), Event("v0", lambda b: b.initial("acc")["v"]),
+          Event("link.x", lambda b: b.initial("dec")["x"] - b.final("acc")["x"]),
+          Event("link.v", lambda b: b.initial("dec")["v"] - b.final("acc")["v"]),
+          Event("x1", lambda b: 2.0 * b.final("dec")["x"] - 1.0, 1.0, 1.0, scale=2.0),  # x(tf) = 1
+          Event("v1", lambda b: b.final("dec")["v"])]
+    return Problem([ph("acc", 1.0), ph("dec", -1.0)], ev, mayer={"t": lambda b: b.tf("dec")})
+
+
+def _vdp_problem():
+    ph = Phase("vdp", ["x1", "x2"], ["u"],
+               lambda n: {"x1": (1 - n.x["x2"] ** 2) * n.x["x1"] - n.x["x2"] + n.u["u"], "x2": n.x["x1"]},
+               control_bounds={"u": (-1.0, 1.0)}, duration_bounds=(5.0, 5.0),
+               lagrange={"j": lambda n: n.x["x1"] ** 2 + n.x["x2"] ** 2 + n.u["u"] ** 2})
+    return Problem([ph], [Event("x1_0", lambda b: b.initial("vdp")["x1"], 0.0, 0.0),
+                          Event("x2_0", lambda b: b.initial("vdp")["x2"], 1.0, 1.0)])
+
+
+@pytest.mark.parametrize("problem, meshes", [
+    (_vdp_problem, {"vdp": Mesh.uniform(3, 8)}),
+    (_free_time_problem, {"acc": Mesh.uniform(2, 6), "dec": Mesh.uniform(2, 6)}),  # no control
+], ids=["van-der-pol", "no-control"])
+def test_integral_sparse_solves_the_integral_nlp(problem, meshes):
+    """Same equations, so the same NLP solution as "integral" (also for phases with no
+    control, which "differential" cannot solve), same row names, another structure_key;
+    fewer Jacobian nonzeros when the dynamics couple the states (Van der Pol: each integral
+    row holds f at all N+1 nodes of its segment, each sparse row at two)."""
+    import casadi as ca
+    out = {}
+    for form in ("integral", "integral-sparse"):
+        tr = Transcription(problem(), meshes, defects=form)
+        sol = tr.solve(ipopt_options={"tol": 1e-10})
+        assert sol.success, (form, sol.status)
+        out[form] = (sol, ca.jacobian_sparsity(tr.g, tr.w).nnz(), tr.g_names, tr.structure_key)
+    (a, nnz_a, names_a, key_a), (b, nnz_b, names_b, key_b) = out["integral"], out["integral-sparse"]
+    assert b.objective == pytest.approx(a.objective, rel=1e-9)
+    assert np.allclose(b.x_raw, a.x_raw, atol=1e-6)
+    assert names_a == names_b and key_a != key_b
+    if problem is _vdp_problem:
+        assert nnz_b < 0.8 * nnz_a, (nnz_b, nnz_a)
+    else:
+        assert b.objective == pytest.approx(2.0, abs=1e-8)
+    with pytest.raises(ValueError, match="unknown defect form"):
+        Transcription(problem(), meshes, defects="sparse")
+
+
+def test_event_bounds_turn_single_variable_events_into_bounds():
+    """event_bounds=True: x0, v0, x1 ((2 x - 1) / 2 = 1/2: an offset), v1 become bounds of the first / last
+    node; the linkage events (two variables) stay rows; same optimum; off by default."""
+    meshes = {"acc": Mesh.uniform(2, 6), "dec": Mesh.uniform(2, 6)}
+    plain = Transcription(_free_time_problem(), meshes)
+    tr = Transcription(_free_time_problem(), meshes, event_bounds=True)
+    assert plain.bound_events == {} and "event.x0" in plain.g_names
+    assert tr.bound_events == {"event.x0": "bound.acc.x[seg0,node0]", "event.v0": "bound.acc.v[seg0,node0]",
+                               "event.x1": "bound.dec.x[seg1,node6]", "event.v1": "bound.dec.v[seg1,node6]"}
+    assert tr.n_constraints == plain.n_constraints - 4
+    assert [n for n in tr.g_names if n.startswith("event.")] == ["event.link.x", "event.link.v"]
+    i = tr.x_names.index("bound.dec.x[seg1,node6]")
+    assert tr.lbx[i] == tr.ubx[i] == 1.0
+    a, b = plain.solve(), tr.solve()
+    assert b.success and b.objective == pytest.approx(a.objective, abs=1e-9)
+    assert b.phases["dec"].state("x")[-1] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_event_bounds_keep_events_with_parameters_or_nonlinear_as_rows():
+    ph = Phase("a", ["x"], ["u"], lambda n: {"x": n.u["u"]}, duration_bounds=(1.0, 1.0),
+               lagrange={"q": lambda n: n.u["u"] ** 2})
+    ev = [Event("x0", lambda b: b.initial("a")["x"] - b.p["x0"]),      # a parameter: stays a row
+          Event("x1", lambda b: b.final("a")["x"] ** 3, 8.0, 8.0)]     # nonlinear: stays a row
+    tr = Transcription(Problem([ph], ev, parameters={"x0": 1.0}), {"a": Mesh.uniform(1, 4)}, event_bounds=True)
+    assert tr.bound_events == {} and {"event.x0", "event.x1"} <= set(tr.g_names)
+    sol = tr.solve(params={"x0": 0.5})
+    assert sol.success and sol.phases["a"].state("x")[0] == pytest.approx(0.5)
+    assert sol.phases["a"].state("x")[-1] == pytest.approx(2.0)

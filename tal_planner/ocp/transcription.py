@@ -24,6 +24,8 @@ from .solution import PhaseSolution, Solution
 # nlpsol options that take the NLP's derivative functions, and the names a solver gives them
 _DERIVATIVE_FUNCTIONS = {"jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l", "grad_f": "nlp_grad_f"}
 
+DEFECT_FORMS = ("integral", "differential", "integral-sparse")
+
 DEFAULT_IPOPT = {
     "print_level": 0,
     "sb": "yes",
@@ -129,10 +131,14 @@ class _PhaseLayout:
 
     @staticmethod
     def build(mesh: Mesh, defects: str) -> "_PhaseLayout":
-        """defects: "differential" (SPEC §5, D x = h/2 f at all N+1 nodes of a segment) or
-        "integral" (x_k - x_0 = h/2 sum_j A_kj f_j, k = 1..N: Lobatto IIIA, square in x)."""
-        if defects not in ("differential", "integral"):
-            raise ValueError(f"unknown defect form {defects!r}")
+        """defects: "differential" (SPEC §5, D x = h/2 f at all N+1 nodes of a segment),
+        "integral" (x_k - x_0 = h/2 sum_j A_kj f_j, k = 1..N: Lobatto IIIA, square in x) or
+        "integral-sparse" (the integral rows premultiplied by the inverse of A[1:, 1:]:
+        r_k + c_k r_0, k = 1..N, with r = D x - h/2 f the differential residual and
+        c = A[1:, 1:]^-1 A[1:, 0]; the same equations, so the same NLP solution, but each row
+        holds f at two nodes instead of N+1)."""
+        if defects not in DEFECT_FORMS:
+            raise ValueError(f"unknown defect form {defects!r}; known: {DEFECT_FORMS}")
         n = mesh.n_nodes
         seg_start = list(np.concatenate([[0], np.cumsum(mesh.nodes[:-1])]).astype(int))
         edges = np.concatenate([[0.0], np.cumsum(mesh.segments)])
@@ -148,6 +154,8 @@ class _PhaseLayout:
                 node_label[a + k] = node_label[a + k] or f"seg{s},node{k}"
             if defects == "differential":
                 lhs, rhs, rows = lgl_diff_matrix(N), np.eye(N + 1), range(N + 1)
+            elif defects == "integral-sparse":
+                lhs, rhs, rows = _sparse_integral_rows(N)
             else:
                 lhs = np.eye(N + 1) - np.eye(N + 1)[[0], :]  # x_k - x_0
                 rhs, rows = lgl_integration_matrix(N), range(1, N + 1)
@@ -162,9 +170,33 @@ class _PhaseLayout:
                     vi += list(M[k, nz])
         phi[-1] = 1.0
         R = len(row_label)
-        Dm = ca.DM.triplet(Dt[0], Dt[1], ca.DM(Dt[2]), R, n)
-        Sm = ca.DM.triplet(St[1], St[0], ca.DM(St[2]), n, R)
+        Dm = _sparse_dm(Dt[0], Dt[1], Dt[2], R, n)
+        Sm = _sparse_dm(St[1], St[0], St[2], n, R)
         return _PhaseLayout(mesh, n, seg_start, phi, node_label, Dm, Sm, row_label, W)
+
+
+def _sparse_dm(rows, cols, vals, n_rows: int, n_cols: int) -> ca.DM:
+    """ca.DM.triplet for entries without duplicates, through a CSC sparsity built in numpy
+    (DM.triplet from Python lists: 13 of 58 ms of the Goddard graph build, measured)."""
+    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    order = np.lexsort((rows, cols))
+    rows, cols, vals = rows[order], cols[order], np.asarray(vals, dtype=float)[order]
+    if rows.size and np.any((np.diff(cols) == 0) & (np.diff(rows) == 0)):
+        raise ValueError("duplicate entries")
+    colind = np.searchsorted(cols, np.arange(n_cols + 1))
+    return ca.DM(ca.Sparsity(n_rows, n_cols, colind.tolist(), rows.tolist()), vals)
+
+
+def _sparse_integral_rows(N: int):
+    """(lhs, rhs, rows) of the "integral-sparse" form: for a degree-N polynomial x,
+    x_k - x_0 = sum_j A_kj (D x)_j, so the integral rows are A[1:] r = 0 with r = D x - h/2 f,
+    and A[1:, 1:]^-1 A[1:] = [c | I]: rows r_k + c_k r_0 (tests/test_transcription.py)."""
+    A, D, I = lgl_integration_matrix(N), lgl_diff_matrix(N), np.eye(N + 1)
+    c = np.linalg.solve(A[1:, 1:], A[1:, 0])
+    lhs, rhs = np.zeros((N + 1, N + 1)), np.zeros((N + 1, N + 1))
+    lhs[1:] = D[1:] + np.outer(c, D[0])
+    rhs[1:] = I[1:] + np.outer(c, I[0])
+    return lhs, rhs, range(1, N + 1)
 
 
 def _bound_arrays(bounds: dict, names: list[str], scales: np.ndarray):
@@ -215,14 +247,20 @@ class Transcription:
     (nu, n) divided by their scales, node-major. Parameter vector: problem.parameters in order.
     graph: "sx" (everything SX), "mx" (MX graph over mapped SX node functions) or
     "mx-expand" (MX, expanded to SX by nlpsol).
-    defects: "differential" (SPEC §5) or "integral" (Lobatto IIIA), for all phases or per
+    defects: "integral" (Lobatto IIIA, the default), "differential" (SPEC §5) or
+    "integral-sparse" (the integral form's equations, rows recombined so that each holds the
+    dynamics at two nodes: a sparser Jacobian, docs/transcription.md), for all phases or per
     phase name. Phases whose trajectory is fixed by their initial state (no free control, or
     control fixed by a path equality) need "integral": the differential form has one more row
     than unknowns per state and segment.
+    event_bounds: events that are a*w_i + c of one decision variable (a fixed initial or final
+    state, a fixed duration, no parameter in them) become bounds of that variable instead of
+    constraint rows (graph "sx" only); `bound_events` maps each such event row name to the
+    bound that holds it. Off by default (another NLP: other rows, other structure_key).
     """
 
     def __init__(self, problem: Problem, meshes: dict[str, Mesh], solver_options: dict | None = None,
-                 graph: str = "sx", defects: str | dict[str, str] = "integral"):
+                 graph: str = "sx", defects: str | dict[str, str] = "integral", event_bounds: bool = False):
         if graph not in ("sx", "mx", "mx-expand"):
             raise ValueError(f"unknown graph {graph!r}")
         missing = [ph.name for ph in problem.phases if ph.name not in meshes]
@@ -259,11 +297,27 @@ class Transcription:
                                 min(max(sv.guess, sv.lo), sv.hi) / sv.scale, [f"bound.var.{name}"])
             vdict[name] = sv.scale * sym
         boundary = Boundary(ends, self._pdict, vdict)
+        w_all = ca.vertcat(*self._w)
+        self.bound_events: dict[str, str] = {}  # event row name -> the variable bound that holds it
+        bound_updates = []
         for ev in problem.events:
             expr = ca.vec(ca.vertcat(ev.fn(boundary))) / ev.scale
             m = int(expr.numel())  # a vector event: one named row per element, event.NAME[i]
-            self._add_rows(expr, np.asarray(ev.lo, float) / ev.scale, np.asarray(ev.hi, float) / ev.scale,
-                           [f"event.{ev.name}"] if m == 1 else [f"event.{ev.name}[{i}]" for i in range(m)])
+            names = [f"event.{ev.name}"] if m == 1 else [f"event.{ev.name}[{i}]" for i in range(m)]
+            lo = np.broadcast_to(np.asarray(ev.lo, float) / ev.scale, (m,))
+            hi = np.broadcast_to(np.asarray(ev.hi, float) / ev.scale, (m,))
+            keep = []
+            for i in range(m):
+                as_bound = self._as_variable_bound(expr[i], w_all, lo[i], hi[i]) if event_bounds else None
+                if as_bound is None:
+                    keep.append(i)
+                else:
+                    bound_updates.append(as_bound)
+                    self.bound_events[names[i]] = self._xnames[as_bound[0]]
+            if len(keep) == m:
+                self._add_rows(expr, lo, hi, names)
+            elif keep:
+                self._add_rows(expr[keep], lo[keep], hi[keep], [names[i] for i in keep])
         for name, fn in problem.mayer.items():
             self._terms[f"mayer.{name}"] = fn(boundary)
 
@@ -273,7 +327,9 @@ class Transcription:
         terms = ca.vertcat(*[self._terms[k] for k in self.term_names]) if self._terms else self._sym(0, 1)
         self.f = ca.sum1(terms) if self._terms else self._sym(0)
         self.lbx, self.ubx = np.concatenate(self._lbx), np.concatenate(self._ubx)
-        self.x0_default = np.concatenate(self._x0)
+        for i, lo_i, hi_i in bound_updates:  # events held as bounds (event_bounds=True)
+            self.lbx[i], self.ubx[i] = max(self.lbx[i], lo_i), min(self.ubx[i], hi_i)
+        self.x0_default = np.clip(np.concatenate(self._x0), self.lbx, self.ubx)
         self.lbg = np.concatenate(self._lbg) if self._lbg else np.zeros(0)
         self.ubg = np.concatenate(self._ubg) if self._ubg else np.zeros(0)
         self.x_names, self.g_names = self._xnames, self._gnames
@@ -306,6 +362,22 @@ class Transcription:
         self._x0.append(np.asarray(x0, float).ravel())
         self._xnames += names
         return v
+
+    def _as_variable_bound(self, e, w, lo: float, hi: float):
+        """(index, lo, hi) of the decision variable bound equivalent to lo <= e <= hi when e is
+        a*w_i + c with constant a != 0 and c (no parameter), else None."""
+        if self.graph != "sx" or ca.depends_on(e, self.P) or not ca.is_linear(e, w):
+            return None
+        J = ca.jacobian(e, w)
+        if J.nnz() != 1:
+            return None
+        i = int(J.sparsity().get_col()[0])
+        a = float(ca.evalf(J.nz[0]))
+        c = float(ca.evalf(ca.substitute(e, w, ca.DM.zeros(w.numel()))))
+        if a == 0.0:
+            return None
+        b = sorted(((lo - c) / a, (hi - c) / a))
+        return i, b[0], b[1]
 
     def _add_rows(self, expr, lo, hi, names: list[str]):
         m = expr.numel()
