@@ -1,4 +1,7 @@
-"""Published multi-phase benchmark: Goddard rocket with a singular arc (three phases)."""
+"""Published benchmarks with known optima: the Goddard rocket with a singular arc (three phases),
+the brachistochrone (the cycloid) and the Bryson-Denham problem (a state-constraint boundary arc)."""
+
+import math
 
 import casadi as ca
 import numpy as np
@@ -108,3 +111,85 @@ def test_goddard_errors_small_and_warm_start_across_meshes(goddard):
     assert sol2.success
     assert sol2.phases["coast"].state("h")[-1] == pytest.approx(18550.872, abs=0.01)
     assert sol2.iterations < sol.iterations
+
+
+# --- Brachistochrone, free final height --------------------------------------------------------
+G_BRACH = 32.174  # ft/s^2
+BRACH_TF = math.sqrt(math.pi * 1.0 / G_BRACH)  # 0.312480130709 s for x_f = 1 ft
+
+
+def brachistochrone_problem() -> Problem:
+    ph = Phase("slide", ["x", "y", "v"], ["u"],
+               lambda n: {"x": n.x["v"] * ca.cos(n.u["u"]), "y": n.x["v"] * ca.sin(n.u["u"]),
+                          "v": G_BRACH * ca.sin(n.u["u"])},
+               state_bounds={"x": (0.0, 10.0), "y": (0.0, 10.0), "v": (0.0, 100.0)},
+               control_bounds={"u": (-math.pi / 2, math.pi / 2)}, duration_bounds=(0.0, 10.0))
+    events = [Event(f"start.{s}", (lambda b, s=s: b.initial("slide")[s])) for s in ("x", "y", "v")]
+    events.append(Event("end.x", lambda b: b.final("slide")["x"], 1.0, 1.0))
+    return Problem([ph], events, mayer={"time": lambda b: b.tf("slide")})
+
+
+def test_brachistochrone_matches_the_cycloid():
+    """Brachistochrone from rest at the origin to x_f = 1 ft, y (down) free, g = 32.174 ft/s^2:
+    x' = v cos u, y' = v sin u, v' = g sin u, min t_f.
+
+    Known optimum (Johann Bernoulli 1696; the free-end-height case as in Bryson & Ho, *Applied
+    Optimal Control*, 1975, ch. 2): the cycloid x = R (phi - sin phi), y = R (1 - cos phi) with
+    a horizontal end, phi = pi at x_f, so R = x_f / pi and t_f = pi sqrt(R / g) = sqrt(pi x_f / g)
+    = 0.312480130709 s; the end height is y_f = 2 R = 2 / pi ft and the path angle falls
+    linearly in time, u(t) = (pi / 2)(1 - t / t_f). The yapss documentation's brachistochrone
+    example (same constants) reports the same value, 0.3124801.
+    """
+    tr = Transcription(brachistochrone_problem(), {"slide": Mesh.uniform(4, 10)})
+    guess = Guess.from_arrays({"slide": (np.array([0.0, 1.0]), np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 5.0]]),
+                                         np.zeros((2, 1)))})
+    sol = tr.solve(guess=guess)
+    assert sol.success, sol.status
+    ps = sol.phases["slide"]
+    assert ps.tf == pytest.approx(BRACH_TF, rel=1e-7)  # 0.31248013 (8 digits)
+    assert sol.objective == pytest.approx(0.312480130709, rel=1e-7)
+    assert ps.state("y")[-1] == pytest.approx(2.0 / math.pi, rel=1e-6)
+    # u(0) is weakly determined (v = 0 there: x', y' do not depend on u), so the first segment's
+    # nodes carry errors up to 2e-3 rad; past it, 3e-5
+    err = np.abs(ps.control("u") - 0.5 * math.pi * (1.0 - ps.t / ps.tf))
+    assert err.max() < 5e-3 and err[ps.t > ps.segment_bounds()[0][1] + 1e-12].max() < 1e-4
+    assert ps.state("x")[-1] == pytest.approx(1.0, abs=1e-9) and sol.max_violation < 1e-8
+
+
+# --- Linear tangent steering -------------------------------------------------------------------
+LTS_A = 100.0  # thrust acceleration
+
+
+def linear_tangent_problem() -> Problem:
+    ph = Phase("climb", ["x1", "x2", "x3", "x4"], ["u"],
+               lambda n: {"x1": n.x["x3"], "x2": n.x["x4"], "x3": LTS_A * ca.cos(n.u["u"]),
+                          "x4": LTS_A * ca.sin(n.u["u"])},
+               control_bounds={"u": (-math.pi / 2, math.pi / 2)}, duration_bounds=(0.0, 10.0))
+    events = [Event(f"start.{s}", (lambda b, s=s: b.initial("climb")[s])) for s in ("x1", "x2", "x3", "x4")]
+    events += [Event("end.x2", lambda b: b.final("climb")["x2"], 5.0, 5.0),
+               Event("end.x3", lambda b: b.final("climb")["x3"], 45.0, 45.0),
+               Event("end.x4", lambda b: b.final("climb")["x4"])]
+    return Problem([ph], events, mayer={"time": lambda b: b.tf("climb")})
+
+
+def test_linear_tangent_steering_matches_betts():
+    """Linear tangent steering: from rest at the origin, x1' = x3, x2' = x4, x3' = a cos u,
+    x4' = a sin u, a = 100, to x2 = 5, x3 = 45, x4 = 0 (x1 free) in minimum time.
+
+    Published optimum t_f = 0.554570879 (J. T. Betts, *Practical Methods for Optimal Control and
+    Estimation Using Nonlinear Programming*, 2nd ed., SIAM 2010, the linear tangent steering
+    example; also in the PSOPT and GPOPS example sets). The optimal control obeys the linear
+    tangent law, tan u(t) = tan u(0) - c t (Bryson & Ho, *Applied Optimal Control*, 1975, §2.4).
+    """
+    guess = Guess.from_arrays({"climb": (np.array([0.0, 0.5]), np.array([[0, 0, 0, 0], [12.0, 5.0, 45.0, 0.0]]),
+                                         np.zeros((2, 1)))})
+    sol = Transcription(linear_tangent_problem(), {"climb": Mesh.uniform(2, 8)}).solve(guess=guess)
+    assert sol.success, sol.status
+    ps = sol.phases["climb"]
+    assert ps.tf == pytest.approx(0.554570879, rel=1e-7)  # 0.5545709 (7 digits)
+    assert sol.objective == pytest.approx(ps.tf)
+    tan_u = np.tan(ps.control("u"))
+    slope, icept = np.polyfit(ps.t, tan_u, 1)
+    assert np.abs(icept + slope * ps.t - tan_u).max() < 1e-5  # linear tangent law (|tan u| <= 1.41)
+    assert slope < 0 and ps.control("u")[0] > 0 > ps.control("u")[-1]  # climbs, then pitches down
+    assert ps.state("x4")[-1] == pytest.approx(0.0, abs=1e-9) and sol.max_violation < 1e-8
