@@ -42,7 +42,7 @@ def test_lq_closed_form(mesh, defects):
 
 def test_graph_modes_agree():
     objs = [Transcription(lq_problem(2.0), {"a": Mesh.uniform(2, 6)}, graph=g).solve().objective
-            for g in ("sx", "mx", "mx-expand")]
+            for g in ("sx", "mx", "mx-expand", "structured")]
     assert np.ptp(objs) < 1e-12
 
 
@@ -443,3 +443,54 @@ def test_event_bounds_keep_events_with_parameters_or_nonlinear_as_rows():
     sol = tr.solve(params={"x0": 0.5})
     assert sol.success and sol.phases["a"].state("x")[0] == pytest.approx(0.5)
     assert sol.phases["a"].state("x")[-1] == pytest.approx(2.0)
+
+
+def _everything_problem():
+    """Two phases with what the rows can hold: t- and p-dependent dynamics, a path row, an
+    Eq. 4.1 row, Lagrange and smoothing terms, interpolant bounds, events, a Mayer term, t0 a
+    parameter."""
+    import casadi as ca
+
+    def dyn(n):
+        return {"x": n.x["v"], "v": n.u["u"] - n.p["k"] * n.x["v"] * ca.sin(n.t) - 0.1 * n.x["x"] ** 2}
+    a = Phase("a", ["x", "v"], ["u"], dyn, state_bounds={"x": (-5.0, 5.0)}, control_bounds={"u": (-3.0, 3.0)},
+              scales={"x": 2.0, "u": 1.5}, duration_bounds=(0.5, 3.0),
+              path=[PathConstraint("pv", lambda n: n.x["v"] ** 2 + n.u["u"], -10.0, 4.0, scale=2.0)],
+              lagrange={"e": lambda n: n.u["u"] ** 2 + n.t * n.x["x"] ** 2}, control_smoothing={"u": 0.01},
+              interpolant_bounds=("u",))
+    b = Phase("b", ["x", "v"], ["u"], dyn, control_bounds={"u": (-2.0, 2.0)}, duration_bounds=(0.0, 2.0),
+              path=[PathConstraint("act", lambda n: n.x["v"] + 3.0, 0.0, 10.0, only_if_active=True)],
+              lagrange={"e": lambda n: n.u["u"] ** 2 * ca.exp(0.1 * n.x["x"])})
+    ev = [Event("x0", lambda bd: bd.initial("a")["x"] - bd.p["x0"]), Event("v0", lambda bd: bd.initial("a")["v"]),
+          Event("link", lambda bd: ca.vertcat(bd.initial("b")["x"] - bd.final("a")["x"],
+                                               bd.initial("b")["v"] - bd.final("a")["v"])),
+          Event("end", lambda bd: bd.final("b")["x"] ** 2, 1.0, 1.0)]
+    return Problem([a, b], ev, mayer={"t": lambda bd: 0.1 * bd.tf("b") + bd.final("b")["v"] ** 2},
+                   parameters={"k": 0.7, "x0": 0.2, "t0": 0.3}, t0="t0")
+
+
+def test_structured_derivatives_equal_the_sx_graph_ones():
+    """graph="structured" (derivatives chained from per-node SX derivatives on an MX graph):
+    the constraint Jacobian, Lagrangian Hessian and objective gradient equal those of the SX
+    graph (CasADi's AD over the whole NLP) at a random point, and the solve takes the same
+    iterations to the same solution."""
+    meshes = {"a": Mesh([0.4, 0.6], [4, 5]), "b": Mesh.uniform(2, 3)}
+    ref = Transcription(_everything_problem(), meshes)
+    st = Transcription(_everything_problem(), meshes, graph="structured")
+    assert st.x_names == ref.x_names and st.g_names == ref.g_names and st.structure_key == ref.structure_key
+    ref.prepare(), st.prepare()
+    rs, ss = next(iter(ref._solvers.values())), next(iter(st._solvers.values()))
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.2, 1.0, ref.n_variables)
+    p = ref.param_vector({"k": 0.9})
+    lam = rng.normal(size=ref.n_constraints)
+    for fname, args in (("nlp_jac_g", (x, p)), ("nlp_grad_f", (x, p)), ("nlp_hess_l", (x, p, 0.7, lam))):
+        a, b = rs.get_function(fname)(*args), ss.get_function(fname)(*args)
+        a, b = (a if isinstance(a, (list, tuple)) else [a]), (b if isinstance(b, (list, tuple)) else [b])
+        for u, v in zip(a, b):
+            assert np.allclose(np.array(u.full()), np.array(v.full()), rtol=1e-10, atol=1e-10), fname
+    s_ref, s_st = ref.solve(params={"k": 0.9}), st.solve(params={"k": 0.9})
+    assert s_ref.success and s_st.success
+    assert s_st.iterations == s_ref.iterations
+    assert np.allclose(s_st.x_raw, s_ref.x_raw, atol=1e-9)
+    assert s_st.objective_terms == pytest.approx(s_ref.objective_terms, abs=1e-10)

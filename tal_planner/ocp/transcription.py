@@ -25,6 +25,7 @@ from .solution import PhaseSolution, Solution
 _DERIVATIVE_FUNCTIONS = {"jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l", "grad_f": "nlp_grad_f"}
 
 DEFECT_FORMS = ("integral", "differential", "integral-sparse")
+GRAPHS = ("sx", "mx", "mx-expand", "structured")
 
 DEFAULT_IPOPT = {
     "print_level": 0,
@@ -245,8 +246,10 @@ class Transcription:
 
     Decision vector, phase by phase: duration / time_unit, then states (nx, n) and controls
     (nu, n) divided by their scales, node-major. Parameter vector: problem.parameters in order.
-    graph: "sx" (everything SX), "mx" (MX graph over mapped SX node functions) or
-    "mx-expand" (MX, expanded to SX by nlpsol).
+    graph: "sx" (everything SX), "mx" (MX graph over mapped SX node functions),
+    "mx-expand" (MX, expanded to SX by nlpsol) or "structured" (the MX graph, with the
+    derivatives nlpsol gets chained from per-node SX derivatives instead of AD over the whole
+    NLP: the same NLP and derivative values, solver creation ~10x cheaper; docs/transcription.md).
     defects: "integral" (Lobatto IIIA, the default), "differential" (SPEC §5) or
     "integral-sparse" (the integral form's equations, rows recombined so that each holds the
     dynamics at two nodes: a sparser Jacobian, docs/transcription.md), for all phases or per
@@ -261,7 +264,7 @@ class Transcription:
 
     def __init__(self, problem: Problem, meshes: dict[str, Mesh], solver_options: dict | None = None,
                  graph: str = "sx", defects: str | dict[str, str] = "integral", event_bounds: bool = False):
-        if graph not in ("sx", "mx", "mx-expand"):
+        if graph not in GRAPHS:
             raise ValueError(f"unknown graph {graph!r}")
         missing = [ph.name for ph in problem.phases if ph.name not in meshes]
         if missing:
@@ -283,6 +286,7 @@ class Transcription:
         self._terms: dict[str, object] = {}
         self.layouts: dict[str, _PhaseLayout] = {}
         self._vars: dict[str, dict] = {}  # phase -> {"T", "X", "U", offsets}
+        self._node_ops: list[dict] = []  # graph "structured": per phase, node outputs as symbols
 
         t0 = self._pdict[problem.t0] if isinstance(problem.t0, str) else float(problem.t0)
         ends = {}
@@ -325,6 +329,11 @@ class Transcription:
         self.g = ca.vertcat(*self._g) if self._g else self._sym(0, 1)
         self.term_names = list(self._terms)
         terms = ca.vertcat(*[self._terms[k] for k in self.term_names]) if self._terms else self._sym(0, 1)
+        if self.graph == "structured":
+            self._cheap = (self.g, terms)  # rows and terms in (w, O, p)
+            Os = [op["O"] for op in self._node_ops]
+            h = ca.Function("rows", [self.w, self.P] + Os, [self.g, terms])
+            self.g, terms = h(self.w, self.P, *self._node_outputs())
         self.f = ca.sum1(terms) if self._terms else self._sym(0)
         self.lbx, self.ubx = np.concatenate(self._lbx), np.concatenate(self._ubx)
         for i, lo_i, hi_i in bound_updates:  # events held as bounds (event_bounds=True)
@@ -432,7 +441,15 @@ class Transcription:
 
         t_nodes = t0 + tu * T * ca.DM(lay.phi).T  # (1, n) seconds
         node_fn = self._node_function(ph, sx, su)
-        F, G, L = node_fn.map(n)(X, U, ca.repmat(self.P, 1, n), t_nodes)
+        if self.graph == "structured":
+            # the rows see the node outputs as symbols O; _structured_derivatives chains the
+            # derivatives of the node function (per node, SX) into the NLP's
+            nF, nG = nx, len(ph.path)
+            O = ca.MX.sym(f"{pre}_O", nF + nG + len(ph.lagrange), n)
+            self._node_ops.append(dict(fn=node_fn, O=O, Z=ca.vertcat(X, U, t_nodes), n=n, nx=nx, nu=nu))
+            F, G, L = O[:nF, :], O[nF:nF + nG, :], O[nF + nG:, :]
+        else:
+            F, G, L = node_fn.map(n)(X, U, ca.repmat(self.P, 1, n), t_nodes)
 
         # Collocation rows, time units: D X_seg = (h/2) f (differential) or X_k - X_0 = (h/2) A f.
         defect = ca.mtimes(X, lay.D.T) - T * ca.mtimes(F, lay.S)
@@ -488,6 +505,83 @@ class Transcription:
             lo, hi = (b / sc[i] for b in bounds[name])
             self._add_rows(ca.mtimes(B, V[i, :].T), lo, hi, [f"{ph.name}.interp_bound.{name}[{lab}]" for lab in labels])
 
+    # -- structured derivatives (graph "structured") ----------------------------------------
+
+    def _node_outputs(self):
+        """Per phase, the node function's outputs at all nodes (MX, (nO, n))."""
+        out = []
+        for op in self._node_ops:
+            nx, nu, n = op["nx"], op["nu"], op["n"]
+            Z = op["Z"]
+            F, G, L = op["fn"].map(n)(Z[:nx, :], Z[nx:nx + nu, :], ca.repmat(self.P, 1, n), Z[nx + nu, :])
+            out.append(ca.vertcat(F, G, L))
+        return out
+
+    def _structured_derivatives(self) -> dict:
+        """jac_g, hess_lag and grad_f for nlpsol, by the chain rule: the rows are a cheap MX graph
+        h(w, O, p) of the decision vector and the node outputs O_k = node_fn(z_k), z_k = (x_k,
+        u_k, t_k) affine in w; dO/dw is block-diagonal (one small SX Jacobian per node, mapped)
+        and the node Hessians enter as sum_k dz_k/dw' (d2 mu_k.O_k / dz2) dz_k/dw, mu = dl/dO.
+        No AD sweep over the whole NLP graph (what makes nlpsol on the SX graph slow)."""
+        w, P = self.w, self.P
+        g_c, terms_c = self._cheap
+        f_c = ca.sum1(terms_c) if self.term_names else ca.MX(0)
+        Os = [op["O"] for op in self._node_ops]
+        Ov = ca.vertcat(*[ca.vec(O) for O in Os])
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_c.numel())
+        zero = np.zeros(w.numel())
+        blocks, zws, hess_parts, node_args = [], [], [], []
+        mu_all = ca.gradient(lam_f * f_c + ca.dot(lam_g, g_c), Ov)
+        k0 = 0
+        for op in self._node_ops:
+            nx, nu, n, Z = op["nx"], op["nu"], op["n"], op["Z"]
+            nz, nO = nx + nu + 1, int(op["O"].size1())
+            # z is affine in w: its Jacobian is a constant matrix
+            Zw = ca.Function("zw", [w, P], [ca.jacobian(ca.vec(Z), w)])(zero, np.zeros(P.numel()))
+            zs, ps = ca.SX.sym("z", nz), ca.SX.sym("p", P.numel())
+            mus = ca.SX.sym("mu", nO)
+            Ok = ca.vertcat(*op["fn"](zs[:nx], zs[nx:nx + nu], ps, zs[nx + nu]))
+            jac_k = ca.Function("node_jac", [zs, ps], [ca.jacobian(Ok, zs)])
+            hess_k = ca.Function("node_hess", [zs, ps, mus], [ca.hessian(ca.dot(mus, Ok), zs)[0]])
+            Zsym = Z
+            Pn = ca.repmat(P, 1, n)
+            Jz = jac_k.map(n)(Zsym, Pn)  # (nO, nz n)
+            mu = ca.reshape(mu_all[k0:k0 + nO * n], nO, n)
+            Hz = hess_k.map(n)(Zsym, Pn, mu)  # (nz, nz n)
+            BD = ca.diagcat(*ca.horzsplit(Jz, nz)) if n > 1 else Jz
+            HB = ca.diagcat(*ca.horzsplit(Hz, nz)) if n > 1 else Hz
+            blocks.append(ca.mtimes(BD, Zw))
+            hess_parts.append(ca.mtimes(ca.mtimes(Zw.T, HB), Zw))
+            k0 += nO * n
+        Ow = ca.vertcat(*blocks) if blocks else ca.MX(0, w.numel())
+        # the cheap graph's own derivatives (MX AD over a graph without the dynamics)
+        J = ca.jacobian(g_c, w) + ca.mtimes(ca.jacobian(g_c, Ov), Ow)
+        gf = ca.gradient(f_c, w) + ca.mtimes(Ow.T, ca.gradient(f_c, Ov))
+        lag = lam_f * f_c + ca.dot(lam_g, g_c)
+        Hfull, _ = ca.hessian(lag, ca.vertcat(w, Ov))
+        nw = w.numel()
+        Hww, HwO, HOO = Hfull[:nw, :nw], Hfull[:nw, nw:], Hfull[nw:, nw:]
+        cross = ca.mtimes(HwO, Ow)
+        H = Hww + cross + cross.T + ca.mtimes(ca.mtimes(Ow.T, HOO), Ow)
+        for part in hess_parts:
+            H = H + part
+        H = ca.triu(H)
+        # substitute the node outputs: every function takes (x, p) and computes O once
+        Oact = self._node_outputs()
+        args = [w, P] + Os
+        jac = ca.Function("j", args, [g_c, J])
+        hess = ca.Function("h", args + [lam_f, lam_g], [H])
+        grad = ca.Function("gf", args, [f_c, gf])
+        g_out, J_out = jac(w, P, *Oact)
+        f_out, gf_out = grad(w, P, *Oact)
+        H_out = hess(w, P, *Oact, lam_f, lam_g)
+        return {
+            "jac_g": ca.Function("nlp_jac_g", [w, P], [g_out, J_out], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function("nlp_hess_l", [w, P, lam_f, lam_g], [H_out],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+            "grad_f": ca.Function("nlp_grad_f", [w, P], [f_out, gf_out], ["x", "p"], ["f", "grad_f_x"]),
+        }
+
     # -- solving -----------------------------------------------------------------------------
 
     @property
@@ -509,6 +603,8 @@ class Transcription:
                                                   len(self.param_names))
                 opts.update(iteration_callback=self._stop_cb, iteration_callback_ignore_errors=False)
             opts.update(self.solver_options)
+            if self.graph == "structured" and not self._derivatives:
+                self._derivatives = self._structured_derivatives()
             # the NLP's derivatives (constraint Jacobian, Lagrangian Hessian, objective gradient)
             # are generated once per transcription and shared by its solvers: CasADi otherwise
             # regenerates them for every option set (measured on the abort NLP: 2.7 s a solver
