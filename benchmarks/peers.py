@@ -210,11 +210,23 @@ def _core_problem(name: str):
     raise KeyError(name)
 
 
+# Core configurations measured against the peer in the same run. "default" is the engine as the
+# TAL planner uses it; the others are opt-in Transcription options (docs/transcription.md).
+VARIANTS = {
+    "default": {},
+    "structured": {"graph": "structured"},
+    "structured+bounds": {"graph": "structured", "event_bounds": True},
+    "structured+sparse": {"graph": "structured", "defects": "integral-sparse", "event_bounds": True,
+                          "ipopt": {"mumps_permuting_scaling": 0, "mumps_scaling": 0}},
+}
+
+
 def run_core(names: list[str], repeats: int, core_opts: dict) -> dict:
     import casadi as ca
     from tal_planner.ocp import Transcription
 
-    out = {"side": "core", "casadi": ca.__version__, "options": core_opts, "problems": {}}
+    core_opts = dict(core_opts)
+    out = {"side": "core", "casadi": ca.__version__, "options": dict(core_opts), "problems": {}}
     ipopt = dict(IPOPT_COMMON)
     ipopt.update(core_opts.pop("ipopt", {}))
     for name in names:
@@ -283,7 +295,9 @@ def main(argv=None) -> int:
     ap.add_argument("--problems", default=",".join(PROBLEMS))
     ap.add_argument("--work", default=str(ROOT / "out" / "peers"))
     ap.add_argument("--write", default=None, help="folder for results.md / results.json (e.g. docs/peers)")
-    ap.add_argument("--core", nargs="*", default=[], help="Transcription options KEY=VALUE (ipopt.KEY=VALUE)")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help=f"core configurations, of {list(VARIANTS)}")
+    ap.add_argument("--core", nargs="*", default=[],
+                    help="one more core configuration, 'custom': Transcription options KEY=VALUE (ipopt.KEY=VALUE)")
     args = ap.parse_args(argv)
     names = [n for n in args.problems.split(",") if n]
     if args.side == "yapss":
@@ -291,39 +305,52 @@ def main(argv=None) -> int:
         return 0
 
     py = ensure_peer_venv(Path(args.work))
-    cmd = [str(py), str(Path(__file__).resolve()), "--side", "yapss", "--repeats", str(args.repeats),
-           "--problems", ",".join(names)]
+    variants = {v: VARIANTS[v] for v in args.variants.split(",")}
+    if args.core:
+        variants["custom"] = _parse_core(args.core)
     env = dict(os.environ, PYTHONPATH="")  # nothing of this checkout on the peer's path
-    peer_run = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(args.work))
-    if peer_run.returncode != 0:
-        sys.stderr.write(peer_run.stderr)
-        raise SystemExit(f"peer side failed ({peer_run.returncode})")
-    peer = json.loads(peer_run.stdout.strip().splitlines()[-1])
-    core_opts = _parse_core(args.core)
-    core = run_core(names, args.repeats, dict(core_opts))
+    peer, core = {"problems": {}}, {v: {"problems": {}} for v in variants}
+    for name in names:  # peer then core, problem by problem: both see the same machine load
+        cmd = [str(py), str(Path(__file__).resolve()), "--side", "yapss", "--repeats", str(args.repeats),
+               "--problems", name]
+        peer_run = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(args.work))
+        if peer_run.returncode != 0:
+            sys.stderr.write(peer_run.stderr)
+            raise SystemExit(f"peer side failed ({peer_run.returncode})")
+        p = json.loads(peer_run.stdout.strip().splitlines()[-1])
+        peer["version"] = p["version"]
+        peer["problems"][name] = p["problems"][name]
+        for v, opts in variants.items():
+            c = run_core([name], args.repeats, opts)
+            core[v]["casadi"] = c["casadi"]
+            core[v]["problems"][name] = c["problems"][name]
 
     rows = []
-    hdr = (f"{'problem':<16} {'side':<6} {'value':>14} {'published':>12} {'rel.err':>9} {'build s':>8} "
-           f"{'solve s':>8} {'iter':>5} {'jac nnz':>8}")
+    hdr = (f"{'problem':<16} {'side':<22} {'value':>14} {'rel.err':>9} {'build s':>8} "
+           f"{'solve s':>8} {'iter':>5} {'jac nnz':>8} {'build/peer':>10} {'solve/peer':>10}")
     print(hdr)
     for name in names:
         pub = PROBLEMS[name]["published"]
-        c, p = core["problems"][name], peer["problems"][name]
-        for side, r in (("core", c), ("yapss", p)):
-            r["rel_err"] = abs(r["value"] - pub) / abs(pub)
-            print(f"{name:<16} {side:<6} {r['value']:>14.8g} {pub:>12.8g} {r['rel_err']:>9.1e} "
-                  f"{r['build_s']:>8.4f} {r['solve_s']:>8.4f} {r['iterations']:>5} {r['jac_nnz']:>8}")
-        ratio = dict(build=c["build_s"] / p["build_s"], solve=c["solve_s"] / p["solve_s"])
-        print(f"{'':<16} {'ratio':<6} core/yapss: build {ratio['build']:.2f}x, solve {ratio['solve']:.2f}x "
-              f"(core build = graph {c['graph_s']:.4f} + nlpsol {c['nlpsol_s']:.4f} s); mesh {mesh_label(name)}")
-        rows.append(dict(problem=name, published=pub, quantity=PROBLEMS[name]["quantity"],
-                         source=PROBLEMS[name]["source"], mesh=mesh_label(name),
-                         core={k: v for k, v in c.items() if k not in ("builds", "solves")},
-                         yapss={k: v for k, v in p.items() if k not in ("builds", "solves")},
-                         ratio_build=ratio["build"], ratio_solve=ratio["solve"]))
-    result = {"benchmark": "peers", "repeats": args.repeats, "core_options": core_opts,
-              "casadi_core": core["casadi"], "peer": f"yapss {peer['version']}", "ipopt": IPOPT_COMMON,
-              "rows": rows}
+        p = peer["problems"][name]
+        p["rel_err"] = abs(p["value"] - pub) / abs(pub)
+        print(f"{name:<16} {'yapss ' + peer['version']:<22} {p['value']:>14.9g} {p['rel_err']:>9.1e} "
+              f"{p['build_s']:>8.4f} {p['solve_s']:>8.4f} {p['iterations']:>5} {p['jac_nnz']:>8}")
+        row = dict(problem=name, published=pub, quantity=PROBLEMS[name]["quantity"],
+                   source=PROBLEMS[name]["source"], mesh=mesh_label(name),
+                   yapss={k: v for k, v in p.items() if k not in ("builds", "solves")}, core={})
+        for v in variants:
+            c = core[v]["problems"][name]
+            c["rel_err"] = abs(c["value"] - pub) / abs(pub)
+            c["ratio_build"], c["ratio_solve"] = c["build_s"] / p["build_s"], c["solve_s"] / p["solve_s"]
+            print(f"{'':<16} {'core ' + v:<22} {c['value']:>14.9g} {c['rel_err']:>9.1e} {c['build_s']:>8.4f} "
+                  f"{c['solve_s']:>8.4f} {c['iterations']:>5} {c['jac_nnz']:>8} {c['ratio_build']:>9.2f}x "
+                  f"{c['ratio_solve']:>9.2f}x")
+            row["core"][v] = {k: x for k, x in c.items() if k not in ("builds", "solves")}
+        print(f"{'':<16} mesh {mesh_label(name)}")
+        rows.append(row)
+    result = {"benchmark": "peers", "repeats": args.repeats, "variants": variants,
+              "casadi_core": next(iter(core.values()))["casadi"], "peer": f"yapss {peer['version']}",
+              "ipopt": IPOPT_COMMON, "rows": rows}
     if args.write:
         write_results(Path(args.write), result, argv if argv is not None else sys.argv[1:])
     print(json.dumps(result))
@@ -335,23 +362,27 @@ def write_results(folder: Path, result: dict, argv: list[str]) -> None:
     (folder / "results.json").write_text(json.dumps(result, indent=1) + "\n")
     cmd = ".venv/bin/python benchmarks/peers.py " + " ".join(argv)
     lines = ["# Core (`tal_planner.ocp`) vs yapss on published problems", "",
-             f"Reproduce: `{cmd}` (2 cores; the peer in its own venv, {result['peer']}, "
-             f"from PyPI; core on CasADi {result['casadi_core']}). Medians over {result['repeats']} "
-             "fresh builds each. Build = graph + solver creation (nlpsol / the peer's IPOPT problem "
-             "object), i.e. everything before IPOPT's first iteration; solve = the IPOPT call. "
-             f"IPOPT on both sides: {result['ipopt']}, exact Hessian. Core options: "
-             f"`{result['core_options'] or 'defaults'}`.", "",
-             "| problem | mesh (both sides) | side | optimum | published | rel. error | build s | solve s "
-             "| IPOPT iter | Jacobian nnz |", "|---|---|---|---|---|---|---|---|---|---|"]
+             f"Reproduce: `{cmd}` (2 cores, shared; the peer in its own venv, {result['peer']} from "
+             f"PyPI, on its CasADi's IPOPT; the core on CasADi {result['casadi_core']}). Medians over "
+             f"{result['repeats']} fresh builds each, peer and core alternating problem by problem. "
+             "Build = graph + solver creation (nlpsol; the peer's derivative setup and IPOPT problem "
+             "object), i.e. everything before IPOPT's first iteration; solve = the IPOPT call. IPOPT on "
+             f"both sides: {result['ipopt']}, exact Hessian, the same initial guess and mesh.", "",
+             "Core configurations: " + "; ".join(f"`{k}` = `{v or 'defaults'}`" for k, v in result["variants"].items()),
+             "", "| problem | mesh (both sides) | side | optimum | published | rel. error | build s | solve s "
+             "| IPOPT iter | Jacobian nnz | build core/peer | solve core/peer |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
-        for side in ("core", "yapss"):
-            s = r[side]
-            lines.append(f"| {r['problem']} | {r['mesh']} | {side} | {s['value']:.8g} | {r['published']:.8g} "
-                         f"| {s['rel_err']:.1e} | {s['build_s']:.4f} | {s['solve_s']:.4f} | {s['iterations']} "
-                         f"| {s['jac_nnz']} |")
-        lines.append(f"| {r['problem']} | | core/yapss | | | | **{r['ratio_build']:.2f}x** | "
-                     f"**{r['ratio_solve']:.2f}x** | | |")
-    lines += ["", "Published values: " + "; ".join(f"{r['problem']}: {r['source']}" for r in result["rows"]), ""]
+        s = r["yapss"]
+        lines.append(f"| {r['problem']} | {r['mesh']} | {result['peer']} | {s['value']:.9g} | {r['published']:.9g} "
+                     f"| {s['rel_err']:.1e} | {s['build_s']:.4f} | {s['solve_s']:.4f} | {s['iterations']} "
+                     f"| {s['jac_nnz']} | | |")
+        for v, c in r["core"].items():
+            lines.append(f"| | | core `{v}` | {c['value']:.9g} | | {c['rel_err']:.1e} | {c['build_s']:.4f} "
+                         f"| {c['solve_s']:.4f} | {c['iterations']} | {c['jac_nnz']} | {c['ratio_build']:.2f}x "
+                         f"| {c['ratio_solve']:.2f}x |")
+    lines += ["", "Published values: " + "; ".join(f"{r['problem']} ({r['quantity']}): {r['published']:.9g}, "
+                                                  f"{r['source']}" for r in result["rows"]), ""]
     (folder / "results.md").write_text("\n".join(lines))
 
 

@@ -415,12 +415,13 @@ def test_integral_sparse_solves_the_integral_nlp(problem, meshes):
         Transcription(problem(), meshes, defects="sparse")
 
 
-def test_event_bounds_turn_single_variable_events_into_bounds():
+@pytest.mark.parametrize("graph", ["sx", "structured"])
+def test_event_bounds_turn_single_variable_events_into_bounds(graph):
     """event_bounds=True: x0, v0, x1 ((2 x - 1) / 2 = 1/2: an offset), v1 become bounds of the first / last
     node; the linkage events (two variables) stay rows; same optimum; off by default."""
     meshes = {"acc": Mesh.uniform(2, 6), "dec": Mesh.uniform(2, 6)}
     plain = Transcription(_free_time_problem(), meshes)
-    tr = Transcription(_free_time_problem(), meshes, event_bounds=True)
+    tr = Transcription(_free_time_problem(), meshes, event_bounds=True, graph=graph)
     assert plain.bound_events == {} and "event.x0" in plain.g_names
     assert tr.bound_events == {"event.x0": "bound.acc.x[seg0,node0]", "event.v0": "bound.acc.v[seg0,node0]",
                                "event.x1": "bound.dec.x[seg1,node6]", "event.v1": "bound.dec.v[seg1,node6]"}

@@ -49,8 +49,15 @@ def lgl_nodes(N: int) -> np.ndarray:
 
 def lgl_weights(N: int) -> np.ndarray:
     """LGL quadrature weights w_k = 2 / (N (N+1) P_N(tau_k)^2); exact to degree 2N-1."""
+    return _weights(N).copy()
+
+
+@lru_cache(maxsize=None)
+def _weights(N: int) -> np.ndarray:
     tau = _nodes(N)
-    return 2.0 / (N * (N + 1) * legendre(N, tau) ** 2)
+    w = 2.0 / (N * (N + 1) * legendre(N, tau) ** 2)
+    w.setflags(write=False)
+    return w
 
 
 def lgl_diff_matrix(N: int) -> np.ndarray:

@@ -258,7 +258,7 @@ class Transcription:
     than unknowns per state and segment.
     event_bounds: events that are a*w_i + c of one decision variable (a fixed initial or final
     state, a fixed duration, no parameter in them) become bounds of that variable instead of
-    constraint rows (graph "sx" only); `bound_events` maps each such event row name to the
+    constraint rows; `bound_events` maps each such event row name to the
     bound that holds it. Off by default (another NLP: other rows, other structure_key).
     """
 
@@ -375,14 +375,14 @@ class Transcription:
     def _as_variable_bound(self, e, w, lo: float, hi: float):
         """(index, lo, hi) of the decision variable bound equivalent to lo <= e <= hi when e is
         a*w_i + c with constant a != 0 and c (no parameter), else None."""
-        if self.graph != "sx" or ca.depends_on(e, self.P) or not ca.is_linear(e, w):
+        if ca.depends_on(e, self.P):
             return None
         J = ca.jacobian(e, w)
-        if J.nnz() != 1:
+        if J.nnz() != 1 or ca.depends_on(J, w):  # one variable, linear
             return None
         i = int(J.sparsity().get_col()[0])
-        a = float(ca.evalf(J.nz[0]))
-        c = float(ca.evalf(ca.substitute(e, w, ca.DM.zeros(w.numel()))))
+        fn = ca.Function("event_affine", [w], [e, J.nz[0]])
+        c, a = (float(v) for v in fn(np.zeros(w.numel())))
         if a == 0.0:
             return None
         b = sorted(((lo - c) / a, (hi - c) / a))
@@ -446,7 +446,9 @@ class Transcription:
             # derivatives of the node function (per node, SX) into the NLP's
             nF, nG = nx, len(ph.path)
             O = ca.MX.sym(f"{pre}_O", nF + nG + len(ph.lagrange), n)
-            self._node_ops.append(dict(fn=node_fn, O=O, Z=ca.vertcat(X, U, t_nodes), n=n, nx=nx, nu=nu))
+            self._node_ops.append(dict(fn=node_fn, O=O, Z=ca.vertcat(X, U, t_nodes), n=n, nx=nx, nu=nu,
+                                       offset=off, phi=lay.phi, earlier=[v["offset"] for v in self._vars.values()
+                                                                          if v is not self._vars[pre]]))
             F, G, L = O[:nF, :], O[nF:nF + nG, :], O[nF + nG:, :]
         else:
             F, G, L = node_fn.map(n)(X, U, ca.repmat(self.P, 1, n), t_nodes)
@@ -517,6 +519,22 @@ class Transcription:
             out.append(ca.vertcat(F, G, L))
         return out
 
+    def _node_input_jacobian(self, op) -> ca.DM:
+        """d vec(Z)/dw for one phase, Z = (x; u; t) per node (column-major): a selection of the
+        phase's X and U, and t_k = t0 + time_unit (sum of the earlier durations + T phi_k)."""
+        nx, nu, n, off, tu = op["nx"], op["nu"], op["n"], op["offset"], self.problem.time_unit
+        nz = nx + nu + 1
+        rows, cols, vals = [], [], []
+        k = np.arange(n)
+        for i in range(nx):
+            rows.append(k * nz + i), cols.append(off + 1 + k * nx + i), vals.append(np.ones(n))
+        for i in range(nu):
+            rows.append(k * nz + nx + i), cols.append(off + 1 + nx * n + k * nu + i), vals.append(np.ones(n))
+        rows.append(k * nz + nz - 1), cols.append(np.full(n, off)), vals.append(tu * op["phi"])
+        for e in op["earlier"]:  # the phase starts where the earlier ones end
+            rows.append(k * nz + nz - 1), cols.append(np.full(n, e)), vals.append(np.full(n, tu))
+        return _sparse_dm(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), nz * n, self.n_variables)
+
     def _structured_derivatives(self) -> dict:
         """jac_g, hess_lag and grad_f for nlpsol, by the chain rule: the rows are a cheap MX graph
         h(w, O, p) of the decision vector and the node outputs O_k = node_fn(z_k), z_k = (x_k,
@@ -529,15 +547,13 @@ class Transcription:
         Os = [op["O"] for op in self._node_ops]
         Ov = ca.vertcat(*[ca.vec(O) for O in Os])
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_c.numel())
-        zero = np.zeros(w.numel())
         blocks, zws, hess_parts, node_args = [], [], [], []
         mu_all = ca.gradient(lam_f * f_c + ca.dot(lam_g, g_c), Ov)
         k0 = 0
         for op in self._node_ops:
             nx, nu, n, Z = op["nx"], op["nu"], op["n"], op["Z"]
             nz, nO = nx + nu + 1, int(op["O"].size1())
-            # z is affine in w: its Jacobian is a constant matrix
-            Zw = ca.Function("zw", [w, P], [ca.jacobian(ca.vec(Z), w)])(zero, np.zeros(P.numel()))
+            Zw = self._node_input_jacobian(op)
             zs, ps = ca.SX.sym("z", nz), ca.SX.sym("p", P.numel())
             mus = ca.SX.sym("mu", nO)
             Ok = ca.vertcat(*op["fn"](zs[:nx], zs[nx:nx + nu], ps, zs[nx + nu]))
