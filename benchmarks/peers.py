@@ -101,18 +101,20 @@ def _yapss_value(name: str, sol) -> float:
     return float(sol.phase[2].state[0][-1])
 
 
-def run_yapss(names: list[str], repeats: int) -> dict:
+def serve_yapss() -> None:
+    """The peer's side: one fresh build + solve per problem name read from stdin, one JSON
+    line back per run (so that the driver can alternate peer and core run by run)."""
     import yapss
-    from yapss._private import solver as ysolver
     from yapss._private import nlp as ynlp
+    from yapss._private import solver as ysolver
 
     marks: dict = {}
     inner = ysolver._solve_ipopt_problem
 
     def timed_solve(*a, **k):  # the IPOPT call itself; everything before it is the build
-        marks["t_ipopt0"] = time.perf_counter()
+        marks["t_ipopt0"], marks["c_ipopt0"] = time.perf_counter(), time.process_time()
         out = inner(*a, **k)
-        marks["t_ipopt1"] = time.perf_counter()
+        marks["t_ipopt1"], marks["c_ipopt1"] = time.perf_counter(), time.process_time()
         return out
 
     ysolver._solve_ipopt_problem = timed_solve
@@ -131,26 +133,22 @@ def run_yapss(names: list[str], repeats: int) -> dict:
         return cb(self, alg_mod, iter_count, *rest)
 
     yapss.Problem._intermediate_cb = counting_cb
-    out = {"peer": "yapss", "version": yapss.__version__, "problems": {}}
-    for name in names:
-        builds, solves, runs = [], [], []
-        for _ in range(repeats + 1):  # the first run also loads IPOPT: dropped
-            ocp = _yapss_problem(name)
-            marks["iter"] = 0
-            t0 = time.perf_counter()
-            sol = ocp.solve()
-            t1 = time.perf_counter()
-            runs.append(dict(value=_yapss_value(name, sol), iterations=marks["iter"],
-                             status=int(sol.nlp_info.ipopt_status), total_s=t1 - t0))
-            builds.append(marks["t_ipopt0"] - t0)
-            solves.append(marks["t_ipopt1"] - marks["t_ipopt0"])
-        builds, solves, runs = builds[1:], solves[1:], runs[1:]
-        out["problems"][name] = dict(
-            value=runs[-1]["value"], iterations=runs[-1]["iterations"], status=runs[-1]["status"],
-            success=runs[-1]["status"] == 0, build_s=_median(builds), solve_s=_median(solves),
-            total_s=_median([r["total_s"] for r in runs]), jac_nnz=marks["jac_nnz"],
-            builds=builds, solves=solves)
-    return out
+    print(json.dumps({"version": yapss.__version__}), flush=True)
+    for line in sys.stdin:
+        name = line.strip()
+        if not name:
+            break
+        ocp = _yapss_problem(name)
+        marks["iter"] = 0
+        t0, c0 = time.perf_counter(), time.process_time()
+        sol = ocp.solve()
+        t1 = time.perf_counter()
+        status = int(sol.nlp_info.ipopt_status)
+        print(json.dumps(dict(value=_yapss_value(name, sol), iterations=marks["iter"], status=status,
+                              success=status == 0, build_s=marks["t_ipopt0"] - t0,
+                              solve_s=marks["t_ipopt1"] - marks["t_ipopt0"], total_s=t1 - t0,
+                              build_cpu_s=marks["c_ipopt0"] - c0, solve_cpu_s=marks["c_ipopt1"] - marks["c_ipopt0"],
+                              jac_nnz=marks["jac_nnz"])), flush=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -221,38 +219,36 @@ VARIANTS = {
 }
 
 
-def run_core(names: list[str], repeats: int, core_opts: dict) -> dict:
+def core_once(name: str, core_opts: dict) -> dict:
+    """The core's side: one fresh Transcription + prepare() (the build, nlpsol included) and
+    one solve."""
     import casadi as ca
     from tal_planner.ocp import Transcription
 
     core_opts = dict(core_opts)
-    out = {"side": "core", "casadi": ca.__version__, "options": dict(core_opts), "problems": {}}
     ipopt = dict(IPOPT_COMMON)
     ipopt.update(core_opts.pop("ipopt", {}))
-    for name in names:
-        graphs, nlpsols, solves, runs = [], [], [], []
-        for _ in range(repeats + 1):  # the first run also loads the IPOPT plugin: dropped
-            pr, meshes, guess, value = _core_problem(name)
-            t0 = time.perf_counter()
-            tr = Transcription(pr, meshes, **core_opts)
-            t1 = time.perf_counter()
-            tr.prepare(ipopt)
-            t2 = time.perf_counter()
-            sol = tr.solve(guess=guess, ipopt_options=ipopt)
-            graphs.append(t1 - t0)
-            nlpsols.append(t2 - t1)
-            solves.append(sol.wall_time_s)
-            runs.append(dict(value=float(value(sol)), iterations=sol.iterations, status=sol.status,
-                             success=sol.success, max_violation=sol.max_violation))
-        graphs, nlpsols, solves, runs = graphs[1:], nlpsols[1:], solves[1:], runs[1:]
-        nnz = int(ca.jacobian_sparsity(tr.g, tr.w).nnz())
-        builds = [a + b for a, b in zip(graphs, nlpsols)]
-        out["problems"][name] = dict(
-            value=runs[-1]["value"], iterations=runs[-1]["iterations"], status=runs[-1]["status"],
-            success=runs[-1]["success"], max_violation=runs[-1]["max_violation"],
-            build_s=_median(builds), graph_s=_median(graphs), nlpsol_s=_median(nlpsols),
-            solve_s=_median(solves), jac_nnz=nnz, n_variables=tr.n_variables,
-            n_constraints=tr.n_constraints, builds=builds, solves=solves)
+    pr, meshes, guess, value = _core_problem(name)
+    t0, c0 = time.perf_counter(), time.process_time()
+    tr = Transcription(pr, meshes, **core_opts)
+    t1 = time.perf_counter()
+    tr.prepare(ipopt)
+    t2, c2 = time.perf_counter(), time.process_time()
+    sol = tr.solve(guess=guess, ipopt_options=ipopt)
+    c3 = time.process_time()
+    return dict(value=float(value(sol)), iterations=sol.iterations, status=sol.status, success=sol.success,
+                max_violation=sol.max_violation, build_s=t2 - t0, graph_s=t1 - t0, nlpsol_s=t2 - t1,
+                solve_s=sol.wall_time_s, build_cpu_s=c2 - c0, solve_cpu_s=c3 - c2, jac_nnz=int(ca.jacobian_sparsity(tr.g, tr.w).nnz()),
+                n_variables=tr.n_variables, n_constraints=tr.n_constraints, casadi=ca.__version__)
+
+
+def summarize(runs: list[dict]) -> dict:
+    """Medians of the timings over the runs; the rest from the last run."""
+    out = dict(runs[-1])
+    for k in ("build_s", "solve_s", "graph_s", "nlpsol_s", "total_s", "build_cpu_s", "solve_cpu_s"):
+        if k in out:
+            out[k] = _median([r[k] for r in runs])
+    out["builds"], out["solves"] = [r["build_s"] for r in runs], [r["solve_s"] for r in runs]
     return out
 
 
@@ -289,6 +285,8 @@ def _parse_core(items: list[str]) -> dict:
 
 
 def main(argv=None) -> int:
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # both sides single-threaded
+        os.environ.setdefault(k, "1")
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--side", choices=["yapss"], help=argparse.SUPPRESS)
     ap.add_argument("--repeats", type=int, default=5)
@@ -301,7 +299,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     names = [n for n in args.problems.split(",") if n]
     if args.side == "yapss":
-        print(json.dumps(run_yapss(names, args.repeats)))
+        serve_yapss()
         return 0
 
     py = ensure_peer_venv(Path(args.work))
@@ -309,25 +307,37 @@ def main(argv=None) -> int:
     if args.core:
         variants["custom"] = _parse_core(args.core)
     env = dict(os.environ, PYTHONPATH="")  # nothing of this checkout on the peer's path
-    peer, core = {"problems": {}}, {v: {"problems": {}} for v in variants}
-    for name in names:  # peer then core, problem by problem: both see the same machine load
-        cmd = [str(py), str(Path(__file__).resolve()), "--side", "yapss", "--repeats", str(args.repeats),
-               "--problems", name]
-        peer_run = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(args.work))
-        if peer_run.returncode != 0:
-            sys.stderr.write(peer_run.stderr)
-            raise SystemExit(f"peer side failed ({peer_run.returncode})")
-        p = json.loads(peer_run.stdout.strip().splitlines()[-1])
-        peer["version"] = p["version"]
-        peer["problems"][name] = p["problems"][name]
-        for v, opts in variants.items():
-            c = run_core([name], args.repeats, opts)
-            core[v]["casadi"] = c["casadi"]
-            core[v]["problems"][name] = c["problems"][name]
+    server = subprocess.Popen([str(py), str(Path(__file__).resolve()), "--side", "yapss"], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True, env=env, cwd=str(args.work))
+
+    def peer_once(name):
+        server.stdin.write(name + "\n")
+        server.stdin.flush()
+        line = server.stdout.readline()
+        if not line:
+            raise SystemExit("peer side failed")
+        return json.loads(line)
+
+    peer = {"version": json.loads(server.stdout.readline())["version"], "problems": {}}
+    core = {v: {"problems": {}} for v in variants}
+    for name in names:  # run by run: peer, then each core configuration (the same machine load)
+        runs = {"peer": [], **{v: [] for v in variants}}
+        for r in range(args.repeats + 1):  # run 0 loads IPOPT and warms caches: dropped
+            runs["peer"].append(peer_once(name))
+            for v, opts in variants.items():
+                runs[v].append(core_once(name, opts))
+        peer["problems"][name] = summarize(runs["peer"][1:])
+        for v in variants:
+            core[v]["problems"][name] = summarize(runs[v][1:])
+            core[v]["casadi"] = runs[v][-1]["casadi"]
+    server.stdin.write("\n")
+    server.stdin.flush()
+    server.wait(timeout=60)
 
     rows = []
     hdr = (f"{'problem':<16} {'side':<22} {'value':>14} {'rel.err':>9} {'build s':>8} "
-           f"{'solve s':>8} {'iter':>5} {'jac nnz':>8} {'build/peer':>10} {'solve/peer':>10}")
+           f"{'solve s':>8} {'iter':>5} {'jac nnz':>8} {'build/peer':>10} {'solve/peer':>10} {'cpu: build':>10} "
+           f"{'solve':>6}")
     print(hdr)
     for name in names:
         pub = PROBLEMS[name]["published"]
@@ -342,9 +352,11 @@ def main(argv=None) -> int:
             c = core[v]["problems"][name]
             c["rel_err"] = abs(c["value"] - pub) / abs(pub)
             c["ratio_build"], c["ratio_solve"] = c["build_s"] / p["build_s"], c["solve_s"] / p["solve_s"]
+            c["ratio_build_cpu"] = c["build_cpu_s"] / p["build_cpu_s"]
+            c["ratio_solve_cpu"] = c["solve_cpu_s"] / p["solve_cpu_s"]
             print(f"{'':<16} {'core ' + v:<22} {c['value']:>14.9g} {c['rel_err']:>9.1e} {c['build_s']:>8.4f} "
                   f"{c['solve_s']:>8.4f} {c['iterations']:>5} {c['jac_nnz']:>8} {c['ratio_build']:>9.2f}x "
-                  f"{c['ratio_solve']:>9.2f}x")
+                  f"{c['ratio_solve']:>9.2f}x {c['ratio_build_cpu']:>9.2f}x {c['ratio_solve_cpu']:>5.2f}x")
             row["core"][v] = {k: x for k, x in c.items() if k not in ("builds", "solves")}
         print(f"{'':<16} mesh {mesh_label(name)}")
         rows.append(row)
@@ -364,7 +376,8 @@ def write_results(folder: Path, result: dict, argv: list[str]) -> None:
     lines = ["# Core (`tal_planner.ocp`) vs yapss on published problems", "",
              f"Reproduce: `{cmd}` (2 cores, shared; the peer in its own venv, {result['peer']} from "
              f"PyPI, on its CasADi's IPOPT; the core on CasADi {result['casadi_core']}). Medians over "
-             f"{result['repeats']} fresh builds each, peer and core alternating problem by problem. "
+             f"{result['repeats']} fresh builds each (after one dropped warm-up run), peer and core "
+             "configurations alternating run by run, so that they share the machine's load. "
              "Build = graph + solver creation (nlpsol; the peer's derivative setup and IPOPT problem "
              "object), i.e. everything before IPOPT's first iteration; solve = the IPOPT call. IPOPT on "
              f"both sides: {result['ipopt']}, exact Hessian, the same initial guess and mesh.", "",

@@ -161,16 +161,16 @@ class _PhaseLayout:
                 lhs = np.eye(N + 1) - np.eye(N + 1)[[0], :]  # x_k - x_0
                 rhs, rows = lgl_integration_matrix(N), range(1, N + 1)
             rhs = rhs * (frac / 2.0)
-            for k in rows:
-                r = len(row_label)
-                row_label.append(f"seg{s},node{k}")
-                for (ri, ci, vi), M in ((Dt, lhs), (St, rhs)):
-                    nz = np.flatnonzero(M[k])
-                    ri += [r] * nz.size
-                    ci += list(a + nz)
-                    vi += list(M[k, nz])
+            rows = list(rows)
+            r0 = len(row_label)
+            row_label += [f"seg{s},node{k}" for k in rows]
+            for (ri, ci, vi), M in ((Dt, lhs), (St, rhs)):
+                sub = M[rows]
+                rr, cc = np.nonzero(sub)
+                ri.append(r0 + rr), ci.append(a + cc), vi.append(sub[rr, cc])
         phi[-1] = 1.0
         R = len(row_label)
+        Dt, St = ([np.concatenate(v) for v in Dt]), ([np.concatenate(v) for v in St])
         Dm = _sparse_dm(Dt[0], Dt[1], Dt[2], R, n)
         Sm = _sparse_dm(St[1], St[0], St[2], n, R)
         return _PhaseLayout(mesh, n, seg_start, phi, node_label, Dm, Sm, row_label, W)
