@@ -547,8 +547,13 @@ class Transcription:
         Os = [op["O"] for op in self._node_ops]
         Ov = ca.vertcat(*[ca.vec(O) for O in Os])
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_c.numel())
-        blocks, zws, hess_parts, node_args = [], [], [], []
-        mu_all = ca.gradient(lam_f * f_c + ca.dot(lam_g, g_c), Ov)
+        nw, wO = w.numel(), ca.vertcat(w, Ov)
+        # the cheap graph's own derivatives (MX AD over a graph without the dynamics), one call each
+        Hfull, lag_grad = ca.hessian(lam_f * f_c + ca.dot(lam_g, g_c), wO)
+        mu_all = lag_grad[nw:]  # dl/dO: the weights of the node Hessians
+        J_all = ca.jacobian(g_c, wO)
+        gf_all = ca.gradient(f_c, wO)
+        blocks, hess_parts = [], []
         k0 = 0
         for op in self._node_ops:
             nx, nu, n, Z = op["nx"], op["nu"], op["n"], op["Z"]
@@ -569,13 +574,9 @@ class Transcription:
             blocks.append(ca.mtimes(BD, Zw))
             hess_parts.append(ca.mtimes(ca.mtimes(Zw.T, HB), Zw))
             k0 += nO * n
-        Ow = ca.vertcat(*blocks) if blocks else ca.MX(0, w.numel())
-        # the cheap graph's own derivatives (MX AD over a graph without the dynamics)
-        J = ca.jacobian(g_c, w) + ca.mtimes(ca.jacobian(g_c, Ov), Ow)
-        gf = ca.gradient(f_c, w) + ca.mtimes(Ow.T, ca.gradient(f_c, Ov))
-        lag = lam_f * f_c + ca.dot(lam_g, g_c)
-        Hfull, _ = ca.hessian(lag, ca.vertcat(w, Ov))
-        nw = w.numel()
+        Ow = ca.vertcat(*blocks) if blocks else ca.MX(0, nw)
+        J = J_all[:, :nw] + ca.mtimes(J_all[:, nw:], Ow)
+        gf = gf_all[:nw] + ca.mtimes(Ow.T, gf_all[nw:])
         Hww, HwO, HOO = Hfull[:nw, :nw], Hfull[:nw, nw:], Hfull[nw:, nw:]
         cross = ca.mtimes(HwO, Ow)
         H = Hww + cross + cross.T + ca.mtimes(ca.mtimes(Ow.T, HOO), Ow)
