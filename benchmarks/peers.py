@@ -216,6 +216,7 @@ VARIANTS = {
     "structured+bounds": {"graph": "structured", "event_bounds": True},
     "structured+sparse": {"graph": "structured", "defects": "integral-sparse", "event_bounds": True,
                           "ipopt": {"mumps_permuting_scaling": 0, "mumps_scaling": 0}},
+    "structured+adaptive-mu": {"graph": "structured", "ipopt": {"mu_strategy": "adaptive"}},
 }
 
 
