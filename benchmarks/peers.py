@@ -49,7 +49,7 @@ TM, G, SIGMA, C, H0, M0, MF = 193.044, 32.174, 5.49153484923381010e-05, 1580.942
 PROBLEMS = {
     "brachistochrone": dict(
         # free final y, x(tf) = 1: the cycloid through the origin with a horizontal end,
-        # tf = sqrt(pi x_f / g) (Bryson & Ho, Applied Optimal Control, 1975, §2.? / §3.?)
+        # tf = sqrt(pi x_f / g) (the classical cycloid; e.g. Bryson & Ho, Applied Optimal Control, 1975, ch. 2)
         published=math.sqrt(math.pi / G_BRACH), quantity="tf (s)", phases=1,
         meshes={"arc": (20, 9)}, source="analytic: sqrt(pi/g), g = 32.174 ft/s^2 (cycloid)",
     ),

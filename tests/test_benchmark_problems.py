@@ -137,8 +137,8 @@ def test_brachistochrone_matches_the_cycloid():
     Optimal Control*, 1975, ch. 2): the cycloid x = R (phi - sin phi), y = R (1 - cos phi) with
     a horizontal end, phi = pi at x_f, so R = x_f / pi and t_f = pi sqrt(R / g) = sqrt(pi x_f / g)
     = 0.312480130709 s; the end height is y_f = 2 R = 2 / pi ft and the path angle falls
-    linearly in time, u(t) = (pi / 2)(1 - t / t_f). The yapss documentation's brachistochrone
-    example (same constants) reports the same value, 0.3124801.
+    linearly in time, u(t) = (pi / 2)(1 - t / t_f). (yapss 0.2.3's brachistochrone example, same
+    constants, solves to 0.3124801307: benchmarks/peers.py.)
     """
     tr = Transcription(brachistochrone_problem(), {"slide": Mesh.uniform(4, 10)})
     guess = Guess.from_arrays({"slide": (np.array([0.0, 1.0]), np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 5.0]]),
@@ -178,8 +178,8 @@ def test_linear_tangent_steering_matches_betts():
 
     Published optimum t_f = 0.554570879 (J. T. Betts, *Practical Methods for Optimal Control and
     Estimation Using Nonlinear Programming*, 2nd ed., SIAM 2010, the linear tangent steering
-    example; also in the PSOPT and GPOPS example sets). The optimal control obeys the linear
-    tangent law, tan u(t) = tan u(0) - c t (Bryson & Ho, *Applied Optimal Control*, 1975, §2.4).
+    example; found here: 0.5545708783, the same to 8 digits). The optimal control obeys the linear
+    tangent law, tan u(t) = tan u(0) - c t (Bryson & Ho, *Applied Optimal Control*, 1975, ch. 2).
     """
     guess = Guess.from_arrays({"climb": (np.array([0.0, 0.5]), np.array([[0, 0, 0, 0], [12.0, 5.0, 45.0, 0.0]]),
                                          np.zeros((2, 1)))})
