@@ -36,5 +36,6 @@ sim_vehicle:
     replan_at_s: [60.0]           # one in-flight re-plan, 60 s after the failure
     entry_replan_period_s: 60.0   # entry-only re-plans (with the measured lift and drag) every 60 s of the glide (0 = off)
     hold_for_plan: false          # the vehicle flies on while plans are computed (true: held clock)
+    fly_provisional: true         # fly the provisional plan from the failure until the decision's plan
     decision_timeout_s: 300.0
     replan_timeout_s: 120.0

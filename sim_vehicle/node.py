@@ -6,6 +6,10 @@
   synthetic ascent through the five thesis states — the source used is logged).
 * Fails engine ``failed_engine`` at ``failure_time_s`` (or at ``failure_pct`` of the
   ascent: the thesis case time): publishes the state at the failure, then the EngineFailure.
+* With ``fly_provisional`` (default) flies the provisional plan (/abort/provisional_plan, a
+  fresh readiness plan the decision node publishes at the failure instant) until the chosen
+  plan arrives (`closed_loop.ClosedLoop`: handed over on the chosen plan's clock when the state
+  is within 5 km / 30 m/s of it); without one, the bridge (two engines, nominal steering).
 * Holds sim time (``hold_for_plan``) until the chosen plan arrives on /abort/plan (or the
   decision says no site is feasible), then flies it with ``fly_plan`` (tank drop and phase
   switches included; entry CL/CD scaled by ``cl_scale``/``cd_scale``), publishing states
@@ -158,11 +162,13 @@ class SimVehicleNode(Node):
         self.pub_report = self.create_publisher(String, C.TAEM_REPORT, T.qos_profile("decisions"))
         self.create_subscription(AbortPlan, T.ABORT_PLAN, self._on_plan, T.qos_for_topic(T.ABORT_PLAN))
         self.create_subscription(AbortPlan, T.ABORT_CANDIDATES, self._on_candidate, T.qos_for_topic(T.ABORT_CANDIDATES))
+        self.create_subscription(AbortPlan, C.PROVISIONAL_PLAN, self._on_provisional, T.qos_for_topic(T.ABORT_PLAN))
         self.create_subscription(AbortDecision, T.ABORT_DECISION, self._on_decision, T.qos_for_topic(T.ABORT_DECISION))
         self._cv = threading.Condition()
         self._plans: list = []          # AbortPlan messages for our failure, in arrival order
         self._replan_failed: list = []  # non-solved re-plan answers (stamp ns)
         self._decision = None
+        self._provisional = None        # the provisional AbortPlan of our failure (the first valid one)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.done = threading.Event()
@@ -179,6 +185,24 @@ class SimVehicleNode(Node):
         with self._cv:
             if msg.failure_id == self.p_failure_id() and msg.status == msg.SOLVED:
                 self._plans.append(msg)
+                self._cv.notify_all()
+
+    def _on_provisional(self, msg):
+        """The decision node's provisional plan of our failure: kept if it converts to phases
+        with an ascent and an OMS phase (else logged and ignored); the first one only."""
+        if msg.failure_id != self.p_failure_id() or msg.status != msg.SOLVED:
+            return
+        try:
+            ph = C.plan_msg_to_phases(msg)
+            if not {"ascent", "oms"} <= set(ph):
+                raise ValueError(f"phases {sorted(ph)}, need ascent and oms")
+        except Exception as exc:  # noqa: BLE001 - a malformed message must not stop the vehicle
+            self.get_logger().warning(f"provisional plan of failure {msg.failure_id} ignored: {exc}")
+            return
+        with self._cv:
+            if self._provisional is None:
+                self._provisional = {"phases": ph, "site_id": msg.site_id, "t_state": float(ph["ascent"].t0),
+                                     "reason": msg.reason}
                 self._cv.notify_all()
 
     def _on_candidate(self, msg):
@@ -333,7 +357,7 @@ class SimVehicleNode(Node):
                           replan_at_s=p["replan_at_s"], replan_period_s=p["entry_replan_period_s"],
                           replan_min_left_s=ENTRY_REPLAN_MIN_LEFT_S, on_state=self._on_loop_state,
                           plan_timeout_s=math.inf, should_stop=self._stop.is_set,
-                          ascent_step_s=SIM_ASCENT_STEP_S)
+                          ascent_step_s=SIM_ASCENT_STEP_S, fly_provisional=p["fly_provisional"])
         self.loop = loop
         port.loop = loop
         res = loop.run_from(t_fail, x_fail)
@@ -483,6 +507,17 @@ class _RosPlannerPort:
         n.pub_replan.publish(rq)
         n._count(C.REPLAN_REQUEST)
         n.get_logger().info(f"re-plan requested at t={t:.1f} s ({ {'abort': 'ascent', 'oms': 'oms'}.get(kind, 'entry')})")
+
+    def provisional(self):
+        """The provisional plan of our failure once it is in (once), its age from the failure."""
+        n = self.node
+        with n._cv:
+            got = n._provisional
+            if got is None or getattr(self, "_provisional_taken", False):
+                return None
+            self._provisional_taken = True
+        t_fail = self.loop.t_fail if self.loop is not None else got["t_state"]
+        return dict(got, age_s=t_fail - got["t_state"])
 
     def result(self, block=False):
         n, rq = self.node, self._req

@@ -43,6 +43,13 @@ from .guidance import EntryGuidance, GuidanceConfig
 from .integrate import Arc, integrate_phase
 from .ocp.solution import PhaseSolution
 
+# The provisional plan (a fresh readiness plan the decision node publishes at the failure):
+# the vehicle looks for it every PROVISIONAL_POLL_S of sim time for the first PROVISIONAL_WAIT_S
+# after the failure (through the nodes it arrives within ~10 ms); the refined plan that replaces
+# it is flown at its own times when the vehicle's state is within these of the refined plan's
+PROVISIONAL_POLL_S, PROVISIONAL_WAIT_S = 0.1, 2.0
+PROVISIONAL_HANDOVER_M, PROVISIONAL_HANDOVER_MPS = 5.0e3, 30.0
+
 __all__ = ["Dispersion", "Plant", "InProcessPlanner", "ClosedLoop", "FlightResult", "fly_flight", "oms_replan_state"]
 
 
@@ -143,6 +150,12 @@ class PlannerPort:
     def result(self, block: bool = False):
         raise NotImplementedError
 
+    def provisional(self):
+        """The provisional plan of the failure (a fresh readiness plan, published at the failure
+        instant) once it is in, as {phases, site_id, t_state, ...}, each at most once; None
+        while there is none (a port without one: always)."""
+        return None
+
 
 # planner -> {(site, t_r, weights): (warm start, feasible?)}: per planner object, not per id()
 # (an id is reused once its object is gone)
@@ -196,8 +209,9 @@ class InProcessPlanner(PlannerPort):
         self.window_closed_for: set = set()  # sites whose TAL window did not hold the last failure
         self.waited_for: set = set()     # sites the last failure decision waited for (decision_rule)
 
-    def readiness_warm(self, site, t_request: float):
-        """The warm start a failure at t_request gets for `site` from readiness (None: cold)."""
+    def _readiness(self, site, t_request: float):
+        """(t_r, warm start, reachable?, cost) of the site's latest readiness plan finished
+        before a request at t_request (None: readiness off, or no round finished yet)."""
         if self.readiness_period_s <= 0:
             return None
         lo, hi = float(self.nominal.t[0]), float(self.nominal.t[-1])
@@ -209,13 +223,44 @@ class InProcessPlanner(PlannerPort):
         key = (site.id, round(t_r, 6), tuple(self.weights))
         if key not in cache:
             o = self.planner.plan(self.nominal.state_at(t_r), site, self.weights, spline_score=False)
-            cache[key] = (o.solution if o.status == "solved" else o.elastic, o.feasible)
+            cache[key] = (o.solution if o.status == "solved" else o.elastic, o.feasible, float(o.cost))
+        return (t_r, *cache[key])
+
+    def readiness_warm(self, site, t_request: float):
+        """The warm start a failure at t_request gets for `site` from readiness (None: cold)."""
+        r = self._readiness(site, t_request)
+        if r is None:
+            return None
+        t_r, warm, reachable, _cost = r
         self.readiness_used[site.id] = t_r
-        warm, reachable = cache[key]
         self.readiness_verdict[site.id] = (t_r, bool(reachable))
         if not reachable:
             self.readiness_unreachable.add(site.id)
         return warm
+
+    def _provisional_plan(self, state: dict, t: float):
+        """The decision node's provisional plan for a failure at t in `state` (ascent state dict):
+        the cheapest feasible readiness plan fresh by `decision_rule.fresh_plans` (within
+        PROVISIONAL_MAX_AGE_S / _DISTANCE_M), as {phases, site_id, t_state, age_s, distance_m,
+        cost}; None if readiness is off or no plan is fresh."""
+        from .decision_rule import PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M, fresh_plans
+        plans, sols = {}, {}
+        for s in self.sites:
+            r = self._readiness(s, t)
+            if r is not None and r[2]:
+                t_r, sols[s.id], _ok, cost = r
+                plans[s.id] = (cost, dict(self.nominal.state_at(t_r), t=t_r))
+        ok, _why = fresh_plans(plans, t, state, PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M)
+        if not ok:
+            return None
+        cost, sid, age, dist = ok[0]
+        return {"phases": dict(sols[sid].phases), "site_id": sid, "t_state": t - age, "age_s": age,
+                "distance_m": dist, "cost": cost}
+
+    def provisional(self):
+        """The provisional plan of the last failure request (once; None if there is none)."""
+        p, self._prov = getattr(self, "_prov", None), None
+        return p
 
     def window_closed(self, site, t_fail: float) -> bool:
         """Does the site's TAL window, as the planner node's abort capability has it (predicted
@@ -252,6 +297,10 @@ class InProcessPlanner(PlannerPort):
     def _failure_plan(self, state, t):
         """The failure plan to every site, decided as the decision node does: (plan, decision time)."""
         answers, outs = {}, {}
+        try:
+            self._prov = self._provisional_plan(state, t)
+        except (KeyError, TypeError, ValueError) as exc:  # never at the failure plan's expense
+            self._prov, self.provisional_error = None, f"{type(exc).__name__}: {exc}"
         self.readiness_unreachable, self.readiness_verdict = set(), {}
         for s in self.sites:
             warm = self.readiness_warm(s, t)
@@ -355,7 +404,8 @@ class ClosedLoop:
                  catchup_s: float = 2.0, catchup_max: int = 2, catchup_min_left_s: float = 30.0,
                  plan_lead_s: float = 0.0, bridge_cutoff: bool = True,
                  late_entry_replan_s: float | None = None, oms_replan_min_left_s: float = 30.0,
-                 replan_aero: bool = True):
+                 replan_aero: bool = True, fly_provisional: bool = False,
+                 provisional_max_mismatch=(PROVISIONAL_HANDOVER_M, PROVISIONAL_HANDOVER_MPS)):
         self.veh, self.planner = veh, planner
         self.disp = disp or Dispersion()
         self.rng = np.random.default_rng(self.disp.seed)
@@ -376,6 +426,9 @@ class ClosedLoop:
         self.late_entry_replan_s = late_entry_replan_s
         self.oms_replan_min_left_s = float(oms_replan_min_left_s)
         self.replan_aero = bool(replan_aero)
+        self.fly_provisional = bool(fly_provisional)
+        self.provisional_max_mismatch = tuple(float(v) for v in provisional_max_mismatch)
+        self.provisional: dict | None = None  # the provisional plan flown: site, times, handover
         self._plan_lag = 0.0
         self.on_state = on_state or (lambda t, x, phase, arc=None: None)
         self.should_stop = should_stop or (lambda: False)
@@ -495,22 +548,39 @@ class ClosedLoop:
         # the thrust angle raised to hold the flight-path angle of the failure (with a third
         # less thrust the nominal steering alone sinks: measured gamma -0.76 deg 15 s after a
         # 50 % failure, a dive into the atmosphere after 76 s)
-        rec = None
+        rec, prov = None, None  # prov: the provisional plan's ascent phase, once flown
         while rec is None:
             if self.should_stop():
                 return self._result({"inside": False, "stopped": True, "miss": "stopped"})
             rec = self._poll(t)
             if rec is not None or self.pending is None:
                 break
+            if self.fly_provisional and prov is None and len(x) == len(dyn.ASCENT_STATES):
+                got = self.planner.provisional()
+                if got is not None:
+                    prov = self._take_provisional(got, t, x)
             t1 = t + self.ascent_step_s if self.pending["t_ready"] is None else max(self.pending["t_ready"], t + 1e-3)
             t1 = min(t1, t + self.ascent_step_s)
+            if self.fly_provisional and prov is None and t - self.t_fail < PROVISIONAL_WAIT_S:
+                t1 = min(t1, t + PROVISIONAL_POLL_S)  # the provisional plan is due within milliseconds
             if len(x) == len(dyn.ASCENT_STATES):
-                arc = self.plant.fly_ascent_law(x, t, t1, law, self.e_cutoff)
+                if prov is not None:  # the provisional plan's ascent, then its cut-off
+                    pa = prov["ascent"]
+                    arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)))
+                    ended = arc.event == "depletion" or float(arc.t[-1]) >= pa.tf - 1e-9
+                    ev = "depletion" if arc.event == "depletion" else "provisional plan cut-off" if ended else None
+                else:
+                    arc = self.plant.fly_ascent_law(x, t, t1, law, self.e_cutoff)
+                    ev = arc.event if arc.event in ("depletion", "cutoff") else None
                 arc.phase = "ascent"
                 self._emit(arc)
                 x, t = arc.final, float(arc.t[-1])
-                if arc.event in ("depletion", "cutoff"):  # tank dry, or the nominal cut-off energy: the tank goes
-                    x = self._separate(x, t, arc.event)
+                if ev is not None:  # tank dry, the nominal cut-off energy or the plan's cut-off: the tank goes
+                    x = self._separate(x, t, ev)
+            elif prov is not None and t < prov["oms"].tf - 1e-9:  # the provisional plan's OMS burn
+                arc = self.plant.fly_plan_phase(prov["oms"], x, t, min(t1, prov["oms"].tf))
+                self._emit(arc)
+                x, t = arc.final, float(arc.t[-1])
             else:
                 arc = self.plant.fly_coast(x, t, t1)
                 self._emit(arc)
@@ -524,6 +594,44 @@ class ClosedLoop:
         except RuntimeError as exc:  # an integration the plant cannot continue: a lost flight
             return self._result({"inside": False, "inside_box": False, "reached": False,
                                  "miss": f"flight failed: {exc}", "error": str(exc)})
+
+    def _take_provisional(self, got: dict, t: float, x) -> dict:
+        """Fly the provisional plan from now: its phases with the clock shifted to start at t (it
+        was planned from a nominal state `age_s` before the failure), alpha taken from it (free at
+        a plan's start). Returns those phases."""
+        ph = {n: _shift(ps, t - got["phases"]["ascent"].t0) for n, ps in got["phases"].items()}
+        x[8] = ph["ascent"].x[0, 8]
+        self.provisional = {"site_id": got["site_id"], "t_adopted": float(t), "t_state": float(got["t_state"]),
+                            "age_s": float(got.get("age_s", t - got["t_state"])),
+                            "distance_m": float(got.get("distance_m", math.nan)),
+                            "x_adopted": np.array(x, float)}
+        self.events.append({"what": "provisional plan", "t_s": float(t), "site_id": got["site_id"]})
+        return ph
+
+    def _handover(self, ph: dict, t: float, x) -> bool:
+        """The refined failure plan `ph` arrives at t while the provisional plan is flown: record
+        how far the vehicle got on it and how far its state is from the refined plan's at t (in
+        the refined plan's ascent or OMS phase, whichever the vehicle is in); True if within
+        provisional_max_mismatch (m, m/s), so the refined plan is flown at its own times (the
+        provisional plan kept the vehicle on it), else its clock is shifted as after the bridge."""
+        from .decision_rule import position_distance_m
+        pv = self.provisional
+
+        def pos(v):
+            return dict(zip(("r", "theta", "phi"), (float(c) for c in v[:3])))
+        pv.update(t_handover=float(t), flown_s=float(t - pv["t_adopted"]),
+                  flown_m=float(position_distance_m(pos(pv.pop("x_adopted")), pos(x))))
+        name = "ascent" if len(x) == len(dyn.ASCENT_STATES) else "oms"
+        p = ph[name]
+        if p.t0 - 1e-9 <= t <= p.tf + 1e-9:
+            xp = p.interpolate(t)[0][0]
+            pv.update(mismatch_m=float(position_distance_m(pos(xp), pos(x))), mismatch_mps=float(abs(xp[3] - x[3])))
+            ok = pv["mismatch_m"] <= self.provisional_max_mismatch[0] and pv["mismatch_mps"] <= self.provisional_max_mismatch[1]
+        else:  # the refined plan is not in that phase now
+            pv.update(mismatch_m=math.nan, mismatch_mps=math.nan)
+            ok = False
+        pv["handover"] = "on the refined plan's clock" if ok else "refined plan shifted"
+        return ok
 
     SKIP_AFTER_S, SKIP_ABOVE_M = 1200.0, 90e3  # a glide still this high this long after the OMS phase is not entering
     BRIDGE_GAIN = 25.0  # rad of thrust angle per rad of flight-path-angle error
@@ -577,12 +685,20 @@ class ClosedLoop:
         """Fly a full abort plan (ascent, OMS, entry) from (t, x) in the abort ascent, adopting
         ascent re-plans on the way. The first plan (planned from the failure state, adopted
         after the vehicle flew on meanwhile on the nominal steering) is flown from its start at
-        the adoption time (its clock shifted by the wait); a re-plan (planned from the state at
-        its request, the vehicle flying the previous plan meanwhile) at its own times."""
+        the adoption time (its clock shifted by the wait) — unless the vehicle flew the
+        provisional plan meanwhile and is within provisional_max_mismatch of the first plan's
+        state (`_handover`): then, like a re-plan (planned from the state at its request, the
+        vehicle flying the previous plan meanwhile), at its own times, with no catch-up."""
         veh = self.veh
         ph = self._adopt(rec, t)
         self._plan_lag = t - rec["t_state"]  # how late the plan being flown was adopted
-        if first and t - ph["ascent"].t0 > 1e-9:
+        on_clock = False
+        if first and self.provisional is not None:
+            self.provisional["refined_site_id"] = rec["site_id"]
+            on_clock = self._handover(ph, t, x)
+            if on_clock:
+                self._plan_lag = 0.0  # the vehicle is where the plan expects it now
+        if first and not on_clock and t - ph["ascent"].t0 > 1e-9:
             ph = {n: _shift(ps, t - ph["ascent"].t0) for n, ps in ph.items()}
             rec["plan"], rec["clock_shift_s"] = ph, float(t - rec["t_state"])
         site_id = rec["site_id"]
@@ -597,7 +713,7 @@ class ClosedLoop:
         def stale(r):  # adopted this late after its state's time, with powered flight left to correct it
             return (self.catchup_s > 0 and t - r["t_state"] > self.catchup_s and catchups < self.catchup_max
                     and asc.tf - t > self.catchup_min_left_s)
-        catch_up = stale(rec)
+        catch_up = stale(rec) and not on_clock
         while t < asc.tf - 1e-9:
             if self.should_stop():
                 return self._result({"inside": False, "stopped": True, "miss": "stopped"})
@@ -755,6 +871,11 @@ class ClosedLoop:
         return self._result(rep)
 
     def _result(self, rep):
+        if self.provisional is not None:
+            pv = {k: v for k, v in self.provisional.items() if k != "x_adopted"}
+            if "t_handover" not in pv:  # no refined plan adopted: flown until the flight ended
+                pv["handover"] = "none (no refined plan adopted)"
+            rep = dict(rep, provisional=pv)
         return FlightResult(rep, self.arcs, self.plans, getattr(self, "_guid_log", []), asdict(self.disp),
                             self.events)
 

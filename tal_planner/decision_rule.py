@@ -20,9 +20,17 @@ at 2-4 s). DEFAULT_GRACE_S = 2 s: the abort cost of the sites differs by a few p
 """
 from __future__ import annotations
 
-__all__ = ["DEFAULT_GRACE_S", "decide_now", "decision_time"]
+import math
+
+__all__ = ["DEFAULT_GRACE_S", "PROVISIONAL_MAX_AGE_S", "PROVISIONAL_MAX_DISTANCE_M", "decide_now",
+           "decision_time", "fresh_plans", "position_distance_m"]
 
 DEFAULT_GRACE_S = 2.0
+# A readiness plan is flown as the provisional plan at a failure only when its state is at most
+# this much sim time before the failure (a 10 s round period plus its solve) and within this
+# distance of the vehicle's state at the failure (15 s of ascent at up to 7.5 km/s)
+PROVISIONAL_MAX_AGE_S = 15.0
+PROVISIONAL_MAX_DISTANCE_M = 150.0e3
 
 
 def decide_now(sites, answered: dict, unreachable=frozenset(), since_feasible_s: float | None = None,
@@ -53,3 +61,34 @@ def decision_time(answers: dict, unreachable=frozenset(), grace_s: float = float
         if decide_now(answers, got, unreachable):
             return w, set(got)
     return 0.0, set()  # no site
+
+
+def position_distance_m(a: dict, b: dict) -> float:
+    """Straight-line distance between two (r [m], theta [rad], phi [rad]) positions [m]."""
+    def xyz(s):
+        return (s["r"] * math.cos(s["phi"]) * math.cos(s["theta"]),
+                s["r"] * math.cos(s["phi"]) * math.sin(s["theta"]), s["r"] * math.sin(s["phi"]))
+    return math.dist(xyz(a), xyz(b))
+
+
+def fresh_plans(plans: dict, t_fail: float, ref: dict, max_age_s: float, max_distance_m: float):
+    """The readiness plans fresh enough to fly at a failure at t_fail [s] from the position `ref`
+    (r, theta, phi), cheapest first, and why each other one is not.
+
+    plans: site -> (cost, start) with start = {t [s], r, theta, phi} of the plan's first node.
+    Returns ([(cost, site, age_s, distance_m)], [reason]). A plan from after the failure, older
+    than max_age_s, or whose start is more than max_distance_m from `ref` is not fresh."""
+    ok, why = [], []
+    for sid, (cost, st) in plans.items():
+        age = t_fail - st["t"]
+        dist = position_distance_m(st, ref)
+        if age < -1e-6:
+            why.append(f"{sid}: readiness plan from t={st['t']:.1f} s, after the failure")
+        elif age > max_age_s:
+            why.append(f"{sid}: readiness plan {age:.1f} s old (limit {max_age_s:.0f} s)")
+        elif dist > max_distance_m:
+            why.append(f"{sid}: readiness plan state {dist / 1e3:.0f} km from the state at the failure "
+                       f"(limit {max_distance_m / 1e3:.0f} km)")
+        else:
+            ok.append((float(cost), sid, age, dist))
+    return sorted(ok, key=lambda a: (a[0], a[1])), why

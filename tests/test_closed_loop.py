@@ -383,3 +383,93 @@ def test_an_in_flight_re_plan_stops_at_its_deadline():
     r = port.result()
     assert 0.25 < time.perf_counter() - w < 2.0
     assert r["phases"] is None and "0.3 s re-plan deadline" in r["reason"] and pl.stops[0] is not None
+
+
+class _WithProvisional(_Canned):
+    """_Canned, plus a provisional plan (phases) handed out once, `age` s old."""
+
+    def __init__(self, phases, wall, provisional, age=10.0):
+        super().__init__(phases, wall)
+        self.prov, self.age = provisional, age
+
+    def provisional(self):
+        p, self.prov = self.prov, None
+        return None if p is None else {"phases": p, "site_id": "spain", "t_state": p["ascent"].t0 - self.age,
+                                       "age_s": self.age, "distance_m": 50e3}
+
+
+def _provisional_and_its_flight(veh, t0, x0, dur=40.0):
+    """A provisional plan (constant two-engine controls, beta = 0.2 rad, clock starting at t0)
+    and, as the refined plan, the trajectory those controls fly from x0, integrated here in 0.5 s
+    steps and interpolated linearly (what a refined plan from the failure state looks like when
+    the provisional plan was close to optimal: the vehicle on the provisional is on it)."""
+    from tal_planner.ocp.solution import PhaseSolution
+    prov = _fake_plan(t0, dur)
+    u = np.array([veh.T1_bounds.hi, 0.0, 0.0, 0.0, 0.2])
+    t = np.linspace(t0, t0 + dur, 5)
+    prov["ascent"] = PhaseSolution.from_arrays("ascent", t, np.zeros((5, 9)), np.tile(u, (5, 1)),
+                                               dyn.ASCENT_STATES, dyn.ASCENT_CONTROLS, [0])
+    plant, x, ts, xs = Plant(veh, Dispersion()), np.array(x0, float), [t0], [np.array(x0, float)]
+    x[8] = 0.0  # alpha is taken from the plan at its start (the fake plan's: 0)
+    xs[0] = x.copy()
+    for k in range(int(dur / 0.5)):
+        arc = plant.fly_plan_phase(prov["ascent"], x, t0 + 0.5 * k, t0 + 0.5 * (k + 1))
+        x = arc.final
+        ts.append(float(arc.t[-1]))
+        xs.append(np.array(x))
+    n = len(ts)
+    refined = dict(prov)
+    refined["ascent"] = PhaseSolution.from_arrays("ascent", ts, np.array(xs), np.tile(u, (n, 1)),
+                                                  dyn.ASCENT_STATES, dyn.ASCENT_CONTROLS, list(range(n - 1)))
+    return prov, refined
+
+
+@pytest.mark.parametrize("refined_on_track", [True, False])
+def test_the_provisional_plan_is_flown_until_the_refined_plan_takes_over(veh, refined_on_track, monkeypatch):
+    """fly_provisional: from the failure the vehicle flies the provisional plan's controls (not
+    the bridge's), its clock starting at the failure. When the refined plan arrives (3 s, over
+    catchup_s) with the vehicle on it (independently integrated here), it is flown at its own
+    times: no clock shift, no catch-up re-plan. A refined plan the vehicle is far from is shifted
+    as after the bridge, and caught up."""
+    t0 = thesis_state(50)["t0"]
+    x0 = np.array([nominal().state_at(t0)[k] for k in dyn.ASCENT_STATES])
+    prov, refined = _provisional_and_its_flight(veh, t0, x0)
+    if not refined_on_track:
+        refined = _fake_plan(t0, 200.0)  # states all zero: thousands of km away
+    port = _WithProvisional(refined, 3.0, prov)
+    loop = ClosedLoop(veh, port, latency="measured", nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0,
+                      catchup_s=2.0, fly_provisional=True)
+    monkeypatch.setattr(ClosedLoop, "_fly_oms_entry", lambda self, ph, t, x, site: self._result({"stub": True}))
+    res = loop.run(t0)
+    flown = [a for a in res.arcs if a.t[0] >= t0 - 1e-9 and a.t[-1] <= t0 + 3.0 + 1e-9 and len(a.t) > 1]
+    assert flown and all(np.allclose(a.u, prov["ascent"].u[0]) for a in flown)  # the provisional's controls
+    assert [e for e in res.events if e["what"] == "provisional plan"][0]["t_s"] == pytest.approx(t0)
+    pv = res.report["provisional"]
+    assert pv["site_id"] == "spain" and pv["refined_site_id"] == "senegal"
+    assert pv["flown_s"] == pytest.approx(3.0) and pv["t_handover"] == pytest.approx(t0 + 3.0)
+    first = res.plans[0]
+    if refined_on_track:
+        assert pv["mismatch_m"] < 50.0 and pv["mismatch_mps"] < 0.1, pv
+        assert pv["handover"] == "on the refined plan's clock"
+        assert "clock_shift_s" not in first and len(port.requests) == 1  # flown at its times, no catch-up
+    else:
+        assert pv["mismatch_m"] > 1e6 and pv["handover"] == "refined plan shifted"
+        assert first["clock_shift_s"] == pytest.approx(3.0)
+        assert port.requests[1][0] == "abort" and port.requests[1][1] == pytest.approx(t0 + 3.0)  # the catch-up
+
+
+def test_without_fly_provisional_the_bridge_is_flown(veh, monkeypatch):
+    """The same port with fly_provisional off: the bridge (nominal steering, gamma held), the
+    refined plan shifted and caught up, no provisional in the report."""
+    t0 = thesis_state(50)["t0"]
+    x0 = np.array([nominal().state_at(t0)[k] for k in dyn.ASCENT_STATES])
+    prov, refined = _provisional_and_its_flight(veh, t0, x0)
+    port = _WithProvisional(refined, 3.0, prov)
+    loop = ClosedLoop(veh, port, latency="measured", nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0,
+                      catchup_s=2.0, fly_provisional=False)
+    monkeypatch.setattr(ClosedLoop, "_fly_oms_entry", lambda self, ph, t, x, site: self._result({"stub": True}))
+    res = loop.run(t0)
+    flown = [a for a in res.arcs if a.t[-1] <= t0 + 3.0 + 1e-9 and len(a.t) > 1]
+    assert flown and not any(np.allclose(a.u, prov["ascent"].u[0]) for a in flown)
+    assert "provisional" not in res.report and res.plans[0]["clock_shift_s"] == pytest.approx(3.0)
+    assert port.requests[1][0] == "abort" and port.requests[1][1] == pytest.approx(t0 + 3.0)  # the catch-up

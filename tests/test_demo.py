@@ -99,3 +99,31 @@ def test_demo_bag_has_every_topic_with_the_recorded_counts(demo):
         for lo, hi in zip(m.window_open_s, m.window_close_s):
             assert (lo != lo and hi != hi) or 0.0 <= lo <= hi <= 387.0, (m.t_s, lo, hi)
     assert any(any(m.reachable_now) for m in caps)
+
+
+def test_demo_flies_the_provisional_plan_and_hands_over(demo):
+    """The vehicle flew the decision node's provisional plan from the failure until the chosen
+    plan came, and says so in its TAEM report and the summary. Checked against the bag through an
+    independent reader: the provisional message is of the flight's failure, at most 15 s old
+    (its first node before the failure), and is the plan the report says was flown."""
+    import json
+    text = demo["out"]
+    line = re.search(r"^provisional plan    : flew (\S+) \(readiness plan ([\d.]+) s old\) for ([\d.]+) s "
+                     r"\(([\d.]+) km\); (.+)$", text, re.M)
+    assert line, text[-3000:]
+    path = Path(re.search(r"^bag                 : (.+\.mcap)$", text, re.M).group(1))
+    with AnyReader([path]) as reader:
+        msgs = {t: [reader.deserialize(raw, c.msgtype) for c, _, raw in
+                    reader.messages(connections=[c for c in reader.connections if c.topic == t])]
+                for t in ("/abort/provisional_plan", "/vehicle/taem_report", "/vehicle/engine_failure")}
+    (prov,), (rep_msg,), (fail,) = msgs["/abort/provisional_plan"], msgs["/vehicle/taem_report"], msgs["/vehicle/engine_failure"]
+    assert prov.failure_id == fail.failure_id and prov.from_readiness
+    age = fail.t_failure_s - prov.phase_boundary_times_s[0]
+    assert 0.0 <= age <= 15.0
+    pv = json.loads(rep_msg.data)["provisional"]
+    assert pv["site_id"] == prov.site_id == line.group(1)
+    assert pv["age_s"] == pytest.approx(age, abs=1e-6)
+    assert 0.0 < pv["flown_s"] < 30.0 and pv["t_adopted"] == pytest.approx(fail.t_failure_s, abs=0.11)
+    assert pv["handover"] in ("on the refined plan's clock", "refined plan shifted")
+    if pv["handover"] == "on the refined plan's clock":
+        assert pv["mismatch_m"] <= 5e3 and pv["mismatch_mps"] <= 30.0

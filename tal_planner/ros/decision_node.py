@@ -39,7 +39,7 @@ import traceback
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
-from tal_planner.decision_rule import decide_now
+from tal_planner.decision_rule import decide_now, fresh_plans
 from tal_planner.ros import convert as C
 from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import DECISION_PARAMS, declare_all, install_validation, values
@@ -81,14 +81,6 @@ def plan_start_state(msg) -> dict:
     first = next(iter(ph.values()))
     x = {n: float(v) for n, v in zip(first.states, first.x[0])}
     return {"t": float(first.t[0]), **{k: x[k] for k in ("r", "theta", "phi", "v") if k in x}}
-
-
-def state_distance_m(a: dict, b: dict) -> float:
-    """Straight-line distance between two (r, theta, phi) positions [m]."""
-    def xyz(s):
-        return (s["r"] * math.cos(s["phi"]) * math.cos(s["theta"]),
-                s["r"] * math.cos(s["phi"]) * math.sin(s["theta"]), s["r"] * math.sin(s["phi"]))
-    return math.dist(xyz(a), xyz(b))
 
 
 class DecisionNode(LifecycleNode):
@@ -420,28 +412,17 @@ class DecisionNode(LifecycleNode):
         if not before or t_fail - before[-1][0] > max_age:
             return [], ["no vehicle state near the failure to check the readiness plans against"]
         ts, r, th, ph, _v = before[-1]
-        ref = {"r": r, "theta": th, "phi": ph}
-        ok, why = [], []
+        plans, why = {}, []
         for sid, rp in self.readiness_plans.items():
             try:
-                st = plan_start_state(rp)
+                plans[sid] = (C.plan_cost(rp), plan_start_state(rp))
             except Exception as exc:  # noqa: BLE001
                 why.append(f"{sid}: unreadable readiness plan ({exc})")
-                continue
-            age = t_fail - st["t"]
-            dist = state_distance_m(st, ref)
-            if age < -1e-6:
-                why.append(f"{sid}: readiness plan from t={st['t']:.1f} s, after the failure")
-            elif age > max_age:
-                why.append(f"{sid}: readiness plan {age:.1f} s old (limit {max_age:.0f} s)")
-            elif dist > max_dist:
-                why.append(f"{sid}: readiness plan state {dist / 1e3:.0f} km from the state at the failure "
-                           f"(limit {max_dist / 1e3:.0f} km)")
-            else:
-                ok.append((C.plan_cost(rp), sid, rp, age, dist))
+        ok, stale = fresh_plans(plans, t_fail, {"r": r, "theta": th, "phi": ph}, max_age, max_dist)
+        why += stale
         if not self.readiness_plans:
             why.append("no readiness plan in this flight")
-        return sorted(ok, key=lambda a: (a[0], a[1])), why
+        return [(cost, sid, self.readiness_plans[sid], age, dist) for cost, sid, age, dist in ok], why
 
     def _make_decision(self, fid: int, e: dict, deadline: bool):
         from tal_msgs.msg import AbortCandidate, AbortDecision

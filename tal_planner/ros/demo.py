@@ -225,6 +225,14 @@ def format_summary(data: dict, rec_counts=None, bag=None) -> str:
         lines.append(f"chosen site         : {d.chosen_site_id or 'NONE'} (feasible={d.feasible})")
         lines.append(f"failure -> decision : {d.decision_latency_s:.2f} s wall")
         lines.append(f"decision summary    : {d.summary}")
+    pv = data["report"].get("provisional")
+    if pv:
+        how = (f"handover {pv['mismatch_m']:.0f} m / {pv['mismatch_mps']:.2f} m/s from the decision's plan, "
+               f"{pv['handover']}" if pv.get("mismatch_m") == pv.get("mismatch_m") and "mismatch_m" in pv
+               else pv.get("handover", ""))
+        lines.append(f"provisional plan    : flew {pv['site_id']} (readiness plan {pv['age_s']:.1f} s old) for "
+                     + (f"{pv['flown_s']:.1f} s ({pv['flown_m'] / 1e3:.1f} km); " if "flown_s" in pv else "")
+                     + how)
     for e in data["replans"]:
         lines.append(f"in-flight re-plan   : t = {e['t_s']:.1f} s ({e.get('phase') or 'ascent'}), "
                      f"{'adopted' if e['adopted'] else 'declined by guidance' if e.get('declined') else 'NOT adopted'}, "

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tal_planner.decision_rule import DEFAULT_GRACE_S
+from tal_planner.decision_rule import DEFAULT_GRACE_S, PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M
 from tal_planner.sites import DEFAULT_SITE_IDS
 
 
@@ -91,9 +91,9 @@ DECISION_PARAMS = [
           "readiness_max_age_s before the failure; False: not waited for, tal_planner.decision_rule)"),
     Param("provisional_plan", True, "at a failure, publish at once the freshest feasible readiness plan of "
           "the cheapest site on /abort/provisional_plan (within provisional_max_age_s / _distance_m)"),
-    Param("provisional_max_age_s", 15.0, "a provisional plan's state is at most this much sim time before the "
+    Param("provisional_max_age_s", PROVISIONAL_MAX_AGE_S, "a provisional plan's state is at most this much sim time before the "
           "failure [s] (readiness every 10 s, a round ~1 s)", 0.0, 600.0),
-    Param("provisional_max_distance_m", 150.0e3, "... and within this distance of the vehicle state at the "
+    Param("provisional_max_distance_m", PROVISIONAL_MAX_DISTANCE_M, "... and within this distance of the vehicle state at the "
           "failure [m] (15 s of ascent at up to 7.5 km/s is ~110 km)", 0.0, 5.0e6),
     Param("decision_grace_s", DEFAULT_GRACE_S, "wall time to wait for the other sites once a feasible candidate "
           "is in [s] (tal_planner.decision_rule; the deadline_s still bounds the whole wait)", 0.0, 3600.0),
@@ -123,6 +123,10 @@ SIM_PARAMS = [
     Param("hold_for_plan", False, "hold sim time while waiting for the decision / a re-plan (planning "
           "takes zero sim time: deterministic tests only). Default false: the vehicle flies on while a "
           "plan is computed (sim time at least at real time while one is pending) and adopts it on arrival"),
+    Param("fly_provisional", True, "fly the provisional plan (/abort/provisional_plan, a fresh readiness "
+          "plan at the failure instant) until the decision's plan arrives; the decision's plan is then flown "
+          "at its own times when the state is within 5 km / 30 m/s of it (false: the bridge, two engines on "
+          "the nominal steering)"),
     Param("decision_timeout_s", 300.0, "wall time to wait for /abort/plan after the failure [s]", 1.0, 3600.0),
     Param("replan_timeout_s", 120.0, "wall time to wait for a re-plan [s]", 1.0, 3600.0),
     Param("nominal_bag", "", "optional: replay VehicleState from this bag instead of the nominal-ascent "

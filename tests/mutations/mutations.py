@@ -197,4 +197,20 @@ MUTATIONS = [
         "new": "        if True:\n            return list(self.predicted)",
         "tests": ["tests/test_capability.py"],
     },
+    {
+        "name": "provisional-plan-not-flown",
+        "what": "the vehicle flies the bridge though it took the provisional plan",
+        "file": "tal_planner/closed_loop.py",
+        "old": "                if prov is not None:  # the provisional plan's ascent, then its cut-off",
+        "new": "                if False:  # the provisional plan's ascent, then its cut-off",
+        "tests": ["tests/test_closed_loop.py", "-k", "provisional"],
+    },
+    {
+        "name": "handover-always-shifts",
+        "what": "the refined plan is shifted and caught up even when the provisional kept the vehicle on it",
+        "file": "tal_planner/closed_loop.py",
+        "old": "            on_clock = self._handover(ph, t, x)\n",
+        "new": "            on_clock = self._handover(ph, t, x) and False\n",
+        "tests": ["tests/test_closed_loop.py", "-k", "provisional"],
+    },
 ]
