@@ -15,6 +15,12 @@ Where the verdicts come from:
   disagrees with the prediction therefore moves the edge (its bracket is then the readiness
   time and the next predicted time), as a bisection step would, at no extra solve.
 
+* **ahead of now** (the on-board bisection): the planner node plans, when a site's worker is
+  idle, a failure later on this ascent (its predicted nominal state) at the midpoint of the
+  nearest edge bracket ahead of now wider than the tolerance (`BISECTION_TOL_S`); each verdict
+  joins the prediction (`SiteCapability.observe_ahead`), halving that bracket. Readiness
+  verdicts still replace the prediction as the vehicle passes.
+
 Call-outs (`CapabilityTracker.callouts`): "LAST <SITE>" once per window, when the time left to
 its predicted close is at most `LAST_LEAD_S` while the site is reachable now (the last
 readiness period in which a TAL there is still available); "TAL <SITE> AVAILABLE" and
@@ -27,9 +33,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["LAST_LEAD_S", "Point", "windows", "SiteCapability", "CapabilityTracker", "table_verdicts"]
+__all__ = ["BISECTION_TOL_S", "LAST_LEAD_S", "Point", "windows", "SiteCapability", "CapabilityTracker", "table_verdicts"]
 
 LAST_LEAD_S = 10.0  # one readiness period: "LAST" is the last round before the predicted close
+BISECTION_TOL_S = 2.0  # an edge is refined ahead of now until its bracket is at most this wide (+- 1 s)
 T_END_S = 386.988   # end of the second stage on the nominal ascent (the thesis's 100 % point)
 # the float fields of a snapshot row (= tal_msgs/AbortCapability's float arrays)
 SNAPSHOT_FIELDS = ("verdict_t_s", "cost_now", "window_open_s", "window_open_uncertainty_s", "window_close_s",
@@ -38,7 +45,8 @@ SNAPSHOT_FIELDS = ("verdict_t_s", "cost_now", "window_open_s", "window_open_unce
 
 @dataclass(frozen=True)
 class Point:
-    """One verdict: failure time [s], reachable?, and where it came from ("table" | "readiness")."""
+    """One verdict: failure time [s], reachable?, and where it came from ("table" | "readiness" |
+    "ahead": the on-board bisection)."""
     t: float
     reachable: bool
     source: str = "table"
@@ -74,6 +82,31 @@ class SiteCapability:
     cost_now: float = math.nan
     miss: dict = field(default_factory=dict)   # unreachable now: planner.reach_miss of the proof
     binding: str = ""
+    ahead: list[Point] = field(default_factory=list)  # on-board bisection verdicts (predicted states)
+
+    def observe_ahead(self, t: float, reachable: bool) -> None:
+        """A verdict for a failure at t later on this ascent, planned from its predicted state
+        (the on-board bisection): it joins the prediction, replacing a predicted one at t."""
+        self.ahead = sorted([p for p in self.ahead if abs(p.t - t) > 1e-6] + [Point(float(t), bool(reachable), "ahead")],
+                            key=lambda p: p.t)
+
+    def prediction(self) -> list[Point]:
+        """The table's verdicts with the bisection's in between (a bisection verdict wins a tie)."""
+        return sorted([p for p in self.predicted if all(abs(p.t - a.t) > 1e-6 for a in self.ahead)] + self.ahead,
+                      key=lambda p: p.t)
+
+    def bisection_target(self, t_now: float, tol_s: float = BISECTION_TOL_S) -> float | None:
+        """The failure time to plan next to refine an edge ahead of now: the midpoint of the first
+        bracket (neighbouring verdicts that differ) whose part after t_now is wider than tol_s;
+        None when every edge ahead is known to tol_s."""
+        ps = self.points()
+        for a, b in zip(ps, ps[1:]):
+            if a.reachable == b.reachable or b.t <= t_now:
+                continue
+            lo = max(a.t, t_now)
+            if b.t - lo > tol_s:
+                return 0.5 * (lo + b.t)
+        return None
 
     def observe(self, t: float, reachable: bool, cost: float = math.nan, miss: dict | None = None,
                 binding: str = "") -> None:
@@ -93,11 +126,11 @@ class SiteCapability:
 
     def points(self) -> list[Point]:
         """Verdicts in use: predicted before the first readiness verdict, readiness, predicted after the newest."""
+        pred = self.prediction()
         if not self.observed:
-            return list(self.predicted)
+            return pred
         lo, hi = self.observed[0].t, self.observed[-1].t
-        return ([p for p in self.predicted if p.t < lo - 1e-6] + self.observed
-                + [p for p in self.predicted if p.t > hi + 1e-6])
+        return [p for p in pred if p.t < lo - 1e-6] + self.observed + [p for p in pred if p.t > hi + 1e-6]
 
     def window_for(self, t: float) -> dict | None:
         """The window holding failure time t, else the next one after t, else None."""
@@ -137,9 +170,10 @@ class CapabilityTracker:
         self._last_called: set[str] = set()  # sites called "LAST" in their current window
 
     def reset(self) -> None:
-        """A new flight: forget the readiness verdicts and call-outs (the prediction stays)."""
+        """A new flight: forget the readiness and bisection verdicts (both planned from the flight's
+        own states) and the call-outs; the table's prediction stays."""
         for c in self.sites.values():
-            c.observed, c.cost_now, c.miss, c.binding = [], math.nan, {}, ""
+            c.observed, c.ahead, c.cost_now, c.miss, c.binding = [], [], math.nan, {}, ""
         self._last_called.clear()
 
     def observe(self, site_id: str, t: float, reachable: bool, **kw) -> None:
@@ -149,6 +183,15 @@ class CapabilityTracker:
             self.sites[site_id].observe(t, reachable, **kw)
             if not self.sites[site_id].now.reachable:
                 self._last_called.discard(site_id)
+
+    def observe_ahead(self, site_id: str, t: float, reachable: bool) -> None:
+        """A bisection verdict for site_id at failure time t ahead (SiteCapability.observe_ahead)."""
+        if site_id in self.sites:
+            self.sites[site_id].observe_ahead(t, reachable)
+
+    def bisection_target(self, site_id: str, t_now: float, tol_s: float = BISECTION_TOL_S) -> float | None:
+        c = self.sites.get(site_id)
+        return None if c is None else c.bisection_target(t_now, tol_s)
 
     def callouts(self, t_now: float) -> list[tuple[str, str]]:
         """'LAST <SITE>' for every site reachable now whose window (not the second stage's end)

@@ -2,7 +2,9 @@
 builds in no time, answers every request from the state dict itself, so worker deaths, hangs
 and restarts can be tested without building NLPs. The state may carry test controls:
 ``sleep_s`` (solve time; ``sleep_s_<site>`` for one site), ``status_<site>`` (the answer's
-status, default infeasible), ``crash`` (os._exit in the solve), ``hang`` (never answer)."""
+status, default infeasible), ``edge_<site>`` (a ``boundary`` request at t_ahead is solved before
+it, infeasible after), ``crash`` (os._exit in the solve), ``hang`` (never answer). A readiness or
+boundary solve stops when pre-empted, as the real one does at its next IPOPT iteration."""
 import os
 import time
 
@@ -29,13 +31,18 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
             os._exit(7)
         if st.get("hang"):
             time.sleep(3600)
-        if req["kind"] != "readiness" and preempt is not None:
+        low = req["kind"] in ("readiness", "boundary")
+        if not low and preempt is not None:
             preempt.value = 0
         end, stopped = time.monotonic() + float(st.get(f"sleep_s_{site_id}", st.get("sleep_s", 0.0))), False
         while time.monotonic() < end and not stopped:  # a solve that honours a cancel, as the real one
             time.sleep(0.02)
-            stopped = req["kind"] == "failure" and preempt is not None and preempt.value == 2
+            stopped = preempt is not None and (preempt.value == 2 if req["kind"] == "failure" else low and preempt.value != 0)
+        t0 = float(req["t_ahead"]) if req["kind"] == "boundary" else float(st.get("t0", 0.0))
         res = failed_result(site_id, "pre-empted (fake worker)" if stopped else "fake worker", kind=req["kind"],
-                            failure_id=req["failure_id"], request_id=req["request_id"], t0=float(st.get("t0", 0.0)))
-        res["status"] = "failed" if stopped else st.get(f"status_{site_id}", "infeasible")
+                            failure_id=req["failure_id"], request_id=req["request_id"], t0=t0)
+        status = st.get(f"status_{site_id}", "infeasible")
+        if req["kind"] == "boundary" and f"edge_{site_id}" in st:
+            status = "solved" if t0 < float(st[f"edge_{site_id}"]) else "infeasible"
+        res["status"] = "failed" if stopped else status
         res_conn.send(("result", site_id, res))

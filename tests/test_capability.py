@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from tal_planner.abort_table import DEFAULT_PATH, AbortTable
-from tal_planner.capability import T_END_S, CapabilityTracker, Point, SiteCapability, table_verdicts, windows
+from tal_planner.capability import BISECTION_TOL_S, T_END_S, CapabilityTracker, Point, SiteCapability, table_verdicts, windows
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -120,3 +120,38 @@ def test_in_process_port_does_not_wait_for_a_site_whose_predicted_window_is_clos
     port.readiness_verdict["spain"] = (356.0, True)
     assert not port.window_closed(spain, 358.0)
     assert not InProcessPlanner(planner=SimpleNamespace(table=None)).window_closed(spain, 380.0)  # nothing predicted
+
+
+@pytest.mark.parametrize("edge", [345.3, 350.0, 354.2, 354.99])
+def test_bisection_ahead_of_now_finds_the_edge_to_the_tolerance(edge):
+    """Predicted reachable at 345 s, not at 355 s; the truth (an oracle here) closes at `edge`.
+    The targets are bisection steps inside the bracket ahead of now, and stop once the bracket is
+    at most BISECTION_TOL_S wide: the window's close is then within 1 s of the edge, after
+    ceil(log2(10 / 2)) = 3 solves."""
+    c = SiteCapability("spain", [Point(335.0, True), Point(345.0, True), Point(355.0, False), Point(365.0, False)])
+    t_now, asked = 200.0, []
+    while (t := c.bisection_target(t_now)) is not None:
+        assert t_now < t and 345.0 < t < 355.0 and t not in asked
+        asked.append(t)
+        c.observe_ahead(t, t < edge)
+        assert len(asked) <= 10
+    assert len(asked) == 3
+    (w,) = windows(c.points())
+    assert abs(w["close_s"] - edge) <= w["close_unc_s"] + 1e-9 and 2 * w["close_unc_s"] <= BISECTION_TOL_S
+    assert w["close_unc_s"] < 1.0
+
+
+def test_bisection_never_asks_for_the_past_and_yields_to_readiness():
+    """With now inside the bracket only its part ahead is bisected; a readiness verdict (the
+    vehicle passing) replaces the bisection's where they overlap, and once every edge ahead is
+    known there is nothing to do."""
+    c = SiteCapability("spain", [Point(345.0, True), Point(355.0, False)])
+    t = c.bisection_target(349.0)
+    assert t == pytest.approx(352.0)  # the middle of (349, 355), not of (345, 355)
+    c.observe_ahead(t, False)
+    c.observe(350.0, True)
+    assert [(p.t, p.source) for p in c.points()] == [(345.0, "table"), (350.0, "readiness"), (352.0, "ahead"),
+                                                      (355.0, "table")]
+    assert c.bisection_target(350.0) is None  # (350, 352): 2 s, at the tolerance
+    assert CapabilityTracker(["spain"], {"spain": [Point(345.0, True), Point(355.0, False)]}).bisection_target(
+        "spain", 356.0) is None  # the edge is behind

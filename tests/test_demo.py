@@ -99,6 +99,17 @@ def test_demo_bag_has_every_topic_with_the_recorded_counts(demo):
         for lo, hi in zip(m.window_open_s, m.window_close_s):
             assert (lo != lo and hi != hi) or 0.0 <= lo <= hi <= 387.0, (m.t_s, lo, hi)
     assert any(any(m.reachable_now) for m in caps)
+    # the on-board bisection (from the vehicle's predicted states, ahead of now) refined Spain's
+    # close from the table's 10 s bracket to +- 1 s, and agrees with tal-boundaries' offline
+    # bisection (docs/boundaries/windows.csv: other executors, cold plans, bracketed to 2 s)
+    import csv
+    off = {r["site_id"]: r for r in csv.DictReader((Path(__file__).resolve().parents[1] / "docs" / "boundaries"
+                                                    / "windows.csv").open())}["spain"]
+    refined = [(m.window_close_s[i], m.window_close_uncertainty_s[i]) for m in caps
+               for i, s in enumerate(m.site_ids) if s == "spain" and m.window_close_uncertainty_s[i] <= 1.0]
+    assert refined, [(m.t_s, list(m.window_close_uncertainty_s)) for m in caps]
+    close, unc = refined[-1]
+    assert float(off["close_lo_s"]) - unc <= close <= float(off["close_hi_s"]) + unc, (close, unc, off)
 
 
 def test_demo_flies_the_provisional_plan_and_hands_over(demo):

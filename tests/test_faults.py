@@ -918,6 +918,69 @@ def test_abort_capability_windows_and_the_last_callout(planner, monkeypatch):
         planner.set_parameters([Parameter("readiness_enabled", value=False)])
 
 
+def _bisect(planner, t_now, **controls):
+    """Start the on-board bisection from a nominal state at t_now carrying fake-worker controls
+    (readiness just submitted, so none is due)."""
+    with planner._lock:
+        planner.latest_nominal = (None, dict(S50, t0=t_now, **controls))
+        planner.readiness_submitted.update({s: t_now for s in SITES})
+        planner._maybe_boundary()
+
+
+def test_on_board_bisection_refines_a_window_edge_ahead_of_now(planner, monkeypatch):
+    """Workers idle between readiness solves bisect the edges ahead of now: Spain's predicted
+    close (350 +- 5 s, the shipped table) against a truth closing at 354.2 s (the fake worker's
+    verdict) becomes 354.4 +- 0.6 s in three solves at 350, 352.5 and 353.75 s, each planned for a
+    failure ahead of now; the capability is re-published after each; Senegal (open to the end)
+    is never bisected; off with boundary_tolerance_s = 0; a new flight forgets the bisection."""
+    import types
+    from rclpy.parameter import Parameter
+    got = []
+    new_flight(planner)
+    monkeypatch.setattr(planner, "_pub_cap", types.SimpleNamespace(publish=got.append))
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True)])[0].successful
+    try:
+        assert planner.set_parameters([Parameter("boundary_tolerance_s", value=0.0)])[0].successful
+        _bisect(planner, 300.0, edge_spain=354.2)
+        assert not planner.boundary_pending
+        assert planner.set_parameters([Parameter("boundary_tolerance_s", value=2.0)])[0].successful
+        _bisect(planner, 300.0, edge_spain=354.2)
+        assert wait_for(lambda: len(planner.boundary_log) >= 3 and not planner.boundary_pending, 10), planner.boundary_log
+        log = planner.boundary_log
+        assert [(b["site_id"], b["t_s"], b["status"]) for b in log] == [
+            ("spain", 350.0, "solved"), ("spain", 352.5, "solved"), ("spain", 353.75, "solved")]
+        m = got[-1]
+        i = list(m.site_ids).index("spain")
+        assert m.window_close_s[i] == pytest.approx(354.375) and m.window_close_uncertainty_s[i] == pytest.approx(0.625)
+        assert len(got) >= 3
+        new_flight(planner)
+        assert not planner.capability.sites["spain"].ahead and not planner.boundary_log
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("boundary_tolerance_s", value=2.0)])
+
+
+def test_a_failure_pre_empts_the_bisection(planner):
+    """A bisection solve (30 s here) in progress when an engine fails is stopped at once: the
+    failure plans come back within a second, the bisection's result is dropped and its verdict
+    never joins the capability."""
+    from rclpy.parameter import Parameter
+    new_flight(planner)
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True)])[0].successful
+    try:
+        _bisect(planner, T50, edge_spain=354.2, sleep_s=30.0)
+        assert planner.boundary_pending == {"spain": 350.0} and planner.pool.busy("spain")
+        send_state(planner, sleep_s=0.0)
+        w = time.monotonic()
+        planner._on_failure(failure_msg(395))
+        assert wait_for(lambda: len(results(planner, 395)) == 2, 5), planner.results[-3:]
+        assert time.monotonic() - w < 2.0
+        assert wait_for(lambda: not planner.pool.busy("spain"), 5)
+        assert not planner.boundary_pending and planner.boundary_log == []
+        assert not planner.capability.sites["spain"].ahead
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False)])
+
+
 def test_new_flight_resets_worker_memory(planner, monkeypatch):
     sent = []
     real = planner.pool.submit

@@ -52,6 +52,10 @@ PLANNER_PARAMS = [
           "not all 0", n=3, item_lo=0.0, item_hi=1.0e6),
     Param("readiness_enabled", True, "re-plan to every site during the nominal ascent (abort readiness)"),
     Param("readiness_period_s", 10.0, "sim-time period of the readiness re-plans [s]", 1.0, 600.0),
+    Param("boundary_tolerance_s", 2.0, "on-board bisection of the TAL window edges ahead of now: while a "
+          "site's worker is idle between readiness solves, plan a failure later on the ascent (its predicted "
+          "nominal state) inside the nearest edge bracket until the bracket is at most this wide [s] "
+          "(0 = off; tal_planner.capability)", 0.0, 600.0),
     Param("replan_period_s", 0.0, "sim-time period of in-flight re-plans to the chosen site after the "
           "decision (0 = only on request)", 0.0, 3600.0),
     Param("max_state_age_s", 5.0, "a failure is planned from the latest state only if it is at most "

@@ -66,6 +66,8 @@ class PlannerNode(LifecycleNode):
         self.readiness_newest: dict[str, float] = {}     # site -> state time of its newest finished one
         self.readiness_reachable: dict[str, bool] = {}   # site -> its latest readiness verdict (plan or proof)
         self.callouts: list[dict] = []                   # {t_s, site_id, text} of this flight
+        self.boundary_pending: dict[str, float] = {}     # site -> failure time of its bisection solve out
+        self.boundary_log: list[dict] = []               # {site_id, t_s, status, solve_time_s} of each
         self.capability = None                           # capability.CapabilityTracker (configure)
         self._pub_cap = None
         self.pending_replan: tuple | None = None
@@ -193,6 +195,7 @@ class PlannerNode(LifecycleNode):
             self.readiness_newest.clear()
             self.readiness_reachable.clear()
             self.callouts.clear()
+            self.boundary_log.clear()
             if self.capability is not None:
                 self.capability.reset()
             self.last_replan_t = -math.inf
@@ -320,14 +323,63 @@ class PlannerNode(LifecycleNode):
                 return
             if msg.flight_phase == 0 and self.active_failure is None:
                 self._maybe_readiness(st)
+                self._maybe_boundary()
             elif msg.flight_phase in (msg.ABORT_ASCENT, msg.ENTRY) and self.p.get("replan_period_s", 0) > 0:
                 if st["t0"] - self.last_replan_t >= self.p["replan_period_s"]:
                     self._start_replan(self.active_failure, "periodic")
 
     def _drop_readiness(self) -> None:
-        """Forget the readiness solves in flight (a failure pre-empts them; a new flight)."""
+        """Forget the readiness and bisection solves in flight (a failure pre-empts them; a new flight)."""
         self.readiness_groups.clear()
         self.readiness_submitted.clear()
+        self.boundary_pending.clear()
+
+    def _maybe_boundary(self) -> None:
+        """On-board bisection of the TAL windows ahead of now: for every site whose worker is
+        idle, with no readiness solve due, and an edge bracket ahead wider than
+        boundary_tolerance_s (`CapabilityTracker.bisection_target`), plan a failure at the
+        bracket's midpoint from the latest nominal state propagated there (in the worker). Pre-empted
+        by a failure like a readiness solve; a readiness solve falling due waits for it (one solve,
+        ~0.3-1 s)."""
+        tol = float(self.p.get("boundary_tolerance_s", 0.0) or 0.0)
+        if (tol <= 0 or not self.p.get("readiness_enabled") or self.pool is None or self.capability is None
+                or self.active_failure is not None or self.latest_nominal is None or not self._active):
+            return
+        st = self.latest_nominal[1]
+        t_now, period = st["t0"], self.p["readiness_period_s"]
+        for s in self.sites:
+            if (s in self.boundary_pending or not self.pool.alive(s) or self.pool.busy(s)
+                    or t_now - self.readiness_submitted.get(s, -math.inf) >= period):
+                continue
+            t_b = self.capability.bisection_target(s, t_now, tol)
+            if t_b is None or t_b <= t_now + 1e-3:
+                continue
+            try:
+                self.pool.submit(s, "boundary", st, weights=self.p["weights"], t_ahead=t_b)
+                self.boundary_pending[s] = t_b
+            except (RuntimeError, OSError) as exc:
+                self.get_logger().info(f"bisection for {s} at t={t_b:.1f} s not started: {exc}")
+
+    def _on_boundary_result(self, res: dict) -> None:
+        """A bisection verdict: joins the capability's prediction (a plan or a proof only), the
+        capability is re-published, and the next bisection solve starts."""
+        s, t_b = res["site_id"], float(res["t0"])
+        if self.boundary_pending.get(s) is None or abs(self.boundary_pending[s] - t_b) > 1e-6:
+            return  # dropped at a failure or a new flight
+        del self.boundary_pending[s]
+        self.boundary_log.append({"site_id": s, "t_s": t_b, "status": res["status"],
+                                  "solve_time_s": float(res.get("solve_time_s", math.nan))})
+        if res["status"] in ("solved", "infeasible") and self.capability is not None:
+            self.capability.observe_ahead(s, t_b, res["status"] == "solved")
+            c = self.capability.sites[s]
+            w = [x for x in c.points() if abs(x.t - t_b) < 1e-6]
+            self.get_logger().info(f"bisection: {s} at t={t_b:.1f} s {'reachable' if res['status'] == 'solved' else 'NOT reachable'}"
+                                   f" ({res.get('solve_time_s', math.nan):.2f} s)" + ("" if w else " (superseded by readiness)"))
+            if self.latest_nominal is not None:
+                self._publish_capability(self.latest_nominal[1]["t0"])
+        else:
+            self.get_logger().info(f"bisection: {s} at t={t_b:.1f} s {res['status']}: {res.get('reason', '')[:120]}")
+        self._maybe_boundary()
 
     def _maybe_readiness(self, st: dict) -> None:
         """Start a readiness solve, from this nominal state, for every site whose worker is idle
@@ -549,6 +601,9 @@ class PlannerNode(LifecycleNode):
             self.last_solve[res.get("site_id", "")] = {"kind": res.get("kind"), "status": res.get("status"),
                                                         "solve_time_s": res.get("solve_time_s", math.nan),
                                                         "wall": time.perf_counter()}
+            if res["kind"] == "boundary":
+                self._on_boundary_result(res)
+                return
             if res["kind"] == "readiness":
                 r = self.readiness_groups.get(res["t0"])
                 if r is None or res["site_id"] not in r["pending"]:
@@ -567,6 +622,7 @@ class PlannerNode(LifecycleNode):
                 self._publish_result(res)
                 if not r["pending"]:
                     self._finish_readiness(r)
+                self._maybe_boundary()
                 return
             self._publish_result(res)
 

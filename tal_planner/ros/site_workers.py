@@ -8,6 +8,11 @@ lifecycle CONFIGURE, and keeps its own warm-start memory for its site:
   nominal ascent) — the warm start of a real failure's plan;
 * ``plan``: the latest solved plan after a failure — the warm start of in-flight re-plans.
 
+A ``boundary`` request (the on-board bisection of a TAL window edge ahead of now) plans from the
+nominal state it is given, propagated by the worker to ``t_ahead`` with the nominal
+three-engine controls (`propagate.propagate_three_engine`): a hypothetical failure later on
+this ascent. It is pre-empted like a readiness solve and changes no warm-start memory.
+
 Why processes, not threads: IPOPT and the scipy integration in the scoring hold the GIL
 for long stretches, so threads would serialise the sites and stall the ROS executor; a
 process per site plans the sites truly in parallel and keeps the node's executor free.
@@ -45,7 +50,8 @@ import traceback
 from multiprocessing.connection import wait as _mp_wait
 from typing import Callable
 
-KINDS = ("readiness", "failure", "replan", "reset")
+KINDS = ("readiness", "boundary", "failure", "replan", "reset")
+LOW_PRIORITY = ("readiness", "boundary")  # pre-empted by a failure or a re-plan
 CANCEL = 2  # preempt flag value: stop the failure plan being solved (1: stop a readiness solve)
 PARENT_POLL_S = 0.25
 
@@ -93,6 +99,16 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         kind, rid, fid, state, weights, use_warm = (req["kind"], req["request_id"], req["failure_id"],
                                                     req["state"], req["weights"], req["use_warm"])
         res_conn.send(("started", site_id, rid))
+        if kind == "boundary":  # a failure ahead of now on this ascent: its predicted state
+            try:
+                from tal_planner.propagate import propagate_three_engine
+                state = propagate_three_engine(state, float(req["t_ahead"]))
+            except (KeyError, TypeError, ValueError) as exc:
+                res_conn.send(("result", site_id, failed_result(
+                    site_id, f"invalid state: no prediction to t={req.get('t_ahead')}: {exc}", kind=kind,
+                    failure_id=fid, site_name=site.name, weights=weights, request_id=rid,
+                    t0=float(req.get("t_ahead", math.nan)))))
+                continue
         warm = None
         if use_warm:
             warm = memory.get("plan") if kind == "replan" else None
@@ -102,14 +118,14 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         # `preempt` (1) before sending it; the readiness solve stops at its next IPOPT iteration.
         # A failure plan stops the same way when the decision no longer needs it (CANCEL, 2).
         stop = None
-        if preempt is not None and kind == "readiness":
+        if preempt is not None and kind in LOW_PRIORITY:
             stop = lambda: preempt.value != 0  # noqa: E731
         elif preempt is not None and kind == "failure":
             stop = lambda: preempt.value == CANCEL  # noqa: E731
         elif kind == "replan" and float(req.get("deadline_s", 0.0)) > 0:
             from tal_planner.planner import deadline
             stop = deadline(float(req["deadline_s"]))
-        if preempt is not None and kind != "readiness":
+        if preempt is not None and kind not in LOW_PRIORITY:
             preempt.value = 0
         try:
             out = planner.plan(state, site, weights=weights, warm=warm, should_stop=stop,
@@ -128,7 +144,9 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
                 miss = reach_miss(planner.veh, state, site, out.elastic)
                 res["reach_miss"] = {k: miss[k] for k in ("downrange_km", "crossrange_km")}
                 res["binding"] = classify(planner.veh, miss)
-            if out.status == "solved":
+            if kind == "boundary":
+                pass  # a prediction: the flight's warm starts stay its own plans
+            elif out.status == "solved":
                 memory["readiness" if kind == "readiness" else "plan"] = out.solution
             elif out.status == "infeasible" and kind == "readiness" and out.elastic is not None:
                 memory["readiness"] = out.elastic  # lets the failure plan re-check infeasibility warm
@@ -286,9 +304,13 @@ class SiteWorkerPool:
 
     # ------------------------------------------------------------------ requests
     def submit(self, site_id: str, kind: str, state: dict, *, failure_id: int = 0,
-               weights=(1.0, 1.0, 1.0), use_warm: bool = True, deadline_s: float = 0.0) -> int:
+               weights=(1.0, 1.0, 1.0), use_warm: bool = True, deadline_s: float = 0.0,
+               t_ahead: float | None = None) -> int:
+        """Send a request; kind "boundary" needs t_ahead (the failure time [s] to plan for)."""
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}")
+        if (kind == "boundary") != (t_ahead is not None):
+            raise ValueError("t_ahead is for kind 'boundary', and it needs one")
         rid = next(self._ids)
         with self._lock:
             w = self._workers[site_id]
@@ -298,13 +320,16 @@ class SiteWorkerPool:
                 w.preempt.value = 0  # a new flight: no stop left over from the last one
                 w.req_w.send({"kind": "reset"})
                 return rid
-            if kind != "readiness":
-                w.preempt.value = 1  # stop a readiness solve in progress for this site
+            if kind not in LOW_PRIORITY:
+                w.preempt.value = 1  # stop a readiness or boundary solve in progress for this site
             req = {"kind": kind, "request_id": rid, "failure_id": int(failure_id),
                    "state": dict(state), "weights": tuple(float(x) for x in weights),
                    "use_warm": bool(use_warm), "deadline_s": float(deadline_s)}
+            if t_ahead is not None:
+                req["t_ahead"] = float(t_ahead)
             w.outstanding[rid] = {k: v for k, v in req.items() if k != "state"} | {
-                "t0": float(state.get("t0", math.nan)), "submitted": time.monotonic()}
+                "t0": float(state.get("t0", math.nan)) if t_ahead is None else float(t_ahead),
+                "submitted": time.monotonic()}
             try:
                 w.req_w.send(req)
             except (OSError, ValueError) as exc:  # died just now: the monitor answers the others

@@ -213,4 +213,20 @@ MUTATIONS = [
         "new": "            on_clock = self._handover(ph, t, x) and False\n",
         "tests": ["tests/test_closed_loop.py", "-k", "provisional"],
     },
+    {
+        "name": "bisection-in-the-past",
+        "what": "the on-board bisection halves the whole edge bracket, its part before now included",
+        "file": "tal_planner/capability.py",
+        "old": "            lo = max(a.t, t_now)\n",
+        "new": "            lo = a.t\n",
+        "tests": ["tests/test_capability.py", "-k", "bisection"],
+    },
+    {
+        "name": "bisection-survives-the-failure",
+        "what": "a bisection solve out at the failure is not dropped: its late verdict still joins the capability",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "        self.readiness_submitted.clear()\n        self.boundary_pending.clear()\n",
+        "new": "        self.readiness_submitted.clear()\n",
+        "tests": ["tests/test_faults.py", "-k", "bisection"],
+    },
 ]
