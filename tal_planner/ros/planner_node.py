@@ -70,6 +70,7 @@ class PlannerNode(LifecycleNode):
         self.boundary_log: list[dict] = []               # {site_id, t_s, status, solve_time_s} of each
         self.capability = None                           # capability.CapabilityTracker (configure)
         self._pub_cap = None
+        self._cap_t = -math.inf                          # state time of the last AbortCapability
         self.pending_replan: tuple | None = None
         self.last_replan_t = -math.inf
         self.readiness_log: list[dict] = []
@@ -150,9 +151,12 @@ class PlannerNode(LifecycleNode):
         return CapabilityTracker(list(self.sites) + list(self.unknown), predicted)  # unknown: never reachable
 
     def _publish_capability(self, t_now: float) -> None:
-        """AbortCapability for state time t_now, and the "LAST <SITE>" call-outs due."""
+        """AbortCapability for state time t_now (never before the last one published: a readiness
+        group can finish after a bisection result published a later time), and the "LAST <SITE>"
+        call-outs due."""
         if self.capability is None or self._pub_cap is None or not self._active:
             return
+        t_now = self._cap_t = max(float(t_now), self._cap_t)
         from tal_msgs.msg import AbortCapability
         from tal_planner.capability import SNAPSHOT_FIELDS
         rows = self.capability.snapshot(t_now)
@@ -196,6 +200,7 @@ class PlannerNode(LifecycleNode):
             self.readiness_reachable.clear()
             self.callouts.clear()
             self.boundary_log.clear()
+            self._cap_t = -math.inf
             if self.capability is not None:
                 self.capability.reset()
             self.last_replan_t = -math.inf
