@@ -35,6 +35,7 @@ AbortPlanner.plan's attempts) of one cold and one warm plan is measured in-proce
 end, after the ROS system is shut down.
 
     .venv/bin/python benchmarks/latency.py [--quick] [--pcts 0,50,100] [--no-breakdown]
+        [--boundary-tolerance S]   (the planner's on-board bisection; 0 = off)
 
 Ends with one JSON line.
 """
@@ -131,11 +132,14 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
                            Parameter("replan_at_s", value=[float(replan_at)] if (warm and replan_at > 0) else [0.0]),
                            Parameter("decision_timeout_s", value=300.0), Parameter("replan_timeout_s", value=120.0)],
                           name=f"sim_lat_{fid}")
+    with system.planner._lock:  # on-board bisection solves out when the engine fails (pre-empted by it)
+        bisecting, bisected = dict(system.planner.boundary_pending), len(system.planner.boundary_log)
     sim.start()
     dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
     row = {"pct": pct, "mode": "warm" if warm else ("cold" if table else "cold-no-table"), "failure_id": fid,
            "t_failure_s": t_fail,
-           "readiness_age_s": ready_age, "readiness_round_wall_s": ready_wall, "configure_s": cfg_s}
+           "readiness_age_s": ready_age, "readiness_round_wall_s": ready_wall, "configure_s": cfg_s,
+           "bisection_at_failure": bisecting, "bisection_solves_before": bisected}
     if not dec:
         row.update(latency_s=math.nan, status="no decision")
         sim.stop()
@@ -198,6 +202,8 @@ def print_row(r):
             f"{r.get('chosen', ''):<8}")
     if r.get("readiness_age_s") is not None:
         head += f" ready age {r['readiness_age_s']:>4.0f} s ({r['readiness_round_wall_s']:.1f} s wall)"
+    if r.get("bisection_at_failure"):
+        head += " bisection pre-empted: " + ", ".join(f"{k} t={v:.1f} s" for k, v in r["bisection_at_failure"].items())
     if r.get("provisional_s") is not None:
         head += (f"  provisional {r['provisional_site']} published after {r['provisional_published_s'] * 1e3:.1f} ms, "
                  f"received after {r['provisional_s'] * 1e3:.1f} ms")
@@ -276,6 +282,8 @@ def main():
                          "solvers built at earlier failures; default: new workers per point = a new flight)")
     ap.add_argument("--no-breakdown", action="store_true")
     ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--boundary-tolerance", type=float, default=None,
+                    help="the planner's boundary_tolerance_s (on-board bisection; 0 = off; default: the node's)")
     a = ap.parse_args()
     pcts = [float(p) for p in a.pcts.split(",")] if a.pcts else ([0, 50, 100] if a.quick else [0, 25, 50, 75, 100])
     pcts = [int(p) if float(p).is_integer() else p for p in pcts]
@@ -287,7 +295,8 @@ def main():
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=a.domain_id if a.domain_id is not None else 150 + os.getpid() % 50)
     sp = [Parameter("sites", value=SITES)]
-    system = System(ctx, planner_overrides=sp + [Parameter("readiness_enabled", value=False)],
+    bt = [] if a.boundary_tolerance is None else [Parameter("boundary_tolerance_s", value=float(a.boundary_tolerance))]
+    system = System(ctx, planner_overrides=sp + bt + [Parameter("readiness_enabled", value=False)],
                     decision_overrides=sp + [Parameter("deadline_s", value=300.0)])
     try:
         cfg = system.configure()
