@@ -1325,3 +1325,27 @@ def test_provisional_plan_at_the_failure_instant(decision, case, plan_t0, plan_s
     # readiness plan of the nominal ascent is no plan for it
     node._on_failure(failure_msg(14, T50 + 1.0))
     assert len(sent) == 1 and "already in progress" in node.pending[14]["provisional"]["why_none"]
+
+
+def test_the_bisection_prediction_is_pre_emptible_and_matches_one_integration():
+    """A boundary solve's predicted state (`site_workers._predict`): in 5 s steps with the stop
+    flag checked between them, so a failure never waits for the 0.4-0.6 s integration of a
+    prediction 350 s ahead (measured at 0 % with one integration: failure -> decision 1.17 s
+    against 0.18 s without the bisection); the steps agree with one integration to < 1 m and
+    1 mm/s, and a later target continues from the earlier prediction."""
+    from tal_planner.planner import PlanInterrupted
+    from tal_planner.propagate import propagate_three_engine
+    from tal_planner.propagate import nominal
+    from tal_planner.ros.site_workers import _predict
+    base = dict(nominal().state_at(thesis_state(0)["t0"]))
+    mem, calls = {}, []
+    got = _predict(mem, base, 120.0, lambda: calls.append(1) and False)
+    ref = propagate_three_engine(base, 120.0)
+    assert got["t0"] == pytest.approx(120.0) and len(calls) >= 20
+    assert abs(got["r"] - ref["r"]) < 1.0 and abs(got["v"] - ref["v"]) < 1e-3
+    calls.clear()
+    _predict(mem, base, 125.0, lambda: calls.append(1) and False)
+    assert len(calls) == 1  # from the 120 s prediction: one step
+    n = iter(range(100))
+    with pytest.raises(PlanInterrupted):
+        _predict({}, base, 300.0, lambda: next(n) >= 3)

@@ -70,6 +70,29 @@ def _watch_parent(parent_pid: int) -> None:  # child: exit when the parent is go
     threading.Thread(target=run, name="parent-watch", daemon=True).start()
 
 
+PREDICT_STEP_S = 5.0  # the boundary prediction is integrated in steps this long, pre-emptible between them
+
+
+def _predict(memory: dict, state: dict, t1: float, stop) -> dict:
+    """The nominal state at t1 [s] from `state` on the nominal three-engine controls
+    (`propagate.propagate_three_engine`), in PREDICT_STEP_S steps (~10 ms each) with `stop`
+    checked between them (a failure must not wait for a 0.4-0.6 s integration), continued
+    from the latest prediction of the same base state at or before t1 (kept in memory)."""
+    from tal_planner.planner import PlanInterrupted
+    from tal_planner.propagate import propagate_three_engine
+    base = (float(state["t0"]), float(state["r"]), float(state["v"]))
+    got = memory.get("predicted")
+    if got is None or got[0] != base:
+        got = memory["predicted"] = (base, [dict(state)])
+    st = max((p for p in got[1] if p["t0"] <= t1 + 1e-9), key=lambda p: p["t0"])
+    while st["t0"] < t1 - 1e-9:
+        if stop():
+            raise PlanInterrupted(f"at t={st['t0']:.1f} s of {t1:.1f} s")
+        st = propagate_three_engine(st, min(t1, st["t0"] + PREDICT_STEP_S))
+        got[1].append(st)
+    return dict(st)
+
+
 def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None, preempt=None,
                  parent_pid=None) -> None:  # child
     _watch_parent(parent_pid if parent_pid is not None else os.getppid())
@@ -101,13 +124,13 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         res_conn.send(("started", site_id, rid))
         if kind == "boundary":  # a failure ahead of now on this ascent: its predicted state
             try:
-                from tal_planner.propagate import propagate_three_engine
-                state = propagate_three_engine(state, float(req["t_ahead"]))
-            except (KeyError, TypeError, ValueError) as exc:
+                state = _predict(memory, state, float(req["t_ahead"]), lambda: preempt is not None and preempt.value != 0)
+            except (KeyError, TypeError, ValueError, PlanInterrupted) as exc:
+                why = (f"pre-empted while predicting the state: {exc}" if isinstance(exc, PlanInterrupted)
+                       else f"invalid state: no prediction to t={req.get('t_ahead')}: {exc}")
                 res_conn.send(("result", site_id, failed_result(
-                    site_id, f"invalid state: no prediction to t={req.get('t_ahead')}: {exc}", kind=kind,
-                    failure_id=fid, site_name=site.name, weights=weights, request_id=rid,
-                    t0=float(req.get("t_ahead", math.nan)))))
+                    site_id, why, kind=kind, failure_id=fid, site_name=site.name, weights=weights,
+                    request_id=rid, t0=float(req.get("t_ahead", math.nan)))))
                 continue
         warm = None
         if use_warm:
