@@ -312,8 +312,14 @@ class InProcessPlanner(PlannerPort):
         # node decides by decision_rule: latency is the time of that decision (at most the
         # slowest site's), not the sum this process spends on the sites one after another
         self.window_closed_for = {s.id for s in self.sites if self.window_closed(s, t)}
+        ready_costs = {}  # the readiness costs the decision node has (reachable sites' latest round)
+        for s in self.sites:
+            r = self._readiness(s, t)
+            if r is not None and r[2]:
+                ready_costs[s.id] = r[3]
         t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable | self.window_closed_for,
-                                               self.decision_grace_s)
+                                               self.decision_grace_s, costs={k: o.cost for k, o in outs.items()},
+                                               readiness_costs=ready_costs)
         best = min((outs[s.id] for s in self.sites if s.id in self.waited_for and outs[s.id].feasible),
                    key=lambda o: o.cost, default=None)
         return best, t_dec

@@ -11,6 +11,15 @@ only, never safety: the plan flown is feasible, and a site that became reachable
 readiness round (its window opened in the last round period) is missed only if its plan would
 also have come in after the reachable one's.
 
+Nor is a site waited for that cannot win (`dearer`): once a feasible plan is in, a site whose
+latest readiness plan costs more than (1 + COST_MARGIN) times that plan's cost. Its failure plan
+would have to come out more than 5 % cheaper than its own plan of at most one readiness period
+before; over a 10 s period the readiness costs move by 0-3 % (make demo, latency_sweep). Measured
+(latency_sweep warm-demo, thesis sites, c71a6bd): Spain's failure plans near 250 s need a mesh
+refinement (2+ s), and the decision waited out the 2 s grace for a site 11 % dearer than
+Senegal's plan in at 0.3 s: 2.2-2.4 s to a decision. The price of a wrong call is a plan at
+most 5 % costlier, never safety.
+
 Nor is a site waited for more than `grace_s` after the first feasible plan came in: a site
 reachable at the last readiness round can become unreachable by the failure (its window
 closing), and its solve is then the same slow proof (seed 1 flights 28 / 29, failures at 358 s:
@@ -22,10 +31,11 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["DEFAULT_GRACE_S", "PROVISIONAL_MAX_AGE_S", "PROVISIONAL_MAX_DISTANCE_M", "decide_now",
-           "decision_time", "fresh_plans", "position_distance_m"]
+__all__ = ["COST_MARGIN", "DEFAULT_GRACE_S", "PROVISIONAL_MAX_AGE_S", "PROVISIONAL_MAX_DISTANCE_M", "decide_now",
+           "dearer", "decision_time", "fresh_plans", "position_distance_m"]
 
 DEFAULT_GRACE_S = 2.0
+COST_MARGIN = 0.05  # a site whose readiness cost is this fraction above a feasible plan in is not waited for
 # A readiness plan is flown as the provisional plan at a failure only when its state is at most
 # this much sim time before the failure (a 10 s round period plus its solve) and within this
 # distance of the vehicle's state at the failure (15 s of ascent at up to 7.5 km/s)
@@ -47,18 +57,32 @@ def decide_now(sites, answered: dict, unreachable=frozenset(), since_feasible_s:
     return all(s in unreachable for s in missing) or (since_feasible_s is not None and since_feasible_s >= grace_s)
 
 
-def decision_time(answers: dict, unreachable=frozenset(), grace_s: float = float("inf")):
+def dearer(readiness_costs: dict, best_cost: float, margin: float = COST_MARGIN) -> set:
+    """Sites that cannot win: their latest readiness plan's cost (site -> cost; NaN = none)
+    exceeds (1 + margin) times best_cost, the cheapest feasible plan in (none if no finite best)."""
+    if not math.isfinite(best_cost):
+        return set()
+    return {s for s, c in readiness_costs.items() if math.isfinite(c) and c > (1.0 + margin) * best_cost}
+
+
+def decision_time(answers: dict, unreachable=frozenset(), grace_s: float = float("inf"), costs=None,
+                  readiness_costs=None, margin: float = COST_MARGIN):
     """(time, sites answered by then) of the decision for sites solved side by side, from
-    `answers`: site -> (wall time of its solve [s], feasible?)."""
+    `answers`: site -> (wall time of its solve [s], feasible?); with `costs` (site -> its plan's
+    cost) and `readiness_costs`, a site `dearer` than the cheapest feasible plan in is not
+    waited for."""
     got: dict = {}
-    t_feasible = None
+    t_feasible, best = None, math.inf
     for s, (w, ok) in sorted(answers.items(), key=lambda kv: kv[1][0]):
         if t_feasible is not None and w > t_feasible + grace_s:
             return t_feasible + grace_s, set(got)  # the grace ran out before this answer
         got[s] = ok
         if ok and t_feasible is None:
             t_feasible = w
-        if decide_now(answers, got, unreachable):
+        if ok and costs is not None:
+            best = min(best, float(costs[s]))
+        skip = set(unreachable) | (dearer(readiness_costs or {}, best, margin) if costs is not None else set())
+        if decide_now(answers, got, skip):
             return w, set(got)
     return 0.0, set()  # no site
 

@@ -155,3 +155,27 @@ def test_bisection_never_asks_for_the_past_and_yields_to_readiness():
     assert c.bisection_target(350.0) is None  # (350, 352): 2 s, at the tolerance
     assert CapabilityTracker(["spain"], {"spain": [Point(345.0, True), Point(355.0, False)]}).bisection_target(
         "spain", 356.0) is None  # the edge is behind
+
+
+def test_a_whole_flight_after_spain_closed_decides_without_waiting_for_spain():
+    """A whole in-process flight (the Monte Carlo's port, readiness every 10 s, the shipped
+    table): an engine failure at 358 s, after Spain's window closed (354.5 s offline; the port
+    has Spain reachable at its 350 s readiness round and predicted unreachable at 355 s). The
+    decision does not wait for Spain's slow infeasibility proof: its time is Senegal's solve,
+    the flight goes to Senegal and lands inside the TAEM interface."""
+    from tal_planner.closed_loop import ClosedLoop, Dispersion, InProcessPlanner
+    from tal_planner.planner import AbortPlanner
+    pl = AbortPlanner()
+    port = InProcessPlanner(sites=("senegal", "spain"), planner=pl, readiness_period_s=10.0)
+    loop = ClosedLoop(pl.veh, port, Dispersion(), latency="measured", replan_period_s=0.0, fly_provisional=True)
+    res = loop.run(358.0)
+    assert port.readiness_verdict["spain"] == (350.0, True)  # reachable at the last round before the failure
+    assert port.window_closed_for == {"spain"} and port.waited_for == {"senegal"}
+    first = res.plans[0]
+    assert first["site_id"] == "senegal" and first["adopted"]
+    spain = next(o for o in port.outcomes if o.site.id == "spain")
+    senegal = next(o for o in port.outcomes if o.site.id == "senegal")
+    assert spain.status == "infeasible"
+    assert first["wall_s"] < sum(a.get("time_s", 0.0) for a in spain.attempts)  # not waited for
+    assert first["wall_s"] == pytest.approx(sum(a.get("time_s", 0.0) for a in senegal.attempts), abs=0.5)
+    assert res.report["inside"], res.report

@@ -36,3 +36,21 @@ def test_grace_after_the_first_feasible_plan():
     # answers inside the grace count; the first answer infeasible starts no grace
     assert decision_time({"senegal": (4.0, False), "spain": (9.0, True), "dakar": (10.0, True)}, grace_s=2.0) == \
         (10.0, set(SITES))
+
+
+def test_a_site_that_cannot_win_is_not_waited_for():
+    """Spain's readiness plan costs 2.98, Senegal's failure plan in at 0.3 s costs 2.68 (the
+    latency sweep near 250 s): Spain (11 % dearer, beyond the 5 % margin) is not waited for, while
+    Dakar (2.75, 2.6 % dearer) still is; without readiness costs, everyone is."""
+    from tal_planner.decision_rule import COST_MARGIN, dearer
+    answers = {"senegal": (0.3, True), "spain": (2.4, True), "dakar": (1.0, True)}
+    costs = {"senegal": 2.68, "spain": 2.99, "dakar": 2.70}
+    ready = {"senegal": 2.68, "spain": 2.98, "dakar": 2.75}
+    assert dearer(ready, 2.68) == {"spain"} and COST_MARGIN == 0.05
+    assert dearer(ready, float("inf")) == set() and dearer({"spain": float("nan")}, 1.0) == set()
+    assert decision_time(answers, costs=costs, readiness_costs=ready) == (1.0, {"senegal", "dakar"})
+    assert decision_time(answers) == (2.4, set(answers))
+    # a cheaper feasible plan coming in later can make a site not needed from then on
+    assert decision_time({"spain": (0.5, True), "senegal": (1.0, True), "dakar": (3.0, True)},
+                         costs={"spain": 2.99, "senegal": 2.68, "dakar": 3.3},
+                         readiness_costs={"dakar": 3.3}) == (1.0, {"spain", "senegal"})

@@ -278,6 +278,20 @@ def test_a_reachable_site_is_waited_for_only_the_grace_after_a_feasible_plan(dec
     assert "decision_grace_s" in spain.reason and node.deadline_misses == 0
 
 
+@pytest.mark.parametrize("spain_cost, early", [(3.2, True), (3.0, False)])
+def test_a_site_whose_readiness_cost_cannot_win_is_not_waited_for(decision, spain_cost, early):
+    """Senegal's feasible plan (2.9) is in; Spain's latest readiness plan costs 3.2 (10 % above:
+    beyond decision_cost_margin 5 %): decided at once, Spain's candidate TIMEOUT saying why; at
+    3.0 (3 % above) Spain is waited for."""
+    node = decision(deadline_s=30.0, decision_grace_s=30.0)
+    m = readiness_msg(T50 - 10.0, {"senegal": True, "spain": True})
+    m.cost = [2.9, spain_cost]
+    node._on_readiness(m)
+    spain = _senegal_in_spain_missing(node, 31 if early else 32, "cost", early)
+    if early:
+        assert "costs 3.200" in spain.reason and "5%" in spain.reason, spain.reason
+
+
 def capability_msg(t, windows: dict):
     """AbortCapability at t: site -> (open, open_unc, close, close_unc)."""
     from tal_msgs.msg import AbortCapability

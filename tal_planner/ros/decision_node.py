@@ -39,7 +39,7 @@ import traceback
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
-from tal_planner.decision_rule import decide_now, fresh_plans
+from tal_planner.decision_rule import dearer, decide_now, fresh_plans
 from tal_planner.ros import convert as C
 from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import DECISION_PARAMS, declare_all, install_validation, values
@@ -100,6 +100,7 @@ class DecisionNode(LifecycleNode):
         self.decided: dict[int, object] = {}     # failure_id -> AbortDecision (kept across flights)
         self.readiness_plans: dict[str, object] = {}
         self.readiness_verdicts: dict[str, tuple] = {}  # site -> (t0 of its latest readiness plan, SOLVED?)
+        self.readiness_costs: dict[str, tuple] = {}     # site -> (t0, cost) of its latest SOLVED readiness plan
         self.capability: dict[str, dict] = {}  # site -> its window from the latest AbortCapability (+ "t_s")
         self.rejected: list[tuple[str, str]] = []  # (site_id, reason) of rejected candidates
         self._seen: set[tuple] = set()            # (topic, failure_id, site_id, stamp ns) of every flight
@@ -138,6 +139,7 @@ class DecisionNode(LifecycleNode):
             self.pending.clear()
             self.readiness_plans.clear()
             self.readiness_verdicts.clear()
+            self.readiness_costs.clear()
             self.capability.clear()
             self.flight_failures.clear()
             self.states.clear()
@@ -223,6 +225,9 @@ class DecisionNode(LifecycleNode):
                 # not planned (worker down, solve killed or failed) has none and stays waited for
                 if ok or why.startswith("infeasible"):
                     self.readiness_verdicts[str(sid)] = (t, bool(ok))
+            for sid, ok, c in zip(msg.site_ids, msg.reachable, list(msg.cost) + [math.nan] * len(msg.site_ids)):
+                if ok and math.isfinite(c):
+                    self.readiness_costs[str(sid)] = (t, float(c))
 
     @guarded
     def _on_capability(self, msg) -> None:
@@ -342,6 +347,22 @@ class DecisionNode(LifecycleNode):
         return {s for s, (t_r, ok) in self.readiness_verdicts.items()
                 if not ok and -1e-6 <= t_fail - t_r <= self.p["readiness_max_age_s"]}
 
+    def dearer(self, e: dict) -> dict:
+        """Sites that cannot win the failure `e`: their latest readiness cost (at most
+        readiness_max_age_s before the failure) above the cheapest SOLVED candidate in by more
+        than decision_cost_margin (`decision_rule.dearer`): site -> why. None with
+        wait_for_unreachable."""
+        t_fail = e.get("t_failure", math.nan)
+        if self.p.get("wait_for_unreachable", False) or not math.isfinite(t_fail):
+            return {}
+        best = min((float(m.score_total) for m in e["candidates"].values() if m.status == m.SOLVED), default=math.inf)
+        fresh = {s: c for s, (t_r, c) in self.readiness_costs.items()
+                 if -1e-6 <= t_fail - t_r <= self.p["readiness_max_age_s"]}
+        margin = float(self.p.get("decision_cost_margin", 0.05))
+        return {s: (f"its readiness plan (t={self.readiness_costs[s][0]:.1f} s) costs {fresh[s]:.3f}, more than "
+                    f"{margin:.0%} above the feasible plan in ({best:.3f})")
+                for s in dearer(fresh, best, margin)}
+
     def _maybe_decide(self, fid: int) -> None:
         e = self.pending.get(fid)
         if e is None:
@@ -349,12 +370,14 @@ class DecisionNode(LifecycleNode):
         answered = {s: m.status == m.SOLVED for s, m in e["candidates"].items()}
         unreachable = self.unreachable(e["t_failure"])
         closed = self.window_closed(e["t_failure"])
+        dear = self.dearer(e)
         since = time.perf_counter() - e["first_feasible"] if "first_feasible" in e else None
-        if decide_now(self.p["sites"], answered, unreachable | set(closed), since, self.p["decision_grace_s"]):
+        if decide_now(self.p["sites"], answered, unreachable | set(closed) | set(dear), since, self.p["decision_grace_s"]):
             missing = sorted(set(self.p["sites"]) - set(answered))
             e["not_waited_for"] = {s: ("unreachable at the latest readiness round, and a feasible plan was in"
                                        if s in unreachable else
                                        f"{closed[s]}, and a feasible plan was in" if s in closed else
+                                       dear[s] if s in dear else
                                        f"a feasible plan was in for {self.p['decision_grace_s']:.1f} s (decision_grace_s)")
                                    for s in missing}
             self._decide(fid, deadline=False)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tal_planner.decision_rule import DEFAULT_GRACE_S, PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M
+from tal_planner.decision_rule import COST_MARGIN, DEFAULT_GRACE_S, PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M
 from tal_planner.sites import DEFAULT_SITE_IDS
 
 
@@ -99,6 +99,9 @@ DECISION_PARAMS = [
           "failure [s] (readiness every 10 s, a round ~1 s)", 0.0, 600.0),
     Param("provisional_max_distance_m", PROVISIONAL_MAX_DISTANCE_M, "... and within this distance of the vehicle state at the "
           "failure [m] (15 s of ascent at up to 7.5 km/s is ~110 km)", 0.0, 5.0e6),
+    Param("decision_cost_margin", COST_MARGIN, "once a feasible candidate is in, a site whose latest readiness "
+          "cost (at most readiness_max_age_s before the failure) is more than this fraction above it is not waited "
+          "for (tal_planner.decision_rule.dearer; off with wait_for_unreachable)", 0.0, 100.0),
     Param("decision_grace_s", DEFAULT_GRACE_S, "wall time to wait for the other sites once a feasible candidate "
           "is in [s] (tal_planner.decision_rule; the deadline_s still bounds the whole wait)", 0.0, 3600.0),
 ]

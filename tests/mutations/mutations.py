@@ -229,4 +229,20 @@ MUTATIONS = [
         "new": "        self.readiness_submitted.clear()\n",
         "tests": ["tests/test_faults.py", "-k", "bisection"],
     },
+    {
+        "name": "port-waits-for-closed-windows",
+        "what": "the in-process port (Monte Carlo) waits for a site whose TAL window does not hold the failure",
+        "file": "tal_planner/closed_loop.py",
+        "old": "        self.window_closed_for = {s.id for s in self.sites if self.window_closed(s, t)}\n",
+        "new": "        self.window_closed_for = set()\n",
+        "tests": ["tests/test_capability.py", "-k", "whole_flight"],
+    },
+    {
+        "name": "decision-waits-for-a-site-that-cannot-win",
+        "what": "the decision node waits for a site whose readiness cost is far above the feasible plan in",
+        "file": "tal_planner/ros/decision_node.py",
+        "old": "        dear = self.dearer(e)\n",
+        "new": "        dear = {}\n",
+        "tests": ["tests/test_faults.py", "-k", "cannot_win"],
+    },
 ]
