@@ -53,6 +53,9 @@ ACCEPT_TERM = 0.1  # Eq. 7.1 terms 5-7, plan's own interpolant
 ACCEPT_INTEGRATOR = "cvodes"
 ACCEPT_RTOL = 1e-10
 ELASTIC_WEIGHT = 10.0  # per squared box half-width of miss
+# graph of the NLPs built at planning time on a refined mesh ("sx": the default, nlpsol takes
+# 1.9-4.1 s to build a TAL abort solver; "structured": 0.13-0.15 s, helper measurement for issue 13)
+REFINED_GRAPH = "structured"
 BOX_TOL = 1e-3  # slack (half-widths) below which the elastic solution closes the box
 BOX_MARGIN = 0.05  # default planned-box shrink (fraction of a half-width); docs/model.md
 # A plan aimed at the shrunk box must also land inside the real box, flown, by this much
@@ -289,9 +292,16 @@ class AbortPlanner:
         return self.table.solution(site.id, hit[0], self.transcription(self.meshes, "abort")), hit[1]
 
     def transcription(self, meshes: dict[str, Mesh], kind: str = "abort") -> Transcription:
+        """The NLP of `kind` on `meshes`, built once per mesh. The planning and coarse meshes (built
+        at configure, the warm-start table's NLP) use the default graph; a mesh met first at
+        planning time (a refinement) the "structured" graph (REFINED_GRAPH), whose solver is built
+        ~15x faster (the same NLP and structure_key; docs/transcription.md)."""
         key = (kind,) + tuple((n, m.key()) for n, m in sorted(meshes.items()))
         if key not in self._transcriptions:
-            self._transcriptions[key] = Transcription(self.kinds[kind].problem, meshes)
+            base = self.kinds[kind].meshes
+            known = {tuple((n, m.key()) for n, m in sorted(ms.items())) for ms in (base, self._coarse(base))}
+            graph = "sx" if key[1:] in known else REFINED_GRAPH
+            self._transcriptions[key] = Transcription(self.kinds[kind].problem, meshes, graph=graph)
         return self._transcriptions[key]
 
     @staticmethod

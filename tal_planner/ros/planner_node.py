@@ -340,16 +340,20 @@ class PlannerNode(LifecycleNode):
         self.boundary_pending.clear()
 
     def _maybe_boundary(self) -> None:
-        """On-board bisection of the TAL windows ahead of now: for every site whose worker is
+        """On-board bisection of the TAL windows ahead of now: for the first site whose worker is
         idle, with no readiness solve due, and an edge bracket ahead wider than
         boundary_tolerance_s (`CapabilityTracker.bisection_target`), plan a failure at the
-        bracket's midpoint from the latest nominal state propagated there (in the worker). Pre-empted
+        bracket's midpoint from the latest nominal state propagated there (in the worker); one
+        such solve at a time over all sites (the workers share the cores: with six sites on 2
+        cores, concurrent bisection solves left readiness plans 25 s old, latency_sweep). Pre-empted
         by a failure like a readiness solve; a readiness solve falling due waits for it (one solve,
         ~0.3-1 s)."""
         tol = float(self.p.get("boundary_tolerance_s", 0.0) or 0.0)
         if (tol <= 0 or not self.p.get("readiness_enabled") or self.pool is None or self.capability is None
                 or self.active_failure is not None or self.latest_nominal is None or not self._active):
             return
+        if self.boundary_pending:
+            return  # one bisection solve at a time: the workers share the cores, readiness first
         st = self.latest_nominal[1]
         t_now, period = st["t0"], self.p["readiness_period_s"]
         for s in self.sites:
@@ -362,6 +366,7 @@ class PlannerNode(LifecycleNode):
             try:
                 self.pool.submit(s, "boundary", st, weights=self.p["weights"], t_ahead=t_b)
                 self.boundary_pending[s] = t_b
+                return
             except (RuntimeError, OSError) as exc:
                 self.get_logger().info(f"bisection for {s} at t={t_b:.1f} s not started: {exc}")
 
