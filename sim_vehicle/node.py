@@ -201,8 +201,7 @@ class SimVehicleNode(Node):
             return
         with self._cv:
             if self._provisional is None:
-                self._provisional = {"phases": ph, "site_id": msg.site_id, "t_state": float(ph["ascent"].t0),
-                                     "reason": msg.reason}
+                self._provisional = {"phases": ph, "site_id": msg.site_id, "t_state": float(ph["ascent"].t0)}
                 self._cv.notify_all()
 
     def _on_candidate(self, msg):
@@ -475,6 +474,7 @@ class _RosPlannerPort:
         self.node, self.p = node, p
         self.loop = None
         self._req = None
+        self._provisional_taken = False
 
     def request(self, kind, state, t, site_id=None):
         n = self.node
@@ -513,7 +513,7 @@ class _RosPlannerPort:
         n = self.node
         with n._cv:
             got = n._provisional
-            if got is None or getattr(self, "_provisional_taken", False):
+            if got is None or self._provisional_taken:
                 return None
             self._provisional_taken = True
         t_fail = self.loop.t_fail if self.loop is not None else got["t_state"]

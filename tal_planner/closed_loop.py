@@ -202,6 +202,7 @@ class InProcessPlanner(PlannerPort):
         self.nominal = nominal
         self.warm = None
         self._res = None
+        self._prov = None                # the provisional plan of the last failure request
         self.outcomes: list = []
         self.readiness_used: dict = {}   # site id -> t_r of the readiness plan warm-starting the failure plan
         self.readiness_unreachable: set = set()  # sites that readiness plan was infeasible for
@@ -226,9 +227,10 @@ class InProcessPlanner(PlannerPort):
             cache[key] = (o.solution if o.status == "solved" else o.elastic, o.feasible, float(o.cost))
         return (t_r, *cache[key])
 
-    def readiness_warm(self, site, t_request: float):
-        """The warm start a failure at t_request gets for `site` from readiness (None: cold)."""
-        r = self._readiness(site, t_request)
+    def readiness_warm(self, site, t_request: float, r=None):
+        """The warm start a failure at t_request gets for `site` from readiness (None: cold);
+        r: its `_readiness` tuple if already looked up."""
+        r = self._readiness(site, t_request) if r is None else r
         if r is None:
             return None
         t_r, warm, reachable, _cost = r
@@ -238,18 +240,17 @@ class InProcessPlanner(PlannerPort):
             self.readiness_unreachable.add(site.id)
         return warm
 
-    def _provisional_plan(self, state: dict, t: float):
+    def _provisional_plan(self, state: dict, t: float, ready: dict):
         """The decision node's provisional plan for a failure at t in `state` (ascent state dict):
-        the cheapest feasible readiness plan fresh by `decision_rule.fresh_plans` (within
-        PROVISIONAL_MAX_AGE_S / _DISTANCE_M), as {phases, site_id, t_state, age_s, distance_m,
-        cost}; None if readiness is off or no plan is fresh."""
+        the cheapest feasible readiness plan (`ready`: site id -> `_readiness` tuple or None)
+        fresh by `decision_rule.fresh_plans` (within PROVISIONAL_MAX_AGE_S / _DISTANCE_M), as
+        {phases, site_id, t_state, age_s, distance_m, cost}; None if no plan is fresh."""
         from .decision_rule import PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M, fresh_plans
         plans, sols = {}, {}
-        for s in self.sites:
-            r = self._readiness(s, t)
+        for sid, r in ready.items():
             if r is not None and r[2]:
-                t_r, sols[s.id], _ok, cost = r
-                plans[s.id] = (cost, dict(self.nominal.state_at(t_r), t=t_r))
+                t_r, sols[sid], _ok, cost = r
+                plans[sid] = (cost, dict(self.nominal.state_at(t_r), t=t_r))
         ok, _why = fresh_plans(plans, t, state, PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M)
         if not ok:
             return None
@@ -259,7 +260,7 @@ class InProcessPlanner(PlannerPort):
 
     def provisional(self):
         """The provisional plan of the last failure request (once; None if there is none)."""
-        p, self._prov = getattr(self, "_prov", None), None
+        p, self._prov = self._prov, None
         return p
 
     def window_closed(self, site, t_fail: float) -> bool:
@@ -297,13 +298,14 @@ class InProcessPlanner(PlannerPort):
     def _failure_plan(self, state, t):
         """The failure plan to every site, decided as the decision node does: (plan, decision time)."""
         answers, outs = {}, {}
+        ready = {s.id: self._readiness(s, t) for s in self.sites}  # the latest readiness round's, per site
         try:
-            self._prov = self._provisional_plan(state, t)
+            self._prov = self._provisional_plan(state, t, ready)
         except (KeyError, TypeError, ValueError) as exc:  # never at the failure plan's expense
             self._prov, self.provisional_error = None, f"{type(exc).__name__}: {exc}"
         self.readiness_unreachable, self.readiness_verdict = set(), {}
         for s in self.sites:
-            warm = self.readiness_warm(s, t)
+            warm = self.readiness_warm(s, t, ready[s.id])
             ws = time.perf_counter()
             o = self.planner.plan(state, s, self.weights, warm=warm, spline_score=False)
             answers[s.id], outs[s.id] = (time.perf_counter() - ws, o.feasible), o
@@ -312,11 +314,7 @@ class InProcessPlanner(PlannerPort):
         # node decides by decision_rule: latency is the time of that decision (at most the
         # slowest site's), not the sum this process spends on the sites one after another
         self.window_closed_for = {s.id for s in self.sites if self.window_closed(s, t)}
-        ready_costs = {}  # the readiness costs the decision node has (reachable sites' latest round)
-        for s in self.sites:
-            r = self._readiness(s, t)
-            if r is not None and r[2]:
-                ready_costs[s.id] = r[3]
+        ready_costs = {sid: r[3] for sid, r in ready.items() if r is not None and r[2]}  # as the decision node has them
         t_dec, self.waited_for = decision_time(answers, self.readiness_unreachable | self.window_closed_for,
                                                self.decision_grace_s, costs={k: o.cost for k, o in outs.items()},
                                                readiness_costs=ready_costs)

@@ -99,8 +99,8 @@ class DecisionNode(LifecycleNode):
         self.pending: dict[int, dict] = {}
         self.decided: dict[int, object] = {}     # failure_id -> AbortDecision (kept across flights)
         self.readiness_plans: dict[str, object] = {}
-        self.readiness_verdicts: dict[str, tuple] = {}  # site -> (t0 of its latest readiness plan, SOLVED?)
-        self.readiness_costs: dict[str, tuple] = {}     # site -> (t0, cost) of its latest SOLVED readiness plan
+        # site -> (t0 of its latest readiness verdict, SOLVED?, its cost: NaN for a proof)
+        self.readiness_verdicts: dict[str, tuple] = {}
         self.capability: dict[str, dict] = {}  # site -> its window from the latest AbortCapability (+ "t_s")
         self.rejected: list[tuple[str, str]] = []  # (site_id, reason) of rejected candidates
         self._seen: set[tuple] = set()            # (topic, failure_id, site_id, stamp ns) of every flight
@@ -139,7 +139,6 @@ class DecisionNode(LifecycleNode):
             self.pending.clear()
             self.readiness_plans.clear()
             self.readiness_verdicts.clear()
-            self.readiness_costs.clear()
             self.capability.clear()
             self.flight_failures.clear()
             self.states.clear()
@@ -220,14 +219,12 @@ class DecisionNode(LifecycleNode):
             if self._latched("readiness", msg, (repr(t),)):
                 return
             reasons = list(msg.reason) + [""] * (len(msg.site_ids) - len(msg.reason))
-            for sid, ok, why in zip(msg.site_ids, msg.reachable, reasons):
+            costs = list(msg.cost) + [math.nan] * (len(msg.site_ids) - len(msg.cost))
+            for sid, ok, why, c in zip(msg.site_ids, msg.reachable, reasons, costs):
                 # a verdict is a SOLVED plan or an infeasibility proof ("infeasible: ..."); a site
                 # not planned (worker down, solve killed or failed) has none and stays waited for
                 if ok or why.startswith("infeasible"):
-                    self.readiness_verdicts[str(sid)] = (t, bool(ok))
-            for sid, ok, c in zip(msg.site_ids, msg.reachable, list(msg.cost) + [math.nan] * len(msg.site_ids)):
-                if ok and math.isfinite(c):
-                    self.readiness_costs[str(sid)] = (t, float(c))
+                    self.readiness_verdicts[str(sid)] = (t, bool(ok), float(c) if ok else math.nan)
 
     @guarded
     def _on_capability(self, msg) -> None:
@@ -344,7 +341,7 @@ class DecisionNode(LifecycleNode):
         unknown)."""
         if self.p.get("wait_for_unreachable", False) or not math.isfinite(t_fail):
             return set()
-        return {s for s, (t_r, ok) in self.readiness_verdicts.items()
+        return {s for s, (t_r, ok, _c) in self.readiness_verdicts.items()
                 if not ok and -1e-6 <= t_fail - t_r <= self.p["readiness_max_age_s"]}
 
     def dearer(self, e: dict) -> dict:
@@ -356,10 +353,10 @@ class DecisionNode(LifecycleNode):
         if self.p.get("wait_for_unreachable", False) or not math.isfinite(t_fail):
             return {}
         best = min((float(m.score_total) for m in e["candidates"].values() if m.status == m.SOLVED), default=math.inf)
-        fresh = {s: c for s, (t_r, c) in self.readiness_costs.items()
-                 if -1e-6 <= t_fail - t_r <= self.p["readiness_max_age_s"]}
+        fresh = {s: c for s, (t_r, ok, c) in self.readiness_verdicts.items()
+                 if ok and -1e-6 <= t_fail - t_r <= self.p["readiness_max_age_s"]}
         margin = float(self.p.get("decision_cost_margin", 0.05))
-        return {s: (f"its readiness plan (t={self.readiness_costs[s][0]:.1f} s) costs {fresh[s]:.3f}, more than "
+        return {s: (f"its readiness plan (t={self.readiness_verdicts[s][0]:.1f} s) costs {fresh[s]:.3f}, more than "
                     f"{margin:.0%} above the feasible plan in ({best:.3f})")
                 for s in dearer(fresh, best, margin)}
 

@@ -228,8 +228,7 @@ def format_summary(data: dict, rec_counts=None, bag=None) -> str:
     pv = data["report"].get("provisional")
     if pv:
         how = (f"handover {pv['mismatch_m']:.0f} m / {pv['mismatch_mps']:.2f} m/s from the decision's plan, "
-               f"{pv['handover']}" if pv.get("mismatch_m") == pv.get("mismatch_m") and "mismatch_m" in pv
-               else pv.get("handover", ""))
+               f"{pv['handover']}" if math.isfinite(pv.get("mismatch_m", math.nan)) else pv.get("handover", ""))
         lines.append(f"provisional plan    : flew {pv['site_id']} (readiness plan {pv['age_s']:.1f} s old) for "
                      + (f"{pv['flown_s']:.1f} s ({pv['flown_m'] / 1e3:.1f} km); " if "flown_s" in pv else "")
                      + how)

@@ -357,7 +357,7 @@ class PlannerNode(LifecycleNode):
         st = self.latest_nominal[1]
         t_now, period = st["t0"], self.p["readiness_period_s"]
         for s in self.sites:
-            if (s in self.boundary_pending or not self.pool.alive(s) or self.pool.busy(s)
+            if (not self.pool.alive(s) or self.pool.busy(s)
                     or t_now - self.readiness_submitted.get(s, -math.inf) >= period):
                 continue
             t_b = self.capability.bisection_target(s, t_now, tol)
@@ -381,10 +381,8 @@ class PlannerNode(LifecycleNode):
                                   "solve_time_s": float(res.get("solve_time_s", math.nan))})
         if res["status"] in ("solved", "infeasible") and self.capability is not None:
             self.capability.observe_ahead(s, t_b, res["status"] == "solved")
-            c = self.capability.sites[s]
-            w = [x for x in c.points() if abs(x.t - t_b) < 1e-6]
             self.get_logger().info(f"bisection: {s} at t={t_b:.1f} s {'reachable' if res['status'] == 'solved' else 'NOT reachable'}"
-                                   f" ({res.get('solve_time_s', math.nan):.2f} s)" + ("" if w else " (superseded by readiness)"))
+                                   f" ({res.get('solve_time_s', math.nan):.2f} s)")
             if self.latest_nominal is not None:
                 self._publish_capability(self.latest_nominal[1]["t0"])
         else:
