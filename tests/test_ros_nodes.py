@@ -263,6 +263,13 @@ def test_bad_inputs(system):
         bad = wait_for(lambda: probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 12 and why in m.reason), 10)
         assert bad and bad[0].status == AbortPlan.FAILED and not bad[0].phases, (why, bad)
     assert not probe.get(T.ABORT_PLAN, lambda m: m.failure_id == 12 and len(m.phases) == 1)
+    # the decision need not wait for every site (a dearer one cannot win: decision_rule.dearer),
+    # so a site's failure plan may still be on its way: count once every one is in
+    def published_12():
+        return [r for r in system.planner.results if r.get("failure_id") == 12 and r["kind"] in ("failure", "replan")
+                and not (r["kind"] == "replan" and r["status"] == "solved")]  # those go to /abort/plan
+    assert wait_for(lambda: {r["site_id"] for r in published_12() if r["kind"] == "failure"} == set(SITES), 120)
+    assert wait_for(lambda: len(probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 12)) == len(published_12()), 10)
     n = len(probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 12))
     probe.publish_failure(12, T50)
     # a marker on the same topic, after the duplicate: once it is answered the duplicate has
