@@ -36,6 +36,7 @@ end, after the ROS system is shut down.
 
     .venv/bin/python benchmarks/latency.py [--quick] [--pcts 0,50,100] [--no-breakdown]
         [--boundary-tolerance S]   (the planner's on-board bisection; 0 = off)
+        [--reach-period S]         (the planner's reach margins; 0 = off)
 
 Ends with one JSON line.
 """
@@ -134,12 +135,13 @@ def run_point(system, probe, fid, pct, *, warm, readiness_age, replan_at, fresh=
                           name=f"sim_lat_{fid}")
     with system.planner._lock:  # on-board bisection solves out when the engine fails (pre-empted by it)
         bisecting, bisected = dict(system.planner.boundary_pending), len(system.planner.boundary_log)
+        reaching = dict(system.planner.reach_pending)
     sim.start()
     dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
     row = {"pct": pct, "mode": "warm" if warm else ("cold" if table else "cold-no-table"), "failure_id": fid,
            "t_failure_s": t_fail,
            "readiness_age_s": ready_age, "readiness_round_wall_s": ready_wall, "configure_s": cfg_s,
-           "bisection_at_failure": bisecting, "bisection_solves_before": bisected}
+           "bisection_at_failure": bisecting, "bisection_solves_before": bisected, "reach_at_failure": reaching}
     if not dec:
         row.update(latency_s=math.nan, status="no decision")
         sim.stop()
@@ -204,6 +206,8 @@ def print_row(r):
         head += f" ready age {r['readiness_age_s']:>4.0f} s ({r['readiness_round_wall_s']:.1f} s wall)"
     if r.get("bisection_at_failure"):
         head += " bisection pre-empted: " + ", ".join(f"{k} t={v:.1f} s" for k, v in r["bisection_at_failure"].items())
+    if r.get("reach_at_failure"):
+        head += " reach margins pre-empted: " + ", ".join(f"{k} t={v:.1f} s" for k, v in r["reach_at_failure"].items())
     if r.get("provisional_s") is not None:
         head += (f"  provisional {r['provisional_site']} published after {r['provisional_published_s'] * 1e3:.1f} ms, "
                  f"received after {r['provisional_s'] * 1e3:.1f} ms")
@@ -284,6 +288,8 @@ def main():
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--boundary-tolerance", type=float, default=None,
                     help="the planner's boundary_tolerance_s (on-board bisection; 0 = off; default: the node's)")
+    ap.add_argument("--reach-period", type=float, default=None,
+                    help="the planner's reach_period_s (reach margins; 0 = off; default: the node's)")
     a = ap.parse_args()
     pcts = [float(p) for p in a.pcts.split(",")] if a.pcts else ([0, 50, 100] if a.quick else [0, 25, 50, 75, 100])
     pcts = [int(p) if float(p).is_integer() else p for p in pcts]
@@ -296,6 +302,7 @@ def main():
     rclpy.init(context=ctx, domain_id=a.domain_id if a.domain_id is not None else 150 + os.getpid() % 50)
     sp = [Parameter("sites", value=SITES)]
     bt = [] if a.boundary_tolerance is None else [Parameter("boundary_tolerance_s", value=float(a.boundary_tolerance))]
+    bt += [] if a.reach_period is None else [Parameter("reach_period_s", value=float(a.reach_period))]
     system = System(ctx, planner_overrides=sp + bt + [Parameter("readiness_enabled", value=False)],
                     decision_overrides=sp + [Parameter("deadline_s", value=300.0)])
     try:

@@ -35,6 +35,14 @@ PARAMETERS = ("t0",) + tuple(f"{s}0" for s in INITIAL_STATE) + (
     "site_lon", "site_lat", "k1", "k2", "k3", "e_nom", "slack_weight", "box_fraction", "aim_dlon", "aim_dlat")
 # aim_dlon, aim_dlat [rad]: the planned box's centre offset from the site (0; the planner re-aims
 # a plan whose flown crossing drifts from its planned end, AbortPlanner._plan)
+# The reach-margin variant (build_abort_problem(reach=True), tal_planner.reach; a plan's NLP never
+# has these): reach_x, reach_y, reach_z, the reach vector d (Earth-fixed, per TAEM-box
+# half-width), whose Mayer term "reach" -d.p_TAEM / e_TAEM rewards moving the TAEM point along d;
+# line_x, line_y, line_z, the unit normal c (Earth-fixed) of a great circle, and the static
+# variable "reach_line" = c.p_TAEM / e_TAEM (event "reach.line"), whose bounds hold the TAEM point
+# in a band about that great circle.
+REACH_PARAMETERS = ("reach_x", "reach_y", "reach_z", "line_x", "line_y", "line_z")
+REACH_LINE = "reach_line"
 # Entry-only re-plan (vehicle already gliding): the entry state, attitude included, is fixed.
 ENTRY_INITIAL_STATE = KIN + ("m", "alpha", "sigma")
 ENTRY_PARAMETERS = ("t0",) + tuple(f"{s}0" for s in ENTRY_INITIAL_STATE) + (
@@ -102,8 +110,9 @@ def _kin_bounds(veh: VehicleConfig) -> dict[str, tuple[float, float]]:
     }
 
 
-def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
-    """The three-phase problem with every abort-specific number a parameter."""
+def build_abort_problem(veh: VehicleConfig | None = None, reach: bool = False) -> Problem:
+    """The three-phase problem with every abort-specific number a parameter; reach=True: its
+    reach-margin variant (REACH_PARAMETERS, the "reach" term, the "reach.line" band)."""
     veh = veh or load_vehicle()
     b, sc, kin = veh.bounds, scales(veh), _kin_bounds(veh)
     budget = veh.mass_budget()
@@ -166,8 +175,14 @@ def build_abort_problem(veh: VehicleConfig | None = None) -> Problem:
     defaults = {name: 0.0 for name in PARAMETERS}
     defaults.update(k1=1.0, k2=1.0, k3=1.0, e_nom=-3.0e7, slack_weight=0.0, r0=veh.Re + 1e5, v0=3000.0,
                     box_fraction=1.0)
-    return Problem([ascent, oms, entry], events, mayer=mayer, parameters=defaults,
-                   variables={s: StaticVariable(0.0, 50.0) for s in SLACKS},
+    variables = {s: StaticVariable(0.0, 50.0) for s in SLACKS}
+    if reach:
+        e = veh.taem_box_half_width
+        events.append(Event("reach.line", lambda bd: _unit_dot(bd, "line") / e - bd.v[REACH_LINE]))
+        mayer["reach"] = lambda bd: -_unit_dot(bd, "reach") / e
+        defaults.update({name: 0.0 for name in REACH_PARAMETERS})
+        variables[REACH_LINE] = StaticVariable()
+    return Problem([ascent, oms, entry], events, mayer=mayer, parameters=defaults, variables=variables,
                    t0="t0", time_unit=veh.scale_time)
 
 
@@ -243,6 +258,15 @@ def _taem_events(veh: VehicleConfig) -> list[Event]:
               / (e_box * bd.p["box_fraction"])
               - bd.v["slack_lat_north"] + bd.v["slack_lat_south"], -1.0, 1.0),
     ]
+
+
+def _unit_dot(bd, prefix: str):
+    """v . p: p the Earth-fixed unit vector of the TAEM point (from its longitude and latitude),
+    v the parameter vector (prefix_x, prefix_y, prefix_z)."""
+    xf = bd.final("entry")
+    lon, lat = xf["theta"], xf["phi"]
+    p = (ca.cos(lat) * ca.cos(lon), ca.cos(lat) * ca.sin(lon), ca.sin(lat))
+    return sum(bd.p[f"{prefix}_{c}"] * pc for c, pc in zip("xyz", p))
 
 
 def _slack_penalty(bd):

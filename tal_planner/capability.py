@@ -40,7 +40,12 @@ BISECTION_TOL_S = 2.0  # an edge is refined ahead of now until its bracket is at
 T_END_S = 386.988   # end of the second stage on the nominal ascent (the thesis's 100 % point)
 # the float fields of a snapshot row (= tal_msgs/AbortCapability's float arrays)
 SNAPSHOT_FIELDS = ("verdict_t_s", "cost_now", "window_open_s", "window_open_uncertainty_s", "window_close_s",
-                   "window_close_uncertainty_s", "time_to_close_s", "downrange_miss_km", "crossrange_miss_km")
+                   "window_close_uncertainty_s", "time_to_close_s", "downrange_miss_km", "crossrange_miss_km",
+                   "margin_t_s", "downrange_spare_long_km", "downrange_spare_short_km", "crossrange_spare_left_km",
+                   "crossrange_spare_right_km")
+# reach margin direction (tal_planner.reach.DIRECTIONS) -> its snapshot field
+MARGIN_FIELDS = {"long": "downrange_spare_long_km", "short": "downrange_spare_short_km",
+                 "left": "crossrange_spare_left_km", "right": "crossrange_spare_right_km"}
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,27 @@ class SiteCapability:
     miss: dict = field(default_factory=dict)   # unreachable now: planner.reach_miss of the proof
     binding: str = ""
     ahead: list[Point] = field(default_factory=list)  # on-board bisection verdicts (predicted states)
+    margin: dict = field(default_factory=dict)  # reach margins {direction: spare km} (tal_planner.reach)
+    margin_t: float = math.nan                  # the state time they were measured at [s]
+    margin_limits: dict = field(default_factory=dict)  # {direction: what stopped it if not the vehicle}
+
+    def observe_margin(self, t: float, spare: dict, limits: dict | None = None) -> None:
+        """Reach margins measured at state time t ({direction: km}). Ignored when older than the
+        ones held or than the newest unreachable verdict (measured before the site was lost), or
+        when the site is not reachable now. Shown only while it stays reachable (`margins_now`)."""
+        lost = max((p.t for p in self.observed if not p.reachable), default=-math.inf)
+        if self.now is None or not self.now.reachable or float(t) <= lost or float(t) < self.margin_t:
+            return  # (margin_t NaN: none held, the last test is False)
+        self.margin, self.margin_t = {d: float(v) for d, v in spare.items()}, float(t)
+        self.margin_limits = {d: str(v) for d, v in (limits or {}).items() if v}
+
+    def margins_now(self) -> tuple[float, dict]:
+        """(state time, {direction: km}) of the margins, or (NaN, {}) when the site is not
+        reachable now or none was measured since it became so."""
+        now = self.now
+        if now is None or not now.reachable or not self.margin:
+            return math.nan, {}
+        return self.margin_t, self.margin
 
     def observe_ahead(self, t: float, reachable: bool) -> None:
         """A verdict for a failure at t later on this ascent, planned from its predicted state
@@ -118,6 +144,8 @@ class SiteCapability:
             self.cost_now = float(cost) if reachable else math.nan
             self.miss = {} if reachable else dict(miss or {})
             self.binding = "" if reachable else binding
+            if not reachable:  # margins measured while it was reachable are no longer true
+                self.margin, self.margin_t, self.margin_limits = {}, math.nan, {}
 
     @property
     def now(self) -> Point | None:
@@ -174,6 +202,7 @@ class CapabilityTracker:
         own states) and the call-outs; the table's prediction stays."""
         for c in self.sites.values():
             c.observed, c.ahead, c.cost_now, c.miss, c.binding = [], [], math.nan, {}, ""
+            c.margin, c.margin_t, c.margin_limits = {}, math.nan, {}
         self._last_called.clear()
 
     def observe(self, site_id: str, t: float, reachable: bool, **kw) -> None:
@@ -188,6 +217,11 @@ class CapabilityTracker:
         """A bisection verdict for site_id at failure time t ahead (SiteCapability.observe_ahead)."""
         if site_id in self.sites:
             self.sites[site_id].observe_ahead(t, reachable)
+
+    def observe_margin(self, site_id: str, t: float, spare: dict, limits: dict | None = None) -> None:
+        """Reach margins for site_id measured at state time t (SiteCapability.observe_margin)."""
+        if site_id in self.sites:
+            self.sites[site_id].observe_margin(t, spare, limits)
 
     def bisection_target(self, site_id: str, t_now: float, tol_s: float = BISECTION_TOL_S) -> float | None:
         c = self.sites.get(site_id)
@@ -212,11 +246,13 @@ class CapabilityTracker:
     def snapshot(self, t_now: float) -> list[dict]:
         """Per site (in order; keys = the fields of tal_msgs/AbortCapability, SNAPSHOT_FIELDS): reachable now, verdict time, cost now, the window holding t_now
         or the next one (open/close with uncertainty, time to close), and for an unreachable site
-        what its closest reachable plan misses (downrange + long / crossrange + left, km)."""
+        what its closest reachable plan misses (downrange + long / crossrange + left, km); for a
+        reachable one its reach margins (km to spare, with their state time)."""
         rows = []
         for sid, c in self.sites.items():
             now, w = c.now, c.window_for(t_now)
             nan = math.nan
+            margin_t, margin = c.margins_now()
             rows.append({
                 "site_id": sid, "reachable_now": bool(now.reachable) if now else False,
                 "verdict_t_s": now.t if now else nan, "cost_now": c.cost_now,
@@ -225,5 +261,7 @@ class CapabilityTracker:
                 "time_to_close_s": (w["close_s"] - t_now) if w else nan,
                 "downrange_miss_km": float(c.miss.get("downrange_km", nan)),
                 "crossrange_miss_km": float(c.miss.get("crossrange_km", nan)), "binding": c.binding,
+                "margin_t_s": margin_t, **{f: float(margin.get(d, nan)) for d, f in MARGIN_FIELDS.items()},
+                "margin_limits": "; ".join(f"{d}: {v}" for d, v in c.margin_limits.items()) if margin else "",
                 "predicted": bool(c.predicted)})
         return rows

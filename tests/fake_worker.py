@@ -3,8 +3,10 @@ builds in no time, answers every request from the state dict itself, so worker d
 and restarts can be tested without building NLPs. The state may carry test controls:
 ``sleep_s`` (solve time; ``sleep_s_<site>`` for one site), ``status_<site>`` (the answer's
 status, default infeasible), ``edge_<site>`` (a ``boundary`` request at t_ahead is solved before
-it, infeasible after), ``crash`` (os._exit in the solve), ``hang`` (never answer). A readiness or
-boundary solve stops when pre-empted, as the real one does at its next IPOPT iteration."""
+it, infeasible after), ``margin_<site>`` (a ``reach`` request is solved with this many km to
+spare in each direction asked; failed without it), ``crash`` (os._exit in the solve), ``hang`` (never
+answer). A readiness, boundary or reach solve stops when pre-empted, as the real one does at its
+next IPOPT iteration."""
 import os
 import time
 
@@ -31,18 +33,26 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
             os._exit(7)
         if st.get("hang"):
             time.sleep(3600)
-        low = req["kind"] in ("readiness", "boundary")
+        low = req["kind"] in ("readiness", "boundary", "reach")
         if not low and preempt is not None:
             preempt.value = 0
+        if req["kind"] == "readiness" and preempt is not None and preempt.value == 3:
+            preempt.value = 0  # YIELD: it stopped the reach solve ahead of this one
         end, stopped = time.monotonic() + float(st.get(f"sleep_s_{site_id}", st.get("sleep_s", 0.0))), False
         while time.monotonic() < end and not stopped:  # a solve that honours a cancel, as the real one
             time.sleep(0.02)
-            stopped = preempt is not None and (preempt.value == 2 if req["kind"] == "failure" else low and preempt.value != 0)
+            stopped = preempt is not None and (preempt.value == 2 if req["kind"] == "failure" else
+                                               preempt.value != 0 if req["kind"] == "reach" else
+                                               low and preempt.value not in (0, 3))
         t0 = float(req["t_ahead"]) if req["kind"] == "boundary" else float(st.get("t0", 0.0))
         res = failed_result(site_id, "pre-empted (fake worker)" if stopped else "fake worker", kind=req["kind"],
                             failure_id=req["failure_id"], request_id=req["request_id"], t0=t0)
         status = st.get(f"status_{site_id}", "infeasible")
         if req["kind"] == "boundary" and f"edge_{site_id}" in st:
             status = "solved" if t0 < float(st[f"edge_{site_id}"]) else "infeasible"
+        if req["kind"] == "reach":
+            status = "solved" if f"margin_{site_id}" in st else "failed"
+            res["margins"] = {d: float(st.get(f"margin_{site_id}", "nan"))
+                              for d in req.get("directions") or ("long", "short", "left", "right")}
         res["status"] = "failed" if stopped else status
         res_conn.send(("result", site_id, res))

@@ -84,6 +84,37 @@ def test_snapshot_fields():
     assert sp["reachable_now"] and sp["cost_now"] == 2.9 and sp["time_to_close_s"] == pytest.approx(10.0)
 
 
+def test_reach_margins_are_shown_only_while_the_site_stays_reachable():
+    """Margins (km to spare) join a reachable site; an unreachable verdict clears them; one
+    measured before the site was lost (arriving late) or while it is lost is ignored; an older
+    one never replaces a newer; a new flight forgets them. Snapshot fields: NaN when not shown."""
+    spare = {"long": 900.0, "short": 120.0, "left": 40.0, "right": 3000.0}
+    tr = CapabilityTracker(["spain"], {"spain": pts("335R 345R 355N")})
+    c = tr.sites["spain"]
+    tr.observe_margin("spain", 330.0, spare)  # no verdict yet: not known to be reachable
+    assert math.isnan(tr.snapshot(330.0)[0]["margin_t_s"])
+    tr.observe("spain", 340.0, True, cost=2.9)
+    tr.observe_margin("spain", 341.0, spare)
+    row = tr.snapshot(341.0)[0]
+    assert row["margin_t_s"] == 341.0 and row["crossrange_spare_left_km"] == 40.0
+    assert (row["downrange_spare_long_km"], row["downrange_spare_short_km"], row["crossrange_spare_right_km"]) == (900.0, 120.0, 3000.0)
+    tr.observe_margin("spain", 339.0, dict(spare, left=99.0))  # older than the one held
+    assert tr.snapshot(341.0)[0]["crossrange_spare_left_km"] == 40.0
+    tr.observe("spain", 350.0, False, miss={"downrange_km": 5.0, "crossrange_km": -30.0}, binding="crossrange")
+    row = tr.snapshot(350.0)[0]
+    assert math.isnan(row["margin_t_s"]) and math.isnan(row["crossrange_spare_left_km"]) and not c.margin
+    tr.observe_margin("spain", 349.0, spare)  # measured before the loss, arriving late
+    tr.observe_margin("spain", 351.0, spare)  # while lost
+    assert not c.margin
+    tr.observe("spain", 360.0, True, cost=3.0)
+    tr.observe_margin("spain", 349.0, spare)  # still from before the loss
+    assert math.isnan(tr.snapshot(360.0)[0]["margin_t_s"])
+    tr.observe_margin("spain", 361.0, spare)
+    assert tr.snapshot(361.0)[0]["margin_t_s"] == 361.0
+    tr.reset()
+    assert not c.margin and math.isnan(c.margin_t)
+
+
 def test_shipped_prediction_agrees_with_the_committed_abort_region_chart():
     """Two computations: the table's verdicts every 10 s (each the better of a warm-chained and
     a cold plan) and tal-boundaries' bisected edges (docs/boundaries/windows.csv, another warm

@@ -4,6 +4,7 @@ plans, decides, flies with every re-plan adopted, records a bag — within a wal
 The bound is enforced by killing the demo's process group: a demo whose re-plans all time out
 (e.g. solved re-plans published on the wrong topic: 12 min 43 s, issue 11) fails here instead
 of passing late."""
+import math
 import os
 import re
 import signal
@@ -95,10 +96,21 @@ def test_demo_bag_has_every_topic_with_the_recorded_counts(demo):
         n = len(m.site_ids)
         assert n >= 1 and all(len(getattr(m, f)) == n for f in (
             "reachable_now", "verdict_t_s", "cost_now", "window_open_s", "window_open_uncertainty_s", "window_close_s",
-            "window_close_uncertainty_s", "time_to_close_s", "downrange_miss_km", "crossrange_miss_km", "binding"))
+            "window_close_uncertainty_s", "time_to_close_s", "downrange_miss_km", "crossrange_miss_km", "binding",
+            "margin_t_s", "downrange_spare_long_km", "downrange_spare_short_km", "crossrange_spare_left_km",
+            "crossrange_spare_right_km", "margin_limits"))
         for lo, hi in zip(m.window_open_s, m.window_close_s):
             assert (lo != lo and hi != hi) or 0.0 <= lo <= hi <= 387.0, (m.t_s, lo, hi)
+        for i in range(n):  # reach margins: only for a site reachable now, never newer than the message
+            spare = [m.downrange_spare_long_km[i], m.downrange_spare_short_km[i], m.crossrange_spare_left_km[i],
+                     m.crossrange_spare_right_km[i]]
+            if math.isnan(m.margin_t_s[i]):
+                assert all(math.isnan(x) for x in spare) and not m.margin_limits[i]
+            else:
+                assert m.reachable_now[i] and m.margin_t_s[i] <= m.t_s and all(-100.0 < x < 25000.0 for x in spare), \
+                    (m.t_s, m.site_ids[i], spare)
     assert any(any(m.reachable_now) for m in caps)
+    assert any(not math.isnan(x) for m in caps for x in m.margin_t_s), "no reach margins measured on the ascent"
     # the on-board bisection (from the vehicle's predicted states, ahead of now) refined Spain's
     # close from the table's 10 s bracket to +- 1 s, and agrees with tal-boundaries' offline
     # bisection (docs/boundaries/windows.csv: other executors, cold plans, bracketed to 2 s)

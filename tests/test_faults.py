@@ -995,6 +995,104 @@ def test_a_failure_pre_empts_the_bisection(planner):
         planner.set_parameters([Parameter("readiness_enabled", value=False)])
 
 
+def test_reach_margins_measured_in_idle_time_for_reachable_sites(planner, monkeypatch):
+    """After a readiness round, a site reachable now has its reach margins measured by its idle
+    worker from the latest nominal state (kind "reach") and published in AbortCapability; an
+    unreachable site none; again only after reach_period_s of state time; off at 0; a new flight
+    forgets them."""
+    import types
+    from rclpy.parameter import Parameter
+    got = []
+    new_flight(planner)
+    monkeypatch.setattr(planner, "_pub_cap", types.SimpleNamespace(publish=got.append))
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True), Parameter("readiness_period_s", value=10.0),
+                                   Parameter("reach_period_s", value=20.0),
+                                   Parameter("boundary_tolerance_s", value=0.0)])[0].successful
+    try:
+        def round_at(t):
+            st = dict(S50, t0=t, status_senegal="solved", status_spain="infeasible", margin_senegal=500.0 + t,
+                      margin_spain=1.0)
+            with planner._lock:
+                planner.latest_nominal = (None, st)
+                planner._maybe_readiness(st)
+            assert wait_for(lambda: all(planner.readiness_newest.get(s) == t for s in SITES), 5), t
+            assert wait_for(lambda: not planner.reach_pending and not planner.pool.busy("senegal"), 5)
+        round_at(300.0)
+        assert wait_for(lambda: len(planner.reach_log) == 1, 5), planner.reach_log
+        r = planner.reach_log[0]
+        assert (r["site_id"], r["t_s"], r["status"], r["margins"]["left"]) == ("senegal", 300.0, "solved", 800.0)
+        m = got[-1]
+        i, j = list(m.site_ids).index("senegal"), list(m.site_ids).index("spain")
+        assert m.margin_t_s[i] == 300.0 and m.downrange_spare_long_km[i] == 800.0 and m.crossrange_spare_right_km[i] == 800.0
+        assert math.isnan(m.margin_t_s[j]) and math.isnan(m.crossrange_spare_left_km[j])  # spain: not reachable
+        round_at(310.0)
+        assert len(planner.reach_log) == 1  # 10 s after the last: not due
+        round_at(320.0)
+        assert wait_for(lambda: len(planner.reach_log) == 2, 5) and planner.reach_log[1]["t_s"] == 320.0
+        assert got[-1].margin_t_s[i] == 320.0 and got[-1].downrange_spare_short_km[i] == 820.0
+        assert planner.set_parameters([Parameter("reach_period_s", value=0.0)])[0].successful
+        round_at(340.0)
+        assert len(planner.reach_log) == 2
+        new_flight(planner)
+        assert not planner.reach_log and math.isnan(planner.capability.sites["senegal"].margin_t)
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("reach_period_s", value=20.0),
+                                Parameter("boundary_tolerance_s", value=2.0)])
+
+
+def test_a_failure_pre_empts_the_reach_margins(planner):
+    """A reach solve (30 s here) in progress when an engine fails is stopped at once: the failure
+    plans come back within a second, its result is dropped and no margin joins the capability."""
+    from rclpy.parameter import Parameter
+    new_flight(planner)
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True),
+                                   Parameter("boundary_tolerance_s", value=0.0)])[0].successful
+    try:
+        with planner._lock:
+            planner.capability.observe("senegal", T50, True, cost=2.7)
+            planner.latest_nominal = (None, dict(S50, t0=T50, sleep_s=30.0, margin_senegal=500.0))
+            planner.readiness_submitted.update({s: T50 for s in SITES})
+            planner._maybe_boundary()
+        assert planner.reach_pending == {"senegal": T50} and planner.pool.busy("senegal")
+        send_state(planner, sleep_s=0.0)
+        w = time.monotonic()
+        planner._on_failure(failure_msg(396))
+        assert wait_for(lambda: len(results(planner, 396)) == 2, 5), planner.results[-3:]
+        assert time.monotonic() - w < 2.0
+        assert wait_for(lambda: not planner.pool.busy("senegal"), 5)
+        assert not planner.reach_pending and not planner.reach_partial and planner.reach_log == []
+        assert not planner.capability.sites["senegal"].margin
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("boundary_tolerance_s", value=2.0)])
+
+
+def test_a_readiness_solve_pre_empts_the_reach_margins(planner):
+    """A reach solve (30 s here) in progress when the site's readiness solve falls due yields at
+    once (YIELD): the readiness plan is not held up, the direction is kept to ask again, and the
+    readiness solve itself is not stopped by the flag."""
+    from rclpy.parameter import Parameter
+    new_flight(planner)
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True),
+                                   Parameter("boundary_tolerance_s", value=0.0)])[0].successful
+    try:
+        with planner._lock:
+            planner.capability.observe("senegal", T50, True, cost=2.7)
+            planner.latest_nominal = (None, dict(S50, t0=T50, sleep_s=30.0, margin_senegal=500.0))
+            planner.readiness_submitted.update({s: T50 for s in SITES})
+            planner._maybe_boundary()
+        assert planner.reach_pending == {"senegal": T50} and planner.pool.busy("senegal")
+        w = time.monotonic()
+        with planner._lock:
+            planner._maybe_readiness(dict(S50, t0=T50 + 20.0, sleep_s=0.5, status_senegal="solved"))
+        assert wait_for(lambda: planner.readiness_newest.get("senegal") == T50 + 20.0, 5)
+        assert time.monotonic() - w < 2.5  # 0.5 s of solve, not 30
+        assert not planner.reach_pending and planner.reach_log == []
+        assert planner.reach_partial["senegal"]["margins"] == {}  # the direction is asked again later
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("boundary_tolerance_s", value=2.0)])
+        new_flight(planner)
+
+
 def test_new_flight_resets_worker_memory(planner, monkeypatch):
     sent = []
     real = planner.pool.submit

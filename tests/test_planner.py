@@ -8,7 +8,7 @@ import pytest
 
 from tal_planner import dynamics as dyn
 from tal_planner import playback
-from tal_planner.abort_problem import PARAMETERS, SLACKS, build_abort_problem
+from tal_planner.abort_problem import PARAMETERS, REACH_LINE, REACH_PARAMETERS, SLACKS, build_abort_problem
 from tal_planner.guess import abort_guess
 from tal_planner.planner import ACCEPT_TERM, AbortPlanner
 from tal_planner.scoring import fly_plan, score_plan
@@ -32,6 +32,8 @@ def test_problem_parameters_cover_the_abort():
     assert set(pr.parameters) == set(PARAMETERS)
     assert [ph.name for ph in pr.phases] == ["ascent", "oms", "entry"]
     assert set(pr.variables) == set(SLACKS)
+    reach = build_abort_problem(reach=True)  # the reach-margin variant: its own NLP, never a plan's
+    assert set(reach.parameters) == set(PARAMETERS) | set(REACH_PARAMETERS) and set(reach.variables) == set(SLACKS) | {REACH_LINE}
 
 
 def test_50pct_senegal_is_solved_flyable_and_meets_the_constraints(planner, plan50):

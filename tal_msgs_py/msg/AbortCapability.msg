@@ -17,3 +17,14 @@ float64[] time_to_close_s            # window_close_s - t_s: failure time to spa
 float64[] downrange_miss_km          # unreachable now: where its closest reachable TAEM point lies along the track, + long of the site [km]; NaN if reachable
 float64[] crossrange_miss_km         # ... across it, + left [km]
 string[] binding                     # unreachable now: "downrange short" | "downrange long" | "crossrange"; "" if reachable
+# Reach margins of a site reachable now (tal_planner.reach): how far the site could move along the
+# failure's ground track (past it: long; before it: short) and across it (left, right) and stay
+# reachable, measured on board from a nominal state in idle time (`reach_period_s`), each a lower
+# bound (a local optimum). NaN: not reachable now, or none yet.
+float64[] margin_t_s                 # state time the margins were measured at [s]
+float64[] downrange_spare_long_km
+float64[] downrange_spare_short_km
+float64[] crossrange_spare_left_km
+float64[] crossrange_spare_right_km
+string[] margin_limits               # the margins stopped by the measure, not the vehicle: "" or e.g.
+                                     # "left: model domain (lat <= 60 deg); long: quarter circle" (at least that)

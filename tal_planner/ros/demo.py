@@ -167,14 +167,28 @@ def summary_data_from_bag(bag, fid=1) -> dict:
         elif topic == T.ABORT_CAPABILITY and data["failure"] is None:  # the latest before the failure
             last_cap = m
     if last_cap is not None:
-        data["capability"] = _capability_rows(
-            [{"site_id": s, "reachable_now": bool(ok), "window_open_s": lo, "window_close_s": hi,
-              "window_close_uncertainty_s": dhi} for s, ok, lo, hi, dhi in
-             zip(last_cap.site_ids, last_cap.reachable_now, last_cap.window_open_s, last_cap.window_close_s,
-                 last_cap.window_close_uncertainty_s)], float(last_cap.t_s))
+        data["capability"] = _capability_rows(capability_rows_from_msg(last_cap), float(last_cap.t_s))
     data["replans"] = data["report"].pop("replan_events", [])
     data["report"].pop("published", None)
     return data
+
+
+def capability_rows_from_msg(m) -> list[dict]:
+    """tal_msgs/AbortCapability as snapshot rows (`CapabilityTracker.snapshot`'s keys)."""
+    from tal_planner.capability import SNAPSHOT_FIELDS
+    return [{"site_id": s, "reachable_now": bool(m.reachable_now[i]), "binding": m.binding[i],
+             "margin_limits": m.margin_limits[i], **{f: float(getattr(m, f)[i]) for f in SNAPSHOT_FIELDS}}
+            for i, s in enumerate(m.site_ids)]
+
+
+def _margin_text(r) -> str:
+    """'; km to spare at t=X s: downrange +L / -S, crossrange L left / R right' ('' if none)."""
+    if math.isnan(r.get("margin_t_s", math.nan)):  # none
+        return ""
+    txt = (f"; km to spare at t={r['margin_t_s']:.1f} s: downrange +{r['downrange_spare_long_km']:.0f} / "
+           f"-{r['downrange_spare_short_km']:.0f}, crossrange {r['crossrange_spare_left_km']:.0f} left / "
+           f"{r['crossrange_spare_right_km']:.0f} right")
+    return txt + (f" (at least: {r['margin_limits']})" if r.get("margin_limits") else "")
 
 
 def _capability_rows(rows, t_s: float) -> dict:
@@ -185,10 +199,11 @@ def _capability_rows(rows, t_s: float) -> dict:
         if lo != lo:  # NaN: no window left
             out.append(f"{r['site_id']} no TAL window left")
         elif hi >= 386.9:
-            out.append(f"{r['site_id']} {'reachable' if r['reachable_now'] else 'not reachable now'}, open to the end")
+            out.append(f"{r['site_id']} {'reachable' if r['reachable_now'] else 'not reachable now'}, open to the end"
+                       + _margin_text(r))
         else:
             out.append(f"{r['site_id']} {'reachable' if r['reachable_now'] else 'not reachable now'}, window "
-                       f"{lo:.1f}-{hi:.1f} s (close +- {dhi:.1f} s)")
+                       f"{lo:.1f}-{hi:.1f} s (close +- {dhi:.1f} s)" + _margin_text(r))
     return {"t_s": float(t_s), "sites": out}
 
 
@@ -211,7 +226,7 @@ def format_summary(data: dict, rec_counts=None, bag=None) -> str:
         lines.append(f"call-out            : {c}")
     cap = data.get("capability")
     if cap:
-        lines.append(f"abort capability    : at t = {cap['t_s']:.1f} s: " + "; ".join(cap["sites"]))
+        lines.append(f"abort capability    : at t = {cap['t_s']:.1f} s" + "".join(f"\n   {x}" for x in cap["sites"]))
     d = data["decision"]
     if d is not None:
         lines.append("candidates          :")

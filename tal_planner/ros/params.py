@@ -56,6 +56,9 @@ PLANNER_PARAMS = [
           "site's worker is idle between readiness solves, plan a failure later on the ascent (its predicted "
           "nominal state) inside the nearest edge bracket until the bracket is at most this wide [s] "
           "(0 = off; tal_planner.capability)", 0.0, 600.0),
+    Param("reach_period_s", 20.0, "reach margins (km to spare downrange and crossrange, tal_planner.reach) "
+          "of each site reachable now, measured in idle time from the latest nominal state at most this "
+          "often [s of sim time] (0 = off)", 0.0, 3600.0),
     Param("replan_period_s", 0.0, "sim-time period of in-flight re-plans to the chosen site after the "
           "decision (0 = only on request)", 0.0, 3600.0),
     Param("max_state_age_s", 5.0, "a failure is planned from the latest state only if it is at most "

@@ -32,6 +32,8 @@ from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import PLANNER_PARAMS, declare_all, install_validation, values
 from tal_planner.ros.site_workers import SiteWorkerPool
 
+STALE_REACH_PERIODS = 3.0  # a reach-margin set started this many reach periods ago is dropped unfinished
+
 class PlannerNode(LifecycleNode):
     #: worker process entry point (None: site_workers._worker_main; tests put a stand-in here)
     worker_target = None
@@ -68,6 +70,10 @@ class PlannerNode(LifecycleNode):
         self.callouts: list[dict] = []                   # {t_s, site_id, text} of this flight
         self.boundary_pending: dict[str, float] = {}     # site -> failure time of its bisection solve out
         self.boundary_log: list[dict] = []               # {site_id, t_s, status, solve_time_s} of each
+        self.reach_pending: dict[str, float] = {}        # site -> state time of its reach-margin solve out
+        self.reach_partial: dict[str, dict] = {}         # site -> {t, state, margins, limits, solve_time_s} being measured
+        self.reach_tried: dict[str, float] = {}          # site -> state time of its latest one (any outcome)
+        self.reach_log: list[dict] = []                  # {site_id, t_s, status, solve_time_s, margins, reason}
         self.capability = None                           # capability.CapabilityTracker (configure)
         self._pub_cap = None
         self._cap_t = -math.inf                          # state time of the last AbortCapability
@@ -169,6 +175,7 @@ class PlannerNode(LifecycleNode):
         for field in SNAPSHOT_FIELDS:
             setattr(m, field, [float(r[field]) for r in rows])
         m.binding = [r["binding"] for r in rows]
+        m.margin_limits = [r["margin_limits"] for r in rows]
         self._pub_cap.publish(m)
         self._count(T.ABORT_CAPABILITY)
         for site, text in self.capability.callouts(t_now):
@@ -200,6 +207,8 @@ class PlannerNode(LifecycleNode):
             self.readiness_reachable.clear()
             self.callouts.clear()
             self.boundary_log.clear()
+            self.reach_log.clear()
+            self.reach_tried.clear()
             self._cap_t = -math.inf
             if self.capability is not None:
                 self.capability.reset()
@@ -334,10 +343,12 @@ class PlannerNode(LifecycleNode):
                     self._start_replan(self.active_failure, "periodic")
 
     def _drop_readiness(self) -> None:
-        """Forget the readiness and bisection solves in flight (a failure pre-empts them; a new flight)."""
+        """Forget the readiness, bisection and reach solves in flight (a failure pre-empts them; a new flight)."""
         self.readiness_groups.clear()
         self.readiness_submitted.clear()
         self.boundary_pending.clear()
+        self.reach_pending.clear()
+        self.reach_partial.clear()
 
     def _maybe_boundary(self) -> None:
         """On-board bisection of the TAL windows ahead of now: for the first site whose worker is
@@ -347,17 +358,17 @@ class PlannerNode(LifecycleNode):
         such solve at a time over all sites (the workers share the cores: with six sites on 2
         cores, concurrent bisection solves left readiness plans 25 s old, latency_sweep). Pre-empted
         by a failure like a readiness solve; a readiness solve falling due waits for it (one solve,
-        ~0.3-1 s)."""
-        tol = float(self.p.get("boundary_tolerance_s", 0.0) or 0.0)
-        if (tol <= 0 or not self.p.get("readiness_enabled") or self.pool is None or self.capability is None
+        ~0.3-1 s). With no edge to refine, the reach margins (`_maybe_reach`) share the same slot."""
+        if (not self.p.get("readiness_enabled") or self.pool is None or self.capability is None
                 or self.active_failure is not None or self.latest_nominal is None or not self._active):
             return
-        if self.boundary_pending:
-            return  # one bisection solve at a time: the workers share the cores, readiness first
+        if self.boundary_pending or self.reach_pending:
+            return  # one background solve at a time: the workers share the cores, readiness first
         st = self.latest_nominal[1]
         t_now, period = st["t0"], self.p["readiness_period_s"]
+        tol = float(self.p.get("boundary_tolerance_s", 0.0) or 0.0)
         for s in self.sites:
-            if (not self.pool.alive(s) or self.pool.busy(s)
+            if (tol <= 0 or not self.pool.alive(s) or self.pool.busy(s)
                     or t_now - self.readiness_submitted.get(s, -math.inf) >= period):
                 continue
             t_b = self.capability.bisection_target(s, t_now, tol)
@@ -369,6 +380,83 @@ class PlannerNode(LifecycleNode):
                 return
             except (RuntimeError, OSError) as exc:
                 self.get_logger().info(f"bisection for {s} at t={t_b:.1f} s not started: {exc}")
+        self._maybe_reach(st)
+
+    def _maybe_reach(self, st: dict) -> None:
+        """Reach margins (`tal_planner.reach`) for the first site reachable now whose worker is
+        idle with no readiness solve due: the next direction of the set being measured, or a new
+        set from the latest nominal state when the last was started reach_period_s of state time
+        ago or more. One direction per request (0.1-2 s), so a readiness solve falling due waits
+        for at most one (and pre-empts it: site_workers YIELD). Called by `_maybe_boundary` (its
+        preconditions hold, nothing else out)."""
+        from tal_planner.reach import DIRECTIONS
+        period_r = float(self.p.get("reach_period_s", 0.0) or 0.0)
+        t_now, period = st["t0"], self.p["readiness_period_s"]
+        if period_r <= 0:
+            self.reach_partial.clear()
+            return
+        # the set in progress first, then the site whose margins are oldest
+        for s in sorted(self.sites, key=lambda s: (s not in self.reach_partial, self.reach_tried.get(s, -math.inf))):
+            now = self.capability.sites[s].now if s in self.capability.sites else None
+            if now is None or not now.reachable:
+                self.reach_partial.pop(s, None)  # lost: what was measured no longer holds
+                continue
+            if s in self.reach_partial and t_now - self.reach_partial[s]["t"] > STALE_REACH_PERIODS * period_r:
+                self.reach_partial.pop(s)  # too old to be worth finishing: a new set from now
+            if (not self.pool.alive(s) or self.pool.busy(s)
+                    or t_now - self.readiness_submitted.get(s, -math.inf) >= period):
+                continue
+            part = self.reach_partial.get(s)
+            if part is None:
+                if t_now - self.reach_tried.get(s, -math.inf) < period_r:
+                    continue
+                part = self.reach_partial[s] = {"t": float(t_now), "state": dict(st), "margins": {}, "limits": {},
+                                                "solve_time_s": 0.0}
+                self.reach_tried[s] = float(t_now)
+            d = next(d for d in DIRECTIONS if d not in part["margins"])
+            try:
+                self.pool.submit(s, "reach", part["state"], weights=self.p["weights"], directions=[d])
+                self.reach_pending[s] = part["t"]
+                return
+            except (RuntimeError, OSError) as exc:
+                self.get_logger().info(f"reach margin {d} for {s} at t={part['t']:.1f} s not started: {exc}")
+
+    def _on_reach_result(self, res: dict) -> None:
+        """One direction's reach margin: kept until the set is complete, which then joins the
+        capability (re-published); a pre-empted direction is asked again at the next idle slot,
+        a failed one ends the set (tried again after reach_period_s). The next background solve
+        starts."""
+        from tal_planner.reach import DIRECTIONS
+        s, t = res["site_id"], float(res["t0"])
+        pending = self.reach_pending.get(s)
+        if pending is None or abs(pending - t) > 1e-6:
+            return  # dropped at a failure or a new flight
+        del self.reach_pending[s]
+        part = self.reach_partial.get(s)
+        if part is None:  # the site was lost meanwhile
+            self._maybe_boundary()
+            return
+        part["solve_time_s"] += float(res.get("solve_time_s", 0.0))
+        if res["status"] == "solved":
+            part["margins"].update(res.get("margins") or {})
+            part["limits"].update({d: v for d, v in (res.get("limits") or {}).items() if v})
+        elif "pre-empted" not in res.get("reason", ""):
+            del self.reach_partial[s]
+            self.reach_log.append({"site_id": s, "t_s": t, "status": res["status"], "margins": dict(part["margins"]),
+                                   "limits": dict(part["limits"]), "solve_time_s": part["solve_time_s"],
+                                   "reason": res.get("reason", "")})
+            self.get_logger().info(f"reach margins: {s} at t={t:.1f} s not measured: {res.get('reason', '')[:200]}")
+        if s in self.reach_partial and all(d in part["margins"] for d in DIRECTIONS):
+            del self.reach_partial[s]
+            self.reach_log.append({"site_id": s, "t_s": t, "status": "solved", "margins": dict(part["margins"]),
+                                   "limits": dict(part["limits"]), "solve_time_s": part["solve_time_s"], "reason": ""})
+            if self.capability is not None:
+                self.capability.observe_margin(s, t, part["margins"], part["limits"])
+            self.get_logger().info(f"reach margins: {s} at t={t:.1f} s: " + ", ".join(
+                f"{d} {v:.0f} km" for d, v in part["margins"].items()) + f" ({part['solve_time_s']:.2f} s)")
+            if self.latest_nominal is not None:
+                self._publish_capability(self.latest_nominal[1]["t0"])
+        self._maybe_boundary()
 
     def _on_boundary_result(self, res: dict) -> None:
         """A bisection verdict: joins the capability's prediction (a plan or a proof only), the
@@ -391,12 +479,13 @@ class PlannerNode(LifecycleNode):
 
     def _maybe_readiness(self, st: dict) -> None:
         """Start a readiness solve, from this nominal state, for every site whose worker is idle
-        and whose latest readiness solve is a period old or more. Per site: a site still solving
-        (a slow or cold solve) does not stop the rounds of the others."""
+        (or only measuring reach margins, which yield to it: site_workers YIELD) and whose latest
+        readiness solve is a period old or more. Per site: a site still solving (a slow or cold
+        solve) does not stop the rounds of the others."""
         if not self.p.get("readiness_enabled") or self.pool is None:
             return
         period, t = self.p["readiness_period_s"], st["t0"]
-        due = [s for s in self.sites if self.pool.alive(s) and not self.pool.busy(s)
+        due = [s for s in self.sites if self.pool.alive(s) and self.pool.outstanding_kinds(s) <= {"reach"}
                and t - self.readiness_submitted.get(s, -math.inf) >= period]
         if not due:
             return
@@ -611,6 +700,9 @@ class PlannerNode(LifecycleNode):
                                                         "wall": time.perf_counter()}
             if res["kind"] == "boundary":
                 self._on_boundary_result(res)
+                return
+            if res["kind"] == "reach":
+                self._on_reach_result(res)
                 return
             if res["kind"] == "readiness":
                 r = self.readiness_groups.get(res["t0"])

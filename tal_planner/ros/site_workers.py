@@ -13,6 +13,12 @@ nominal state it is given, propagated by the worker to ``t_ahead`` with the nomi
 three-engine controls (`propagate.propagate_three_engine`): a hypothetical failure later on
 this ascent. It is pre-empted like a readiness solve and changes no warm-start memory.
 
+A ``reach`` request measures reach margins (`tal_planner.reach`; its ``directions``, default all
+four) of a failure at the state it is given, warm from the worker's readiness plan and from its
+previous solve of each direction (memory "reach"). Pre-empted like a readiness solve, and also
+by a readiness request (YIELD): the margins never hold up a readiness plan by more than one
+IPOPT iteration. The result carries ``margins`` and ``limits`` per direction.
+
 Why processes, not threads: IPOPT and the scipy integration in the scoring hold the GIL
 for long stretches, so threads would serialise the sites and stall the ROS executor; a
 process per site plans the sites truly in parallel and keeps the node's executor free.
@@ -50,9 +56,10 @@ import traceback
 from multiprocessing.connection import wait as _mp_wait
 from typing import Callable
 
-KINDS = ("readiness", "boundary", "failure", "replan", "reset")
-LOW_PRIORITY = ("readiness", "boundary")  # pre-empted by a failure or a re-plan
+KINDS = ("readiness", "boundary", "reach", "failure", "replan", "reset")
+LOW_PRIORITY = ("readiness", "boundary", "reach")  # pre-empted by a failure or a re-plan
 CANCEL = 2  # preempt flag value: stop the failure plan being solved (1: stop a readiness solve)
+YIELD = 3   # preempt flag value: stop a reach solve, a readiness solve is waiting (ignored by all else)
 PARENT_POLL_S = 0.25
 
 
@@ -93,6 +100,47 @@ def _predict(memory: dict, state: dict, t1: float, stop) -> dict:
     return dict(st)
 
 
+def _reach(measure, site, memory: dict, req: dict, stop) -> dict:
+    """A reach request's result (the worker's side): margins {direction: spare km} of a failure
+    at req["state"], from memory["readiness"] (a solved plan) and memory["reach"] (the previous
+    margin solves); failed (with why) on no plan, an invalid state, pre-emption or an error."""
+    from tal_planner.abort_problem import SLACKS
+    from tal_planner.ocp import Solution
+    from tal_planner.planner import PlanInterrupted
+    from tal_planner.reach import DIRECTIONS
+    from tal_planner.ros.convert import failed_result
+    state, t0 = req["state"], float(req["state"].get("t0", math.nan))
+    plan = memory.get("readiness")
+
+    def failed(why):
+        return failed_result(site.id, why, kind="reach", site_name=site.name, weights=req["weights"],
+                             request_id=req["request_id"], t0=t0)
+    if not isinstance(plan, Solution) or any(plan.variables.get(s, 0.0) > 1e-6 for s in SLACKS):
+        return failed("no readiness plan to start from (the site is not reachable)")
+    w0 = time.perf_counter()
+    directions = tuple(req.get("directions") or DIRECTIONS)
+    try:
+        got = measure.margins(state, site, plan, memory.get("reach"), req["weights"], should_stop=stop,
+                              directions=directions)
+    except PlanInterrupted as exc:
+        if getattr(exc, "solution", None) is not None and len(directions) == 1:
+            # resumed from where it stopped next time (a slow first solve is pre-empted by every
+            # readiness solve otherwise, and never finishes)
+            memory.setdefault("reach", {})[directions[0]] = exc.solution
+        return failed(f"pre-empted: {exc}")
+    except (ValueError, KeyError) as exc:
+        return failed(f"invalid state: {exc}")
+    except Exception as exc:  # noqa: BLE001 - the worker never dies on one request
+        return failed(f"reach error: {type(exc).__name__}: {exc}; {traceback.format_exc(limit=3)[-300:]}")
+    memory.setdefault("reach", {}).update({d: m.solution for d, m in got.items() if m.status == "solved"})
+    res = failed("")
+    res.update(status="solved" if all(m.status == "solved" for m in got.values()) else "failed",
+               reason="; ".join(f"{d}: {m.reason}" for d, m in got.items() if m.reason),
+               margins={d: m.spare_km for d, m in got.items()}, limits={d: m.limit for d, m in got.items()},
+               solve_time_s=time.perf_counter() - w0, iterations=sum(m.iterations for m in got.values()))
+    return res
+
+
 def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None, preempt=None,
                  parent_pid=None) -> None:  # child
     _watch_parent(parent_pid if parent_pid is not None else os.getppid())
@@ -109,6 +157,7 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         res_conn.send(("error", site_id, f"{type(exc).__name__}: {exc}"))
         return
     memory: dict = {}
+    reach_measure = None
     while True:
         try:
             req = req_conn.recv()
@@ -122,6 +171,16 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         kind, rid, fid, state, weights, use_warm = (req["kind"], req["request_id"], req["failure_id"],
                                                     req["state"], req["weights"], req["use_warm"])
         res_conn.send(("started", site_id, rid))
+        if kind == "reach":  # stopped by anything: a failure, a re-plan, a readiness solve waiting (YIELD)
+            if reach_measure is None:  # its own NLP, built at the first request (~0.2 s)
+                from tal_planner.reach import ReachMeasure
+                reach_measure = ReachMeasure(planner)
+            res = _reach(reach_measure, site, memory, req, lambda: preempt is not None and preempt.value != 0)
+            try:
+                res_conn.send(("result", site_id, res))
+            except (BrokenPipeError, OSError):
+                break
+            continue
         if kind == "boundary":  # a failure ahead of now on this ascent: its predicted state
             try:
                 state = _predict(memory, state, float(req["t_ahead"]), lambda: preempt is not None and preempt.value != 0)
@@ -141,8 +200,10 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         # `preempt` (1) before sending it; the readiness solve stops at its next IPOPT iteration.
         # A failure plan stops the same way when the decision no longer needs it (CANCEL, 2).
         stop = None
+        if preempt is not None and kind == "readiness" and preempt.value == YIELD:
+            preempt.value = 0  # (it stopped the reach solve ahead of this one)
         if preempt is not None and kind in LOW_PRIORITY:
-            stop = lambda: preempt.value != 0  # noqa: E731
+            stop = lambda: preempt.value not in (0, YIELD)  # noqa: E731
         elif preempt is not None and kind == "failure":
             stop = lambda: preempt.value == CANCEL  # noqa: E731
         elif kind == "replan" and float(req.get("deadline_s", 0.0)) > 0:
@@ -308,6 +369,12 @@ class SiteWorkerPool:
             w = self._workers.get(site_id)
             return bool(w is not None and w.outstanding)
 
+    def outstanding_kinds(self, site_id: str) -> set[str]:
+        """The kinds of the requests the site's worker holds (running or queued)."""
+        with self._lock:
+            w = self._workers.get(site_id)
+            return {r["kind"] for r in w.outstanding.values()} if w is not None else set()
+
     def pid(self, site_id: str):
         w = self._workers.get(site_id)
         return w.proc.pid if w is not None else None
@@ -328,8 +395,9 @@ class SiteWorkerPool:
     # ------------------------------------------------------------------ requests
     def submit(self, site_id: str, kind: str, state: dict, *, failure_id: int = 0,
                weights=(1.0, 1.0, 1.0), use_warm: bool = True, deadline_s: float = 0.0,
-               t_ahead: float | None = None) -> int:
-        """Send a request; kind "boundary" needs t_ahead (the failure time [s] to plan for)."""
+               t_ahead: float | None = None, directions=None) -> int:
+        """Send a request; kind "boundary" needs t_ahead (the failure time [s] to plan for);
+        kind "reach" may name its directions (tal_planner.reach.DIRECTIONS; default all)."""
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}")
         if (kind == "boundary") != (t_ahead is not None):
@@ -345,11 +413,15 @@ class SiteWorkerPool:
                 return rid
             if kind not in LOW_PRIORITY:
                 w.preempt.value = 1  # stop a readiness or boundary solve in progress for this site
+            elif kind == "readiness" and w.preempt.value == 0 and any(r["kind"] == "reach" for r in w.outstanding.values()):
+                w.preempt.value = YIELD  # stop the reach solve ahead of it (margins are best effort)
             req = {"kind": kind, "request_id": rid, "failure_id": int(failure_id),
                    "state": dict(state), "weights": tuple(float(x) for x in weights),
                    "use_warm": bool(use_warm), "deadline_s": float(deadline_s)}
             if t_ahead is not None:
                 req["t_ahead"] = float(t_ahead)
+            if directions is not None:
+                req["directions"] = list(directions)
             w.outstanding[rid] = {k: v for k, v in req.items() if k != "state"} | {
                 "t0": float(state.get("t0", math.nan)) if t_ahead is None else float(t_ahead),
                 "submitted": time.monotonic()}
