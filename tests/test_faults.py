@@ -973,6 +973,17 @@ def test_on_board_bisection_refines_a_window_edge_ahead_of_now(planner, monkeypa
         planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("boundary_tolerance_s", value=2.0)])
 
 
+def _fail_and_wait_idle(planner, fid, busy_site):
+    """An engine failure (a fresh state first) while busy_site's worker runs a 30 s background
+    solve: both failure plans within 2 s (the background solve stopped), then the worker idle."""
+    send_state(planner, sleep_s=0.0)
+    w = time.monotonic()
+    planner._on_failure(failure_msg(fid))
+    assert wait_for(lambda: len(results(planner, fid)) == 2, 5), planner.results[-3:]
+    assert time.monotonic() - w < 2.0
+    assert wait_for(lambda: not planner.pool.busy(busy_site), 5)
+
+
 def test_a_failure_pre_empts_the_bisection(planner):
     """A bisection solve (30 s here) in progress when an engine fails is stopped at once: the
     failure plans come back within a second, the bisection's result is dropped and its verdict
@@ -983,12 +994,7 @@ def test_a_failure_pre_empts_the_bisection(planner):
     try:
         _bisect(planner, T50, edge_spain=354.2, sleep_s=30.0)
         assert planner.boundary_pending == {"spain": 350.0} and planner.pool.busy("spain")
-        send_state(planner, sleep_s=0.0)
-        w = time.monotonic()
-        planner._on_failure(failure_msg(395))
-        assert wait_for(lambda: len(results(planner, 395)) == 2, 5), planner.results[-3:]
-        assert time.monotonic() - w < 2.0
-        assert wait_for(lambda: not planner.pool.busy("spain"), 5)
+        _fail_and_wait_idle(planner, 395, "spain")
         assert not planner.boundary_pending and planner.boundary_log == []
         assert not planner.capability.sites["spain"].ahead
     finally:
@@ -1040,26 +1046,28 @@ def test_reach_margins_measured_in_idle_time_for_reachable_sites(planner, monkey
                                 Parameter("boundary_tolerance_s", value=2.0)])
 
 
-def test_a_failure_pre_empts_the_reach_margins(planner):
-    """A reach solve (30 s here) in progress when an engine fails is stopped at once: the failure
-    plans come back within a second, its result is dropped and no margin joins the capability."""
+def _slow_reach(planner):
+    """Readiness on, bisection off; Senegal reachable and its worker measuring a reach margin
+    that takes 30 s (fake worker), no readiness solve due."""
     from rclpy.parameter import Parameter
     new_flight(planner)
     assert planner.set_parameters([Parameter("readiness_enabled", value=True),
                                    Parameter("boundary_tolerance_s", value=0.0)])[0].successful
+    with planner._lock:
+        planner.capability.observe("senegal", T50, True, cost=2.7)
+        planner.latest_nominal = (None, dict(S50, t0=T50, sleep_s=30.0, margin_senegal=500.0))
+        planner.readiness_submitted.update({s: T50 for s in SITES})
+        planner._maybe_boundary()
+    assert planner.reach_pending == {"senegal": T50} and planner.pool.busy("senegal")
+
+
+def test_a_failure_pre_empts_the_reach_margins(planner):
+    """A reach solve (30 s here) in progress when an engine fails is stopped at once: the failure
+    plans come back within a second, its result is dropped and no margin joins the capability."""
+    from rclpy.parameter import Parameter
     try:
-        with planner._lock:
-            planner.capability.observe("senegal", T50, True, cost=2.7)
-            planner.latest_nominal = (None, dict(S50, t0=T50, sleep_s=30.0, margin_senegal=500.0))
-            planner.readiness_submitted.update({s: T50 for s in SITES})
-            planner._maybe_boundary()
-        assert planner.reach_pending == {"senegal": T50} and planner.pool.busy("senegal")
-        send_state(planner, sleep_s=0.0)
-        w = time.monotonic()
-        planner._on_failure(failure_msg(396))
-        assert wait_for(lambda: len(results(planner, 396)) == 2, 5), planner.results[-3:]
-        assert time.monotonic() - w < 2.0
-        assert wait_for(lambda: not planner.pool.busy("senegal"), 5)
+        _slow_reach(planner)
+        _fail_and_wait_idle(planner, 396, "senegal")
         assert not planner.reach_pending and not planner.reach_partial and planner.reach_log == []
         assert not planner.capability.sites["senegal"].margin
     finally:
@@ -1071,16 +1079,8 @@ def test_a_readiness_solve_pre_empts_the_reach_margins(planner):
     once (YIELD): the readiness plan is not held up, the direction is kept to ask again, and the
     readiness solve itself is not stopped by the flag."""
     from rclpy.parameter import Parameter
-    new_flight(planner)
-    assert planner.set_parameters([Parameter("readiness_enabled", value=True),
-                                   Parameter("boundary_tolerance_s", value=0.0)])[0].successful
     try:
-        with planner._lock:
-            planner.capability.observe("senegal", T50, True, cost=2.7)
-            planner.latest_nominal = (None, dict(S50, t0=T50, sleep_s=30.0, margin_senegal=500.0))
-            planner.readiness_submitted.update({s: T50 for s in SITES})
-            planner._maybe_boundary()
-        assert planner.reach_pending == {"senegal": T50} and planner.pool.busy("senegal")
+        _slow_reach(planner)
         w = time.monotonic()
         with planner._lock:
             planner._maybe_readiness(dict(S50, t0=T50 + 20.0, sleep_s=0.5, status_senegal="solved"))
