@@ -152,12 +152,15 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         t = time.perf_counter()
         site = get_site(site_id)
         planner = AbortPlanner(veh=load_vehicle(veh_path) if veh_path else None, **(planner_kwargs or {}))
+        # the reach-margin NLP too (~0.2 s): built at a first request it would hold up a failure
+        # arriving meanwhile (measured: +0.3 s to a decision at 100 %)
+        from tal_planner.reach import ReachMeasure
+        reach_measure = ReachMeasure(planner)
         res_conn.send(("ready", site_id, time.perf_counter() - t))
     except Exception as exc:  # noqa: BLE001
         res_conn.send(("error", site_id, f"{type(exc).__name__}: {exc}"))
         return
     memory: dict = {}
-    reach_measure = None
     while True:
         try:
             req = req_conn.recv()
@@ -172,9 +175,6 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
                                                     req["state"], req["weights"], req["use_warm"])
         res_conn.send(("started", site_id, rid))
         if kind == "reach":  # stopped by anything: a failure, a re-plan, a readiness solve waiting (YIELD)
-            if reach_measure is None:  # its own NLP, built at the first request (~0.2 s)
-                from tal_planner.reach import ReachMeasure
-                reach_measure = ReachMeasure(planner)
             res = _reach(reach_measure, site, memory, req, lambda: preempt is not None and preempt.value != 0)
             try:
                 res_conn.send(("result", site_id, res))
