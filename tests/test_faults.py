@@ -1086,8 +1086,8 @@ def test_a_readiness_solve_pre_empts_the_reach_margins(planner):
             planner._maybe_readiness(dict(S50, t0=T50 + 20.0, sleep_s=0.5, status_senegal="solved"))
         assert wait_for(lambda: planner.readiness_newest.get("senegal") == T50 + 20.0, 5)
         assert time.monotonic() - w < 2.5  # 0.5 s of solve, not 30
-        assert not planner.reach_pending and planner.reach_log == []
-        assert planner.reach_partial["senegal"]["margins"] == {}  # the direction is asked again later
+        # the stopped direction is kept and asked again (maybe already: the worker is idle again)
+        assert planner.reach_log == [] and planner.reach_partial["senegal"]["margins"] == {}
     finally:
         planner.set_parameters([Parameter("readiness_enabled", value=False), Parameter("boundary_tolerance_s", value=2.0)])
         new_flight(planner)
