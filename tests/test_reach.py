@@ -95,3 +95,18 @@ def test_box_reach_geometry_on_points_placed_by_hand():
     # east: the longitude half-width e is e cos(lat) of arc at the site's latitude (to the great circle's curvature)
     assert reach.box_reach(site.lon, site.lat, site, east, 0.0, e, re_m) == pytest.approx(e_km * math.cos(site.lat), rel=0.01)
     assert math.isnan(reach.box_reach(site.lon + 5 * e, site.lat, site, north, 0.0, e, re_m))
+
+
+def test_a_stopped_margin_solve_resumes_from_where_it_stopped(case):
+    """Pre-empted after 5 IPOPT iterations, a margin solve raises PlanInterrupted carrying its
+    iterate; resumed from it (as the worker does), it reaches the margin of an unbroken solve."""
+    from tal_planner.planner import PlanInterrupted
+    pl, st, site, plan, ms = case
+    measure = reach.ReachMeasure(pl)
+    calls = []
+    with pytest.raises(PlanInterrupted) as got:
+        measure.margin(st, site, "left", plan.solution, should_stop=lambda: calls.append(1) or len(calls) > 5)
+    stopped = got.value.solution
+    assert stopped is not None and stopped.iterations <= 6
+    resumed = measure.margins(st, site, plan.solution, previous={"left": stopped}, directions=("left",))["left"]
+    assert resumed.status == "solved" and resumed.spare_km == pytest.approx(ms["left"].spare_km, abs=2.0)
