@@ -67,7 +67,9 @@ def run_point(system, probe, fid, t_fail, mode, a):
     from rclpy.parameter import Parameter
     import tal_msgs_py as T
     warm = mode != "cold"
-    new_flight(system, readiness_enabled=warm, readiness_period_s=a.period)
+    extra = {} if a.boundary_tolerance is None else {"boundary_tolerance_s": float(a.boundary_tolerance)}
+    extra.update({} if a.reach_period is None else {"reach_period_s": float(a.reach_period)})
+    new_flight(system, readiness_enabled=warm, readiness_period_s=a.period, **extra)
     start = max(a.t_lo, t_fail - a.lead)
     rate = a.demo_rate if mode == "warm-demo" else 0.0
     sim = system.make_sim([Parameter("failure_id", value=fid), Parameter("failure_time_s", value=float(t_fail)),
@@ -146,6 +148,8 @@ def run_site_set(name, sites, a, ctx):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=40, help="failure times over the second stage (>= 1)")
+    ap.add_argument("--boundary-tolerance", type=float, default=None, help="planner boundary_tolerance_s (0 = no bisection)")
+    ap.add_argument("--reach-period", type=float, default=None, help="planner reach_period_s (0 = no reach margins)")
     ap.add_argument("--site-sets", default="thesis,six")
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--lead", type=float, default=25.0, help="sim s of nominal ascent replayed before the failure")

@@ -37,12 +37,12 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
         if not low and preempt is not None:
             preempt.value = 0
         if req["kind"] == "readiness" and preempt is not None and preempt.value == 3:
-            preempt.value = 0  # YIELD: it stopped the reach solve ahead of this one
+            preempt.value = 0  # YIELD: it stopped the background solve ahead of this one
         end, stopped = time.monotonic() + float(st.get(f"sleep_s_{site_id}", st.get("sleep_s", 0.0))), False
         while time.monotonic() < end and not stopped:  # a solve that honours a cancel, as the real one
             time.sleep(0.02)
             stopped = preempt is not None and (preempt.value == 2 if req["kind"] == "failure" else
-                                               preempt.value != 0 if req["kind"] == "reach" else
+                                               preempt.value != 0 if req["kind"] in ("reach", "boundary") else
                                                low and preempt.value not in (0, 3))
         t0 = float(req["t_ahead"]) if req["kind"] == "boundary" else float(st.get("t0", 0.0))
         res = failed_result(site_id, "pre-empted (fake worker)" if stopped else "fake worker", kind=req["kind"],

@@ -1093,6 +1093,28 @@ def test_a_readiness_solve_pre_empts_the_reach_margins(planner):
         new_flight(planner)
 
 
+def test_a_readiness_solve_pre_empts_the_bisection(planner):
+    """A bisection solve (30 s here) in progress when the site's readiness solve falls due yields
+    at once (YIELD): the readiness plan comes back in its own solve time, the bisection verdict
+    is not taken, and the bracket is asked again."""
+    from rclpy.parameter import Parameter
+    new_flight(planner)
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True)])[0].successful
+    try:
+        _bisect(planner, T50, edge_spain=354.2, sleep_s=30.0)
+        assert planner.boundary_pending == {"spain": 350.0} and planner.pool.busy("spain")
+        w = time.monotonic()
+        with planner._lock:
+            planner._maybe_readiness(dict(S50, t0=T50 + 20.0, sleep_s=0.5, status_spain="solved"))
+        assert wait_for(lambda: planner.readiness_newest.get("spain") == T50 + 20.0, 5)
+        assert time.monotonic() - w < 2.5  # 0.5 s of solve, not 30
+        assert not planner.capability.sites["spain"].ahead  # the stopped bisection decided nothing
+        assert [b["status"] for b in planner.boundary_log if b["site_id"] == "spain"][:1] == ["failed"]
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False)])
+        new_flight(planner)
+
+
 def test_new_flight_resets_worker_memory(planner, monkeypatch):
     sent = []
     real = planner.pool.submit

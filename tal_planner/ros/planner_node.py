@@ -30,7 +30,7 @@ import tal_msgs_py as T
 from tal_planner.ros import convert as C
 from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import PLANNER_PARAMS, declare_all, install_validation, values
-from tal_planner.ros.site_workers import SiteWorkerPool
+from tal_planner.ros.site_workers import YIELDING, SiteWorkerPool
 
 STALE_REACH_PERIODS = 3.0  # a reach-margin set started this many reach periods ago is dropped unfinished
 
@@ -357,8 +357,10 @@ class PlannerNode(LifecycleNode):
         bracket's midpoint from the latest nominal state propagated there (in the worker); one
         such solve at a time over all sites (the workers share the cores: with six sites on 2
         cores, concurrent bisection solves left readiness plans 25 s old, latency_sweep). Pre-empted
-        by a failure like a readiness solve; a readiness solve falling due waits for it (one solve,
-        ~0.3-1 s). With no edge to refine, the reach margins (`_maybe_reach`) share the same slot."""
+        by a failure like a readiness solve, and by a readiness solve falling due (site_workers
+        YIELD; it used to wait, and with six sites a late-edge solve left Moron's readiness 25 s
+        old, latency_sweep); the bracket is asked again later. With no edge to refine, the reach
+        margins (`_maybe_reach`) share the same slot."""
         if (not self.p.get("readiness_enabled") or self.pool is None or self.capability is None
                 or self.active_failure is not None or self.latest_nominal is None or not self._active):
             return
@@ -479,13 +481,13 @@ class PlannerNode(LifecycleNode):
 
     def _maybe_readiness(self, st: dict) -> None:
         """Start a readiness solve, from this nominal state, for every site whose worker is idle
-        (or only measuring reach margins, which yield to it: site_workers YIELD) and whose latest
-        readiness solve is a period old or more. Per site: a site still solving (a slow or cold
-        solve) does not stop the rounds of the others."""
+        (or only busy with a bisection or reach-margin solve, which yields to it: site_workers
+        YIELD) and whose latest readiness solve is a period old or more. Per site: a site still
+        solving (a slow or cold solve) does not stop the rounds of the others."""
         if not self.p.get("readiness_enabled") or self.pool is None:
             return
         period, t = self.p["readiness_period_s"], st["t0"]
-        due = [s for s in self.sites if self.pool.alive(s) and self.pool.outstanding_kinds(s) <= {"reach"}
+        due = [s for s in self.sites if self.pool.alive(s) and self.pool.outstanding_kinds(s) <= set(YIELDING)
                and t - self.readiness_submitted.get(s, -math.inf) >= period]
         if not due:
             return

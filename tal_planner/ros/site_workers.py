@@ -11,7 +11,8 @@ lifecycle CONFIGURE, and keeps its own warm-start memory for its site:
 A ``boundary`` request (the on-board bisection of a TAL window edge ahead of now) plans from the
 nominal state it is given, propagated by the worker to ``t_ahead`` with the nominal
 three-engine controls (`propagate.propagate_three_engine`): a hypothetical failure later on
-this ascent. It is pre-empted like a readiness solve and changes no warm-start memory.
+this ascent. It is pre-empted like a readiness solve, and also by a readiness request (YIELD:
+readiness never lapses for a bisection), and changes no warm-start memory.
 
 A ``reach`` request measures reach margins (`tal_planner.reach`; its ``directions``, default all
 four) of a failure at the state it is given, warm from the worker's readiness plan and from its
@@ -59,7 +60,8 @@ from typing import Callable
 KINDS = ("readiness", "boundary", "reach", "failure", "replan", "reset")
 LOW_PRIORITY = ("readiness", "boundary", "reach")  # pre-empted by a failure or a re-plan
 CANCEL = 2  # preempt flag value: stop the failure plan being solved (1: stop a readiness solve)
-YIELD = 3   # preempt flag value: stop a reach solve, a readiness solve is waiting (ignored by all else)
+YIELD = 3   # preempt flag value: stop a background solve (YIELDING), a readiness solve is waiting
+YIELDING = ("boundary", "reach")  # background solves that yield to a readiness solve
 PARENT_POLL_S = 0.25
 
 
@@ -201,9 +203,11 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         # A failure plan stops the same way when the decision no longer needs it (CANCEL, 2).
         stop = None
         if preempt is not None and kind == "readiness" and preempt.value == YIELD:
-            preempt.value = 0  # (it stopped the reach solve ahead of this one)
-        if preempt is not None and kind in LOW_PRIORITY:
+            preempt.value = 0  # (it stopped the background solve ahead of this one)
+        if preempt is not None and kind == "readiness":
             stop = lambda: preempt.value not in (0, YIELD)  # noqa: E731
+        elif preempt is not None and kind in LOW_PRIORITY:
+            stop = lambda: preempt.value != 0  # noqa: E731
         elif preempt is not None and kind == "failure":
             stop = lambda: preempt.value == CANCEL  # noqa: E731
         elif kind == "replan" and float(req.get("deadline_s", 0.0)) > 0:
@@ -413,8 +417,8 @@ class SiteWorkerPool:
                 return rid
             if kind not in LOW_PRIORITY:
                 w.preempt.value = 1  # stop a readiness or boundary solve in progress for this site
-            elif kind == "readiness" and w.preempt.value == 0 and any(r["kind"] == "reach" for r in w.outstanding.values()):
-                w.preempt.value = YIELD  # stop the reach solve ahead of it (margins are best effort)
+            elif kind == "readiness" and w.preempt.value == 0 and any(r["kind"] in YIELDING for r in w.outstanding.values()):
+                w.preempt.value = YIELD  # stop the background solve ahead of it (readiness first)
             req = {"kind": kind, "request_id": rid, "failure_id": int(failure_id),
                    "state": dict(state), "weights": tuple(float(x) for x in weights),
                    "use_warm": bool(use_warm), "deadline_s": float(deadline_s)}

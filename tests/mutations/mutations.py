@@ -289,8 +289,16 @@ MUTATIONS = [
         "name": "reach-holds-up-readiness",
         "what": "a readiness solve falling due waits for the reach-margin solve ahead of it instead of pre-empting it",
         "file": "tal_planner/ros/site_workers.py",
-        "old": "                w.preempt.value = YIELD  # stop the reach solve ahead of it (margins are best effort)\n",
+        "old": "                w.preempt.value = YIELD  # stop the background solve ahead of it (readiness first)\n",
         "new": "                pass\n",
         "tests": ["tests/test_faults.py", "-k", "pre_empts_the_reach"],
+    },
+    {
+        "name": "bisection-holds-up-readiness",
+        "what": "a readiness solve falling due waits for the bisection solve ahead of it (a late-edge solve left readiness 25 s old)",
+        "file": "tal_planner/ros/site_workers.py",
+        "old": "YIELDING = (\"boundary\", \"reach\")",
+        "new": "YIELDING = (\"reach\",)",
+        "tests": ["tests/test_faults.py", "-k", "pre_empts_the_bisection"],
     },
 ]
