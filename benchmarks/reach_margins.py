@@ -64,7 +64,7 @@ def main(argv=None) -> int:
                 f"{d} {ms[d].spare_km:7.0f}{'+' if ms[d].limit else ' '}" for d in DIRECTIONS)
                 + f" km  ({row['iterations']} it, {wall:.2f} s)", flush=True)
     if a.out:
-        keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
+        keys = list(dict.fromkeys(k for r in rows for k in r))  # every column, in first-seen order
         with open(a.out, "w", newline="") as f:
             wr = csv.DictWriter(f, fieldnames=keys)
             wr.writeheader()

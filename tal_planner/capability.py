@@ -103,12 +103,10 @@ class SiteCapability:
         self.margin_limits = {d: str(v) for d, v in (limits or {}).items() if v}
 
     def margins_now(self) -> tuple[float, dict]:
-        """(state time, {direction: km}) of the margins, or (NaN, {}) when the site is not
-        reachable now or none was measured since it became so."""
-        now = self.now
-        if now is None or not now.reachable or not self.margin:
-            return math.nan, {}
-        return self.margin_t, self.margin
+        """(state time, {direction: km}) of the margins, or (NaN, {}) when none is held: the site
+        is not reachable now or none was measured since it became so (`observe_margin` takes
+        them only for a site reachable now; an unreachable verdict clears them)."""
+        return (self.margin_t, self.margin) if self.margin else (math.nan, {})
 
     def observe_ahead(self, t: float, reachable: bool) -> None:
         """A verdict for a failure at t later on this ascent, planned from its predicted state

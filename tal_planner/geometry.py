@@ -56,7 +56,7 @@ def point_along(lon, lat, heading, angle):
     return lon2, lat2
 
 
-def _unit(lon, lat):
+def unit_vector(lon, lat):
     return np.array([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)])
 
 
@@ -64,7 +64,7 @@ def along_cross_track(lon0, lat0, lon1, lat1, lon, lat):
     """Position of (lon, lat) relative to the great circle from (lon0, lat0) through
     (lon1, lat1): (along-track central angle from the start, cross-track angle; + = left of the
     direction of travel, i.e. north of an east-going track) [rad]."""
-    a, b, p = _unit(lon0, lat0), _unit(lon1, lat1), _unit(lon, lat)
+    a, b, p = unit_vector(lon0, lat0), unit_vector(lon1, lat1), unit_vector(lon, lat)
     n = np.cross(a, b)
     n /= np.linalg.norm(n)
     cross = float(np.arcsin(np.clip(p @ n, -1.0, 1.0)))

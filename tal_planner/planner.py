@@ -474,13 +474,13 @@ class AbortPlanner:
         def elastic_step(name, guess, opts):
             """Elastic solve; the infeasible outcome if it converges but cannot close the box."""
             elastic, rec = attempt(name, tr, guess, opts, None)
-            miss = rec["box_miss_half_widths"] = _box_miss(elastic)
+            miss = rec["box_miss_half_widths"] = box_miss(elastic)
             converged = elastic.max_violation <= ACCEPT_VIOLATION
             verdict = finish("infeasible", self._infeasible_reason(state, site, elastic), elastic=elastic) \
                 if converged and miss > BOX_TOL else None
             return elastic, converged, verdict
 
-        if isinstance(warm, Solution) and warm.variables and _box_miss(warm) > BOX_TOL:
+        if isinstance(warm, Solution) and warm.variables and box_miss(warm) > BOX_TOL:
             # warm is the elastic solution of an infeasible neighbour (e.g. a readiness round):
             # re-check infeasibility first, warm, instead of running the whole ladder
             elastic, converged, verdict = elastic_step("elastic-warm", warm, IPOPT_WARM)
@@ -539,7 +539,7 @@ def reach_miss(veh, state: dict, site: Site, sol: Solution) -> dict:
             "lon": float(xf[1]), "lat": float(xf[2])}
 
 
-def _box_miss(sol: Solution) -> float:
+def box_miss(sol: Solution) -> float:
     """Largest TAEM-box slack of an elastic solution [box half-widths]."""
     return max(sol.variables.values())
 

@@ -17,13 +17,15 @@ lower bound: tests/test_reach.py measures how tight against plans to moved sites
 Every other constraint of the abort problem holds (mated-stack loads, heating, dynamic pressure,
 load factor, TAEM altitude, speed and flight-path angle). The TAEM box is released (its slacks
 free up to SLACK_MAX half-widths, penalised by SLACK_WEIGHT) and the objective is the plan's
-cost minus REACH_WEIGHT per half-width moved (`abort_problem._reach_reward`), so the reach
-dominates. Its own NLP, never a plan's (`ReachMeasure`). The problem is not convex: a solve finds a local extreme, a lower bound of the reach;
-a warm start from the previous margin solve of the same direction keeps it on its branch. The
-reward d.p peaks a quarter circle (~10 000 km) from the site, and the trajectory must stay in the
-model's longitude/latitude domain (vehicle.toml bounds.lon, bounds.lat: a modelling box, not a
-vehicle limit): a margin stopped by either is "at least that" (`limit` names which). Margins are the collocated solution's (planning mesh, not flown):
-a plan's TAEM point and its flight differ by a few km (README, acceptance).
+cost minus REACH_WEIGHT per half-width moved (the "reach" term of
+`abort_problem.build_abort_problem(reach=True)`), so the reach dominates. Its own NLP, never a
+plan's (`ReachMeasure`). The problem is not convex: a solve finds a local extreme, a lower bound
+of the reach; a warm start from the previous margin solve of the same direction keeps it on its
+branch. The reward d.p peaks a quarter circle (~10 000 km) from the site, and the trajectory must
+stay in the model's longitude/latitude domain (vehicle.toml bounds.lon, bounds.lat: a modelling
+box, not a vehicle limit): a margin stopped by either is "at least that" (`limit` names which).
+Margins are the collocated solution's (planning mesh, not flown): a plan's TAEM point and its
+flight differ by a few km (README, acceptance).
 """
 from __future__ import annotations
 
@@ -34,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .abort_problem import REACH_LINE, SLACKS, abort_parameters, build_abort_problem
-from .geometry import central_angle
+from .geometry import unit_vector
 from .ocp import Solution, Transcription
 from .planner import ACCEPT_VIOLATION, IPOPT_ADAPTIVE, IPOPT_WARM, PlanInterrupted, reach_miss
 
@@ -61,28 +63,35 @@ class ReachMargin:
     solution: Solution | None = None
 
 
-def _unit(lon: float, lat: float) -> np.ndarray:
-    return np.array([math.cos(lat) * math.cos(lon), math.cos(lat) * math.sin(lon), math.sin(lat)])
+MIN_TRACK_M = 1e3  # the failure point this close to the site has no ground track to measure along
 
 
-def track_frame(state: dict, site) -> tuple[np.ndarray, np.ndarray]:
+def track_frame(state: dict, site, re_m: float) -> tuple[np.ndarray, np.ndarray]:
     """(t, n): Earth-fixed unit vectors at the site; t along the great circle from the failure
     point (state theta, phi) through the site, in the direction of travel; n its pole, to the
-    left (the sign of `geometry.along_cross_track`)."""
-    a, b = _unit(state["theta"], state["phi"]), _unit(site.lon, site.lat)
+    left (the sign of `geometry.along_cross_track`). ValueError within MIN_TRACK_M of the site
+    (or of its antipode)."""
+    a, b = unit_vector(state["theta"], state["phi"]), unit_vector(site.lon, site.lat)
     n = np.cross(a, b)
     norm = np.linalg.norm(n)
-    if norm < 1e-9:
+    if norm * re_m < MIN_TRACK_M:
         raise ValueError(f"the failure point is on the site {site.id} (or its antipode): no ground track")
     n /= norm
     return np.cross(n, b), n
 
 
-def direction_parameters(state: dict, site, direction: str, weights=(1.0, 1.0, 1.0), e_nom=None) -> dict:
-    """NLP parameters of the margin solve in `direction` (DIRECTIONS): reward along its axis,
-    band about the great circle through the site along that axis (normal: the other axis)."""
-    t, n = track_frame(state, site)
-    reward, line = {"long": (t, n), "short": (-t, n), "left": (n, t), "right": (-n, t)}[direction]
+def direction_axes(state: dict, site, direction: str, re_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(axis, normal) of `direction` (DIRECTIONS): the unit vector the TAEM point is pushed along
+    (and the site moved along, `box_reach`), and the pole of the great circle through the site
+    along it, about which the band lies."""
+    t, n = track_frame(state, site, re_m)
+    return {"long": (t, n), "short": (-t, n), "left": (n, t), "right": (-n, t)}[direction]
+
+
+def direction_parameters(state: dict, site, axes: tuple[np.ndarray, np.ndarray], weights=(1.0, 1.0, 1.0),
+                         e_nom=None) -> dict:
+    """NLP parameters of the margin solve along `axes` (`direction_axes`)."""
+    reward, line = axes
     p = abort_parameters(state, site, weights, e_nom, slack_weight=SLACK_WEIGHT)
     p.update({f"reach_{c}": REACH_WEIGHT * float(v) for c, v in zip("xyz", reward)})
     p.update({f"line_{c}": float(v) for c, v in zip("xyz", line)})
@@ -93,7 +102,7 @@ def moved_site_unit(site, axis: np.ndarray, km: float, re_m: float) -> np.ndarra
     """The Earth-fixed unit vector of the site moved `km` along the great circle through it
     with tangent `axis` (unit, perpendicular to the site's vector)."""
     a = km * 1e3 / re_m
-    return _unit(site.lon, site.lat) * math.cos(a) + axis * math.sin(a)
+    return unit_vector(site.lon, site.lat) * math.cos(a) + axis * math.sin(a)
 
 
 def _in_box(p_lon: float, p_lat: float, centre: np.ndarray, e: float) -> bool:
@@ -122,18 +131,12 @@ def box_reach(p_lon: float, p_lat: float, site, axis: np.ndarray, offset_km: flo
     return lo
 
 
-def _axis(state: dict, site, direction: str) -> np.ndarray:
-    t, n = track_frame(state, site)
-    return {"long": t, "short": -t, "left": n, "right": -n}[direction]
-
-
 class ReachMeasure:
     """The reach-margin NLP (`abort_problem.build_abort_problem(reach=True)`, never a plan's) on
     a planner's vehicle and planning mesh, built once (~0.2 s: the structured graph, whose solver
     is quick to create; docs/transcription.md)."""
 
     def __init__(self, planner):
-        self.planner = planner
         self.veh = planner.veh
         self.tr = Transcription(build_abort_problem(planner.veh, reach=True), planner.meshes, graph="structured")
 
@@ -145,7 +148,8 @@ class ReachMeasure:
         w0 = time.perf_counter()
         band = math.cos(site.lat)  # the disc inside the box, in half-widths
         bounds = {**{s: (0.0, SLACK_MAX) for s in SLACKS}, REACH_LINE: (-band, band)}
-        sol = self.tr.solve(direction_parameters(state, site, direction, weights), warm,
+        axes = direction_axes(state, site, direction, self.veh.Re)
+        sol = self.tr.solve(direction_parameters(state, site, axes, weights), warm,
                             IPOPT_WARM if duals else IPOPT_ADAPTIVE, variable_bounds=bounds,
                             warm_start_duals=duals, should_stop=should_stop or (lambda: False))
         wall = time.perf_counter() - w0
@@ -156,7 +160,7 @@ class ReachMeasure:
         m = reach_miss(self.veh, state, site, sol)
         offset = m["downrange_km"] if direction in ("long", "short") else m["crossrange_km"]
         signed = offset if direction in ("long", "left") else -offset
-        spare = box_reach(m["lon"], m["lat"], site, _axis(state, site, direction), signed,
+        spare = box_reach(m["lon"], m["lat"], site, axes[0], signed,
                           self.veh.taem_box_half_width, self.veh.Re)
         ok = sol.success and sol.max_violation <= ACCEPT_VIOLATION and math.isfinite(spare)
         limit = ("quarter circle" if spare >= SATURATED_KM else domain_limit(self.veh, sol)) if ok else ""
@@ -170,9 +174,7 @@ class ReachMeasure:
         plan from that state) is the warm start; a direction's previous margin solution (`previous`
         {direction: Solution}: from an earlier state of the same ascent, or the iterate a
         pre-empted solve stopped at, PlanInterrupted.solution) is tried first, warm with its duals,
-        and the plan when that does not converge."""
-        if central_angle(state["theta"], state["phi"], site.lon, site.lat) * self.veh.Re < 1e3:
-            raise ValueError(f"the failure point is on the site {site.id}")
+        and the plan when that does not converge (ValueError: the failure point on the site)."""
         out = {}
         for d in directions:
             prev = (previous or {}).get(d)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from tal_planner import reach
+from tal_planner.geometry import unit_vector
 from tal_planner.nominal_ascent import load_nominal_ascent
 from tal_planner.planner import AbortPlanner, ACCEPT_RTOL, _path_tol
 from tal_planner.scoring import score_plan
@@ -35,7 +36,7 @@ def case():
 
 
 def moved(pl, st, site, direction, km) -> Site:
-    p = reach.moved_site_unit(site, reach._axis(st, site, direction), km, pl.veh.Re)
+    p = reach.moved_site_unit(site, reach.direction_axes(st, site, direction, pl.veh.Re)[0], km, pl.veh.Re)
     return Site(f"{site.id}_moved", "moved", math.degrees(math.atan2(p[1], p[0])), math.degrees(math.asin(p[2])), "test")
 
 
@@ -75,7 +76,7 @@ def test_a_margin_solution_flies_where_it_was_planned(case):
     sol = ms["left"].solution
     score = score_plan(pl.veh, sol, "plan", rtol=ACCEPT_RTOL)
     fl, pe = score.arcs[-1].final, sol.phases["entry"].x[-1]
-    a = reach._unit(fl[1], fl[2]) @ reach._unit(pe[1], pe[2])
+    a = unit_vector(fl[1], fl[2]) @ unit_vector(pe[1], pe[2])
     assert math.acos(min(1.0, a)) * pl.veh.Re / 1e3 < 5.0
     tol = _path_tol(pl.veh)
     assert all(v <= tol[k] for k, v in score.path.items()), score.path

@@ -443,15 +443,10 @@ class PlannerNode(LifecycleNode):
             part["margins"].update(res.get("margins") or {})
             part["limits"].update({d: v for d, v in (res.get("limits") or {}).items() if v})
         elif "pre-empted" not in res.get("reason", ""):
-            del self.reach_partial[s]
-            self.reach_log.append({"site_id": s, "t_s": t, "status": res["status"], "margins": dict(part["margins"]),
-                                   "limits": dict(part["limits"]), "solve_time_s": part["solve_time_s"],
-                                   "reason": res.get("reason", "")})
+            self._end_reach_set(s, res["status"], res.get("reason", ""))
             self.get_logger().info(f"reach margins: {s} at t={t:.1f} s not measured: {res.get('reason', '')[:200]}")
         if s in self.reach_partial and all(d in part["margins"] for d in DIRECTIONS):
-            del self.reach_partial[s]
-            self.reach_log.append({"site_id": s, "t_s": t, "status": "solved", "margins": dict(part["margins"]),
-                                   "limits": dict(part["limits"]), "solve_time_s": part["solve_time_s"], "reason": ""})
+            self._end_reach_set(s, "solved", "")
             if self.capability is not None:
                 self.capability.observe_margin(s, t, part["margins"], part["limits"])
             self.get_logger().info(f"reach margins: {s} at t={t:.1f} s: " + ", ".join(
@@ -459,6 +454,12 @@ class PlannerNode(LifecycleNode):
             if self.latest_nominal is not None:
                 self._publish_capability(self.latest_nominal[1]["t0"])
         self._maybe_boundary()
+
+    def _end_reach_set(self, s: str, status: str, reason: str) -> None:
+        """The site's margin set in progress ends (complete, or failed): into reach_log."""
+        part = self.reach_partial.pop(s)
+        self.reach_log.append({"site_id": s, "t_s": part["t"], "status": status, "margins": dict(part["margins"]),
+                               "limits": dict(part["limits"]), "solve_time_s": part["solve_time_s"], "reason": reason})
 
     def _on_boundary_result(self, res: dict) -> None:
         """A bisection verdict: joins the capability's prediction (a plan or a proof only), the

@@ -106,9 +106,8 @@ def _reach(measure, site, memory: dict, req: dict, stop) -> dict:
     """A reach request's result (the worker's side): margins {direction: spare km} of a failure
     at req["state"], from memory["readiness"] (a solved plan) and memory["reach"] (the previous
     margin solves); failed (with why) on no plan, an invalid state, pre-emption or an error."""
-    from tal_planner.abort_problem import SLACKS
     from tal_planner.ocp import Solution
-    from tal_planner.planner import PlanInterrupted
+    from tal_planner.planner import BOX_TOL, PlanInterrupted, box_miss
     from tal_planner.reach import DIRECTIONS
     from tal_planner.ros.convert import failed_result
     state, t0 = req["state"], float(req["state"].get("t0", math.nan))
@@ -117,7 +116,7 @@ def _reach(measure, site, memory: dict, req: dict, stop) -> dict:
     def failed(why):
         return failed_result(site.id, why, kind="reach", site_name=site.name, weights=req["weights"],
                              request_id=req["request_id"], t0=t0)
-    if not isinstance(plan, Solution) or any(plan.variables.get(s, 0.0) > 1e-6 for s in SLACKS):
+    if not isinstance(plan, Solution) or box_miss(plan) > BOX_TOL:  # none, or an elastic proof
         return failed("no readiness plan to start from (the site is not reachable)")
     w0 = time.perf_counter()
     directions = tuple(req.get("directions") or DIRECTIONS)
