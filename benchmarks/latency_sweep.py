@@ -98,6 +98,19 @@ def run_point(system, probe, fid, t_fail, mode, a):
             ev = wait_for(lambda: [e for e in sim.events if e["what"] == "replan"], 300)
             if ev:
                 row["replan_s"] = float(ev[0]["latency_wall_s"])
+    # each site's failure plan: when it came in (s after the failure), status, solve, iterations,
+    # warm source, cost; and why the decision did not wait for the others
+    got = {m.site_id: (w, m) for w, m in reversed(probe.timed(T.ABORT_CANDIDATES, lambda m: m.failure_id == fid))}
+    by_site = {r["site_id"]: r for r in system.planner.results if r["kind"] == "failure" and r["failure_id"] == fid}
+    row["site_plans"] = {
+        s: {"in_s": (got[s][0] - sim.failure_wall) if s in got and getattr(sim, "failure_wall", None) else None,
+            "status": r["status"], "solve_s": float(r.get("solve_time_s", math.nan)),
+            "iterations": int(r.get("iterations", 0)), "warm_source": r.get("warm_source"),
+            "cost": float(r.get("score_total", math.nan)) if r["status"] == "solved" else None,
+            "reason": "" if r["status"] == "solved" else str(r.get("reason", ""))[:120]}
+        for s, r in by_site.items()}
+    dd = system.decision.decided.get(fid)
+    row["decision_summary"] = dd.summary if dd is not None else ""
     sim.stop()
     sim.done.wait(30)
     system.executor.remove_node(sim)
@@ -132,7 +145,7 @@ def run_site_set(name, sites, a, ctx):
         print(f"[{name}] {len(sites)} site workers configured in {cfg:.1f} s; load {os.getloadavg()}", flush=True)
         fid = 1000 * (1 + list(SITE_SETS).index(name))
         for mode in a.modes:
-            for t_fail in failure_times(a.n, a.t_lo):
+            for t_fail in (a.times or failure_times(a.n, a.t_lo)):
                 fid += 1
                 r = run_point(system, probe, fid, t_fail, mode, a) | {"sites": name}
                 rows.append(r)
@@ -140,6 +153,12 @@ def run_site_set(name, sites, a, ctx):
                 print(f"[{name}] {mode:<9} t_fail {t_fail:6.1f} s: decision {r['latency_s']:6.2f} s "
                       f"-> {r['chosen'] or 'NONE':<10} replan {r['replan_s']:5.2f} s  "
                       f"readiness age max {max(ages) if ages else math.nan:5.1f} s", flush=True)
+                if a.verbose:
+                    for sid, sp in sorted(r.get("site_plans", {}).items(), key=lambda kv: kv[1]["in_s"] or math.inf):
+                        print(f"    {sid:<10} in {sp['in_s'] if sp['in_s'] is not None else math.nan:5.2f} s "
+                              f"{sp['status']:<10} solve {sp['solve_s']:5.2f} s {sp['iterations']:4d} it "
+                              f"from {sp['warm_source']} cost {sp['cost'] if sp['cost'] is not None else math.nan:.4f} "
+                              f"{sp['reason'][:70]}", flush=True)
     finally:
         system.shutdown()
     return rows, cfg
@@ -148,6 +167,9 @@ def run_site_set(name, sites, a, ctx):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=40, help="failure times over the second stage (>= 1)")
+    ap.add_argument("--times", type=lambda v: [float(x) for x in v.split(",") if x], default=None,
+                    help="these failure times [s, comma list] instead of --n spread ones")
+    ap.add_argument("--verbose", action="store_true", help="print each site's failure plan per point")
     ap.add_argument("--boundary-tolerance", type=float, default=None, help="planner boundary_tolerance_s (0 = no bisection)")
     ap.add_argument("--reach-period", type=float, default=None, help="planner reach_period_s (0 = no reach margins)")
     ap.add_argument("--site-sets", default="thesis,six")

@@ -38,7 +38,7 @@ from .abort_problem import (DEFAULT_MESHES, ENTRY_MESHES, SLACKS, abort_paramete
 from . import playback
 from .geometry import along_cross_track, central_angle
 from .guess import abort_guess, entry_guess
-from .ocp.mesh import Mesh, estimate_errors, refine_mesh
+from .ocp.mesh import Mesh, estimate_errors, prepare_error_estimates, refine_mesh
 from .scoring import Score, ascent_envelope, score_plan
 from .sites import Site
 from .ocp.solution import Solution
@@ -249,6 +249,7 @@ class AbortPlanner:
                 if coarse is not None:
                     coarse.prepare(IPOPT_FAST, interruptible=True)
                 playback.prepare(veh, self.kinds[kind].meshes, ACCEPT_RTOL)
+                prepare_error_estimates(self.kinds[kind].problem)  # the refinement's (~0.02 s)
         self.table, self.table_note = self._load_table(warm_table)
 
     def _load_table(self, spec):
@@ -445,8 +446,12 @@ class AbortPlanner:
                     break  # (a margin drift is not a mesh error: re-aimed below, no refinement)
                 errs = estimate_errors(kind.problem, cur)
                 meshes = {n: refine_mesh(meshes[n], errs[n], 1e-4) for n in meshes}
+                # from the interpolated plan, primal only (its multipliers are per node of the
+                # old mesh), with the barrier small from the start as in a mesh-sequenced fine
+                # stage: the plan is already near-optimal (measured: Banjul at 338.6 s, 51 -> 17
+                # iterations, the same optimum, against the default barrier start)
                 cur, rec = attempt(f"{name}+refine{k + 1}", self.transcription(meshes, kname), Guess.from_solution(cur),
-                                   opts, hard)
+                                   IPOPT_SEQUENCE, hard)
                 ok, score, why = self._accept(cur)
                 rec["verdict"] = why
                 say(f"{site.id}: {name}+refine{k + 1}: {why}")

@@ -109,6 +109,16 @@ def test_lifecycle_configured(system):
     assert d.description and d.floating_point_range[0].to_value == 600.0
 
 
+def test_site_workers_run_one_blas_thread(system):
+    """Each site has its own worker process on shared cores: OpenBLAS helper threads (CasADi's
+    MUMPS, scipy) would spin after every factorisation and take CPU from the other sites. A
+    worker's threads are its main thread and its parent watcher only (5 with the BLAS threads)."""
+    for s in system.planner.pool.ready_sites:
+        pid = system.planner.pool.pid(s)
+        threads = os.listdir(f"/proc/{pid}/task")
+        assert len(threads) <= 2, f"worker {s} (pid {pid}) runs {len(threads)} threads"
+
+
 def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     """Readiness before the failure; a candidate per site; decision = cheapest feasible; the sim
     flies it (one re-plan) into the TAEM box; the bag has every topic with the published counts."""

@@ -329,8 +329,10 @@ def test_solvers_of_one_transcription_share_its_derivatives(monkeypatch):
     assert np.allclose(shared.phases["a"].x, alone.phases["a"].x, atol=1e-12)
 
 
-def test_error_estimate_against_an_independent_integration():
-    """estimate_errors (its own control interpolant, set up once per segment) against the same
+@pytest.mark.parametrize("integrator", ["cvodes", "scipy"])
+def test_error_estimate_against_an_independent_integration(integrator):
+    """estimate_errors (its own control interpolant: the compiled integrator's Chebyshev form of
+    the segment polynomial, or scipy's barycentric one set up once per segment) against the same
     estimate computed here with the solution's own interpolant and the closed-form dynamics
     x' = -x + u on a coarse 3-segment mesh (errors 1e-5..1e-2)."""
     from scipy.integrate import solve_ivp
@@ -345,7 +347,7 @@ def test_error_estimate_against_an_independent_integration():
         ivp = solve_ivp(lambda t, x: -x + ps.interpolate_segment(s, [t])[1][0], (ta, tb), x0,
                         method="DOP853", t_eval=tq, rtol=1e-12, atol=1e-14)
         want.append(np.max(np.abs(ivp.y.T - ps.interpolate_segment(s, tq)[0])))
-    got = estimate_errors(pr, sol)["a"]
+    got = estimate_errors(pr, sol, integrator=integrator)["a"]
     assert np.min(want) > 1e-6
     assert np.allclose(got, want, rtol=1e-4), (got, want)
 

@@ -88,22 +88,80 @@ def _segment_rhs(f, pvec, tau, U, ta, tb):
     return rhs
 
 
-def estimate_errors(problem, solution, n_check: int | None = None, rtol: float = 1e-10):
+DEGREE_CAP = 12  # controls up to this LGL degree share one compiled integrator per phase
+_INTEGRATORS: dict = {}  # (id(problem), phase, degree cap, rtol) -> (problem, casadi integrator)
+
+
+def chebyshev_coefficients(N: int) -> np.ndarray:
+    """(N+1, N+1) matrix C: the Chebyshev coefficients c = C u of the degree-N polynomial through
+    values u at the LGL nodes (u(tau) = sum_j c_j T_j(tau), tau in [-1, 1])."""
+    return np.linalg.inv(np.polynomial.chebyshev.chebvander(lgl_nodes(N), N))
+
+
+def _interval_integrator(problem, phase, cap: int, rtol: float):
+    """CasADi CVODES integrator over one stretch [s0, s1] of a segment [ta, tb] (s in [0, 1]):
+    x0 = the scaled state x / scale at s0, p = [Chebyshev coefficients of the controls (nu x (cap+1),
+    column-major), problem parameters, ta, tb, s0, s1] -> xf = the scaled state at s1. The control
+    is the segment's own polynomial (as in the collocation), the dynamics the phase's, unscaled."""
+    import casadi as ca
+
+    from .problem import NodeVars
+
+    key = (id(problem), phase.name, cap, float(rtol))
+    hit = _INTEGRATORS.get(key)
+    if hit is not None and hit[0] is problem:
+        return hit[1]
+    nx, nu, npar = len(phase.states), len(phase.controls), len(problem.parameters)
+    sc = np.asarray(phase.state_scales(), float)
+    z, sig = ca.SX.sym("z", nx), ca.SX.sym("sigma")
+    C, p = ca.SX.sym("C", nu, cap + 1), ca.SX.sym("p", npar)
+    ta, tb, s0, s1 = (ca.SX.sym(n) for n in ("ta", "tb", "s0", "s1"))
+    s = s0 + (s1 - s0) * sig
+    tau = 2.0 * s - 1.0
+    T = [ca.SX(1.0), tau]  # Chebyshev T_j(tau) by the recurrence
+    for _ in range(2, cap + 1):
+        T.append(2.0 * tau * T[-1] - T[-2])
+    u = ca.mtimes(C, ca.vertcat(*T[:cap + 1]))
+    x = [z[i] * sc[i] for i in range(nx)]
+    nv = NodeVars(x={n: x[i] for i, n in enumerate(phase.states)}, u={n: u[i] for i, n in enumerate(phase.controls)},
+                  p={n: p[i] for i, n in enumerate(problem.parameters)}, t=ta + (tb - ta) * s)
+    rhs = phase.dynamics(nv)
+    ode = ca.vertcat(*[(s1 - s0) * (tb - ta) * rhs[n] / sc[i] for i, n in enumerate(phase.states)])
+    dae = {"x": z, "t": sig, "p": ca.vertcat(ca.vec(C), p, ta, tb, s0, s1), "ode": ode}
+    opts = {"abstol": 1e-12, "reltol": rtol, "max_num_steps": 100000,
+            "linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"}
+    F = ca.integrator(f"mesh_error_{phase.name}_{cap}", "cvodes", dae, 0.0, [1.0], opts)
+    _INTEGRATORS[key] = (problem, F)
+    return F
+
+
+def prepare_error_estimates(problem, rtol: float = 1e-10) -> None:
+    """Build, ahead of time, the compiled integrators estimate_errors uses (~0.05 s a phase)."""
+    for phase in problem.phases:
+        _interval_integrator(problem, phase, DEGREE_CAP, rtol)
+
+
+def estimate_errors(problem, solution, n_check: int | None = None, rtol: float = 1e-10,
+                    integrator: str = "cvodes"):
     """Per phase, per segment: max over states and check points of |x_ivp - x_interp| / scale.
 
     x_ivp integrates the dynamics from the segment start (interpolated state) with the
-    interpolated control (scipy solve_ivp, DOP853, tight tolerances); check points are
-    n_check (default 2N+3) points strictly between the nodes.
-    Returns {phase: np.ndarray(n_segments)} (dimensionless).
+    segment's control polynomial, at tight tolerances (rtol, absolute 1e-12 of the state
+    scale): integrator "cvodes" (compiled CasADi/SUNDIALS, Adams, from check point to check
+    point; one integrator per phase) or "scipy" (solve_ivp DOP853, the dynamics called from
+    Python: ~20x slower). Check points: n_check (default 2N+3) points strictly between the
+    nodes. Returns {phase: np.ndarray(n_segments)} (dimensionless).
     """
+    if integrator not in ("cvodes", "scipy"):
+        raise ValueError(f"integrator must be 'cvodes' or 'scipy', got {integrator!r}")
     from scipy.integrate import solve_ivp
 
     pvec = np.array([solution.params[k] for k in problem.parameters], dtype=float)
     out = {}
     for phase in problem.phases:
         ps = solution.phases[phase.name]
-        f = _phase_dynamics_function(problem, phase)
-        sx = phase.state_scales()
+        f = _phase_dynamics_function(problem, phase) if integrator == "scipy" else None
+        sx = np.asarray(phase.state_scales(), float)
         errs = []
         for s, (ta, tb) in enumerate(ps.segment_bounds()):
             N = ps.mesh.nodes[s]
@@ -111,18 +169,34 @@ def estimate_errors(problem, solution, n_check: int | None = None, rtol: float =
                 errs.append(0.0)
                 continue
             m = n_check or 2 * N + 3
-            tq = ta + (tb - ta) * (np.arange(1, m + 1) - 0.5) / m
+            sq = (np.arange(1, m + 1) - 0.5) / m
+            tq = ta + (tb - ta) * sq
             x0 = ps.interpolate_segment(s, np.array([ta]))[0][0]
             a = ps.seg_start[s]
-            rhs = _segment_rhs(f, pvec, lgl_nodes(N), ps.u[a: a + N + 1], ta, tb)
-
-            sol = solve_ivp(rhs, (ta, tb), x0, method="DOP853", t_eval=tq, rtol=rtol,
-                            atol=1e-12 * sx)
-            if not sol.success:
-                errs.append(math.inf)
-                continue
+            U = ps.u[a: a + N + 1]
+            if integrator == "scipy":
+                sol = solve_ivp(_segment_rhs(f, pvec, lgl_nodes(N), U, ta, tb), (ta, tb), x0, method="DOP853",
+                                t_eval=tq, rtol=rtol, atol=1e-12 * sx)
+                if not sol.success:
+                    errs.append(math.inf)
+                    continue
+                X = sol.y.T
+            else:
+                cap = max(DEGREE_CAP, N)
+                F = _interval_integrator(problem, phase, cap, rtol)
+                coef = np.zeros((len(phase.controls), cap + 1))
+                coef[:, :N + 1] = (chebyshev_coefficients(N) @ U).T
+                head = np.concatenate([coef.ravel(order="F"), pvec, [ta, tb]])
+                X, z, s_prev = np.empty((m, len(sx))), x0 / sx, 0.0
+                try:
+                    for q, sk in enumerate(sq):
+                        z = np.asarray(F(x0=z, p=np.concatenate([head, [s_prev, sk]]))["xf"]).ravel()
+                        X[q], s_prev = z * sx, sk
+                except RuntimeError:  # the integrator failed (e.g. a blow-up): no estimate
+                    errs.append(math.inf)
+                    continue
             xi = ps.interpolate_segment(s, tq)[0]
-            errs.append(float(np.max(np.abs(sol.y.T - xi) / sx)))
+            errs.append(float(np.max(np.abs(X - xi) / sx)))
         out[phase.name] = np.array(errs)
     return out
 

@@ -63,6 +63,13 @@ CANCEL = 2  # preempt flag value: stop the failure plan being solved (1: stop a 
 YIELD = 3   # preempt flag value: stop a background solve (YIELDING), a readiness solve is waiting
 YIELDING = ("boundary", "reach")  # background solves that yield to a readiness solve
 PARENT_POLL_S = 0.25
+# One BLAS thread per worker: the sites are already planned in parallel, one process each, on
+# shared cores. OpenBLAS's helper threads (CasADi's MUMPS, scipy) otherwise spin after every
+# factorisation. Measured on a warm failure plan (13 IPOPT iterations), one process alone:
+# IPOPT CPU 0.23 s (0.12 s of it system time) against 0.15 s single-threaded, at the same wall
+# time; with six sites on two cores that CPU is what the other sites wait for. A value already
+# set in the environment is kept.
+SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 def _watch_parent(parent_pid: int) -> None:  # child: exit when the parent is gone
@@ -144,6 +151,8 @@ def _reach(measure, site, memory: dict, req: dict, stop) -> dict:
 
 def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None, preempt=None,
                  parent_pid=None) -> None:  # child
+    for k, v in SINGLE_THREADED.items():  # before the BLAS libraries load (at the NLP's build)
+        os.environ.setdefault(k, v)
     _watch_parent(parent_pid if parent_pid is not None else os.getppid())
     try:
         from tal_planner.planner import AbortPlanner, PlanInterrupted
