@@ -26,13 +26,20 @@ closing), and its solve is then the same slow proof (seed 1 flights 28 / 29, fai
 Spain reachable at the 350 s round, the decision 14-19 s after the failure, Senegal's plan in
 at 2-4 s). DEFAULT_GRACE_S = 2 s: the abort cost of the sites differs by a few percent at most
 (thesis: Senegal is the best site at every point), the vehicle's state by ~10 km per second.
+
+The planner side of the same rules (`plan_later`, `release`): at a failure, the sites that cannot
+win by the latest readiness verdicts are planned only after the others, so they take no core
+from them (six sites on two cores: each warm plan ~0.2 s of CPU, the decision waits for every
+site that can win). They are released when every other site has answered, when a feasible plan
+is in that they could beat, or PRIORITY_RELEASE_S after the failure with no feasible plan in.
 """
 from __future__ import annotations
 
 import math
 
-__all__ = ["COST_MARGIN", "DEFAULT_GRACE_S", "PROVISIONAL_MAX_AGE_S", "PROVISIONAL_MAX_DISTANCE_M", "decide_now",
-           "dearer", "decision_time", "fresh_plans", "position_distance_m"]
+__all__ = ["COST_MARGIN", "DEFAULT_GRACE_S", "PRIORITY_MAX_AGE_S", "PRIORITY_RELEASE_S", "PROVISIONAL_MAX_AGE_S",
+           "PROVISIONAL_MAX_DISTANCE_M", "decide_now", "dearer", "decision_time", "fresh_plans", "plan_later",
+           "position_distance_m", "release"]
 
 DEFAULT_GRACE_S = 2.0
 COST_MARGIN = 0.05  # a site whose readiness cost is this fraction above a feasible plan in is not waited for
@@ -41,6 +48,10 @@ COST_MARGIN = 0.05  # a site whose readiness cost is this fraction above a feasi
 # distance of the vehicle's state at the failure (15 s of ascent at up to 7.5 km/s)
 PROVISIONAL_MAX_AGE_S = 15.0
 PROVISIONAL_MAX_DISTANCE_M = 150.0e3
+# A readiness verdict orders the failure plans when its state is at most this much sim time
+# before the failure (the decision node's readiness_max_age_s default)
+PRIORITY_MAX_AGE_S = 45.0
+PRIORITY_RELEASE_S = 1.0  # wall s after the failure with no feasible plan in: plan the deferred sites too
 
 
 def decide_now(sites, answered: dict, unreachable=frozenset(), since_feasible_s: float | None = None,
@@ -63,6 +74,42 @@ def dearer(readiness_costs: dict, best_cost: float, margin: float = COST_MARGIN)
     if not math.isfinite(best_cost):
         return set()
     return {s for s, c in readiness_costs.items() if math.isfinite(c) and c > (1.0 + margin) * best_cost}
+
+
+def plan_later(verdicts: dict, t_fail: float, max_age_s: float = PRIORITY_MAX_AGE_S,
+               margin: float = COST_MARGIN) -> dict:
+    """The sites whose failure plan can wait (site -> why), from the latest readiness verdicts
+    (site -> (state time [s], reachable?, cost)) at most max_age_s before the failure at t_fail:
+    those found unreachable, and those reachable at a cost more than (1 + margin) times the
+    cheapest reachable site's. None when no site was found reachable (every one may be needed);
+    a site without a fresh verdict is never deferred."""
+    fresh = {s: v for s, v in verdicts.items() if -1e-6 <= t_fail - v[0] <= max_age_s}
+    costs = {s: float(c) for s, (_t, ok, c) in fresh.items() if ok and math.isfinite(c)}
+    if not costs:
+        return {}
+    best = min(costs.values())
+    out = {s: f"unreachable at the readiness round of t={t:.1f} s" for s, (t, ok, _c) in fresh.items() if not ok}
+    out.update({s: f"its readiness plan (t={fresh[s][0]:.1f} s) costs {costs[s]:.3f}, more than {margin:.0%} "
+                   f"above the cheapest ({best:.3f})" for s in dearer(costs, best, margin)})
+    return out
+
+
+def release(waiting: dict, verdicts: dict, answered: dict, first: set, since_s: float,
+            margin: float = COST_MARGIN, release_s: float = PRIORITY_RELEASE_S) -> set:
+    """The deferred sites (`waiting`, from plan_later) to plan now. answered: site -> (feasible?,
+    cost) of the failure plans in; first: the sites planned at once. All of them when every site
+    in `first` has answered or no feasible plan is in release_s (wall) after the failure
+    (since_s); else the ones a feasible plan in does not outprice (dearer than it, by their
+    readiness cost: the decision would wait for them). An unreachable one waits on."""
+    if not waiting:
+        return set()
+    best = min((float(c) for ok, c in answered.values() if ok), default=math.inf)
+    if all(s in answered for s in first) or (not math.isfinite(best) and since_s >= release_s):
+        return set(waiting)
+    if not math.isfinite(best):
+        return set()
+    costs = {s: float(verdicts[s][2]) for s in waiting if s in verdicts and verdicts[s][1]}
+    return set(costs) - dearer(costs, best, margin)
 
 
 def decision_time(answers: dict, unreachable=frozenset(), grace_s: float = float("inf"), costs=None,

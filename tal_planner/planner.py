@@ -226,6 +226,8 @@ class AbortPlanner:
         self.box_margin = box_margin
         self.veh = veh or load_vehicle()
         veh = self.veh
+        from .thesis_cases import nominal_final_energy
+        self.e_nom = nominal_final_energy(veh)  # J1's reference energy [J/kg], this vehicle's (once)
         self.kinds = {
             "abort": _Kind(build_abort_problem(veh), dict(meshes or DEFAULT_MESHES),
                            lambda st, site, w, e: abort_parameters(st, site, w, e, slack_weight=ELASTIC_WEIGHT,
@@ -384,7 +386,8 @@ class AbortPlanner:
         say = progress or (lambda msg: None)
         weights = tuple(float(k) for k in weights)
         t_start = time.perf_counter()
-        params = dict(kind.params(state, site, weights, e_nom), box_fraction=box_fraction)
+        params = dict(kind.params(state, site, weights, self.e_nom if e_nom is None else e_nom),
+                      box_fraction=box_fraction)
         hard = {s: (0.0, 0.0) for s in SLACKS}
         attempts: list[dict] = []
         tr = self.transcription(kind.meshes, kname)

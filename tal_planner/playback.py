@@ -49,9 +49,10 @@ def _lagrange_basis(tau: ca.SX, nodes: np.ndarray) -> list:
 
 def segment_integrator(veh, phase: str, N: int, n_out: int, rtol: float = 1e-10,
                        cl_scale: float = 1.0, cd_scale: float = 1.0) -> ca.Function:
-    """CasADi integrator (x0 = z0 scaled state, p = [U (N+1 nodal controls, node-major), t_a,
-    t_b]) -> xf: the scaled state at n_out equally spaced points of the segment (the last is its
-    end). Built once per argument set and process (~0.1 s)."""
+    """CasADi integrator over a stretch [s0, s1] of a segment [t_a, t_b] (s in [0, 1]; the whole
+    segment: s0 = 0, s1 = 1): x0 = z0 the scaled state at s0, p = [U (N+1 nodal controls,
+    node-major), t_a, t_b, s0, s1] -> xf: the scaled state at n_out equally spaced points of the
+    stretch (the last is s1). Built once per argument set and process (~0.1 s)."""
     key = (id(veh), phase, int(N), int(n_out), float(rtol), float(cl_scale), float(cd_scale))
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is veh:
@@ -60,31 +61,36 @@ def segment_integrator(veh, phase: str, N: int, n_out: int, rtol: float = 1e-10,
     nx, nu = len(sn), len(cn)
     sc = state_scales(veh, phase)
     z = ca.SX.sym("z", nx)
-    s = ca.SX.sym("s")
+    sig = ca.SX.sym("sigma")
     U = ca.SX.sym("U", nu * (N + 1))
-    ta, tb = ca.SX.sym("ta"), ca.SX.sym("tb")
-    basis = _lagrange_basis(2.0 * s - 1.0, lgl_nodes(N))
+    ta, tb, s0, s1 = (ca.SX.sym(n) for n in ("ta", "tb", "s0", "s1"))
+    basis = _lagrange_basis(2.0 * (s0 + (s1 - s0) * sig) - 1.0, lgl_nodes(N))
     u = [sum(basis[j] * U[j * nu + i] for j in range(N + 1)) for i in range(nu)]
     kw = {"cl_scale": cl_scale, "cd_scale": cd_scale} if phase == "entry" else {}
     x = [z[i] * sc[i] for i in range(nx)]
     u = actuators.saturate(veh, phase, u)  # as the vehicle flies it
     rates = dyn.rates_vector(phase, x, u, veh, **kw)
-    ode = ca.vertcat(*[(tb - ta) * rates[i] / sc[i] for i in range(nx)])
-    dae = {"x": z, "t": s, "p": ca.vertcat(U, ta, tb), "ode": ode}
+    ode = ca.vertcat(*[(s1 - s0) * (tb - ta) * rates[i] / sc[i] for i in range(nx)])
+    dae = {"x": z, "t": sig, "p": ca.vertcat(U, ta, tb, s0, s1), "ode": ode}
     grid = list(np.linspace(0.0, 1.0, n_out + 1)[1:])
     opts = {"abstol": rtol, "reltol": rtol, "max_num_steps": 20000,
             "linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"}
-    F = ca.integrator(f"playback_{phase}_{N}", "cvodes", dae, 0.0, grid, opts)
+    F = ca.integrator(f"playback_{phase}_{N}_{n_out}", "cvodes", dae, 0.0, grid, opts)
     _CACHE[key] = (veh, F)
     return F
 
 
 def prepare(veh, meshes: dict, rtol: float = 1e-10) -> None:
     """Build, ahead of time, the integrators that playing back a plan on `meshes` ({phase:
-    Mesh}) needs (nominal aerodynamics, N + 1 outputs per segment)."""
+    Mesh}) needs (nominal aerodynamics: N + 1 outputs per segment, and the entry's one-output
+    stretches of `taem_crossing`)."""
     for phase, mesh in meshes.items():
         for N in set(mesh.nodes):
             segment_integrator(veh, phase, N, N + 1, rtol)
+            if phase == "entry":
+                segment_integrator(veh, phase, N, 1, rtol)
+    if "entry" in meshes:
+        segment_integrator(veh, "entry", 1, 1, rtol)  # the held-attitude extension
 
 
 def fly_phase(veh, ps, x0, rtol: float = 1e-10, cl_scale: float = 1.0, cd_scale: float = 1.0,
@@ -101,9 +107,80 @@ def fly_phase(veh, ps, x0, rtol: float = 1e-10, cl_scale: float = 1.0, cd_scale:
         k = n_out or N + 1
         F = segment_integrator(veh, ps.name, N, k, rtol, cl_scale, cd_scale)
         U = ps.u[a:a + N + 1]
-        out = F(x0=x / sc, p=np.concatenate([U.ravel(), [ta, tb]]))
+        out = F(x0=x / sc, p=np.concatenate([U.ravel(), [ta, tb, 0.0, 1.0]]))
         Z = np.asarray(out["xf"]).T * sc  # (k, nx)
         tq = np.linspace(ta, tb, k + 1)[1:]
         ts.append(tq), xs.append(Z), us.append(actuators.saturate(veh, ps.name, ps.interpolate_segment(seg, tq)[1]))
         x = Z[-1]
     return Arc(ps.name, np.concatenate(ts), np.vstack(xs), np.vstack(us))
+
+
+R_TOL_M = 1e-4  # m: how close to h_TAEM the located crossing is
+
+
+def _r_crossing(F, U, ta, tb, sa, za, sb, r_target, sc, rs_b, max_iter=30):
+    """Within the stretch [sa, sb] of a segment [ta, tb] (integrator F from `segment_integrator`,
+    one output; scaled state za at sa above r_target, the radius rs_b at sb at or below it):
+    (s, scaled state) where the radius falls to r_target. Newton on s with dr/ds = (tb - ta) v
+    sin(gamma) from the state itself, inside a shrinking bracket (bisection when a step leaves it)."""
+    head = np.concatenate([np.ravel(U), [ta, tb]])
+    ra = float(za[0] * sc[0])
+    s = sa + (sb - sa) * (ra - r_target) / max(ra - rs_b, 1e-12)  # linear first guess
+    lo, hi = sa, sb
+    for _ in range(max_iter):
+        z = np.asarray(F(x0=za, p=np.concatenate([head, [sa, s]]))["xf"]).ravel()
+        x = z * sc
+        f = float(x[0] - r_target)
+        if abs(f) <= R_TOL_M:
+            return s, z
+        if f > 0:  # still above: integrate on from here
+            lo, sa, za = s, s, z
+        else:
+            hi = s
+        drds = (tb - ta) * float(x[3] * np.sin(x[4]))  # r' = v sin(gamma)
+        step = s - f / drds if drds < 0 else 0.5 * (lo + hi)
+        s = step if lo < step < hi else 0.5 * (lo + hi)
+    return None  # not bracketed after all (a grazing sample: round-off between integrations)
+
+
+def taem_crossing(veh, ps, arc: Arc, k: int, rtol: float = 1e-10, cl_scale: float = 1.0,
+                  cd_scale: float = 1.0) -> tuple[float, np.ndarray]:
+    """(t [s], entry state) where the played-back entry `arc` (fly_phase of the plan's entry
+    phase `ps`) first falls to h_TAEM, between its samples k - 1 (above) and k (at or below):
+    both lie in one mesh segment, whose control polynomial is flown from sample k - 1 (the
+    same integrator settings as the playback)."""
+    r_target = veh.Re + veh.taem_h
+    t0, t1 = float(arc.t[k - 1]), float(arc.t[k])
+    seg = next(j for j, (a, b) in enumerate(ps.segment_bounds()) if a - 1e-9 <= t0 and t1 <= b + 1e-9)
+    ta, tb = ps.segment_bounds()[seg]
+    a, N = ps.seg_start[seg], ps.mesh.nodes[seg]
+    sc = state_scales(veh, "entry")
+    F = segment_integrator(veh, "entry", N, 1, rtol, cl_scale, cd_scale)
+    hit = _r_crossing(F, ps.u[a:a + N + 1], ta, tb, (t0 - ta) / (tb - ta), arc.x[k - 1] / sc,
+                      (t1 - ta) / (tb - ta), r_target, sc, float(arc.x[k, 0]))
+    if hit is None:  # sample k grazes h_TAEM (within the integrators' round-off): it is the crossing
+        return t1, np.asarray(arc.x[k], float)
+    return ta + hit[0] * (tb - ta), hit[1] * sc
+
+
+def held_attitude_crossing(veh, x0, t0: float, t_max: float, rtol: float = 1e-10, cl_scale: float = 1.0,
+                           cd_scale: float = 1.0, chunk_s: float = 20.0):
+    """The entry flown on from (t0, x0) with its attitude held (alpha and bank rates zero) until
+    it first falls to h_TAEM, at most to t_max: ([t], [x]) at every chunk_s s and at the
+    crossing, and whether it crossed."""
+    r_target = veh.Re + veh.taem_h
+    sc = state_scales(veh, "entry")
+    F = segment_integrator(veh, "entry", 1, 1, rtol, cl_scale, cd_scale)
+    U = np.zeros(2 * len(dyn.ENTRY_CONTROLS))
+    ts, xs, t, z = [], [], float(t0), np.asarray(x0, float) / sc
+    while t < t_max - 1e-9:
+        tb = min(t + chunk_s, t_max)
+        zb = np.asarray(F(x0=z, p=np.concatenate([U, [t, tb, 0.0, 1.0]]))["xf"]).ravel()
+        if zb[0] * sc[0] <= r_target:
+            hit = _r_crossing(F, U, t, tb, 0.0, z, 1.0, r_target, sc, float(zb[0] * sc[0]))
+            s, zc = hit if hit is not None else (1.0, zb)
+            ts.append(t + s * (tb - t)), xs.append(zc * sc)
+            return np.array(ts), np.array(xs).reshape(-1, len(sc)), True
+        t, z = tb, zb
+        ts.append(t), xs.append(z * sc)
+    return np.array(ts), np.array(xs).reshape(-1, len(sc)), False

@@ -137,7 +137,7 @@ class ReachMeasure:
     is quick to create; docs/transcription.md)."""
 
     def __init__(self, planner):
-        self.veh = planner.veh
+        self.veh, self.e_nom = planner.veh, planner.e_nom
         self.tr = Transcription(build_abort_problem(planner.veh, reach=True), planner.meshes, graph="structured")
 
     def margin(self, state: dict, site, direction: str, warm: Solution, weights=(1.0, 1.0, 1.0),
@@ -149,7 +149,7 @@ class ReachMeasure:
         band = math.cos(site.lat)  # the disc inside the box, in half-widths
         bounds = {**{s: (0.0, SLACK_MAX) for s in SLACKS}, REACH_LINE: (-band, band)}
         axes = direction_axes(state, site, direction, self.veh.Re)
-        sol = self.tr.solve(direction_parameters(state, site, axes, weights), warm,
+        sol = self.tr.solve(direction_parameters(state, site, axes, weights, self.e_nom), warm,
                             IPOPT_WARM if duals else IPOPT_ADAPTIVE, variable_bounds=bounds,
                             warm_start_duals=duals, should_stop=should_stop or (lambda: False))
         wall = time.perf_counter() - w0

@@ -138,7 +138,7 @@ def fly_plan(veh, sol, control: str = "plan", cl_scale: float = 1.0, cd_scale: f
     if "ascent" not in phases:  # an entry-only re-plan: glide from its own initial state
         ent_p = phases["entry"]
         x = ent_p.x[0] if x0 is None else np.asarray(x0, float)
-        return [to_taem_crossing(veh, ent_p, fly(veh, ent_p, x), control, cl_scale, cd_scale, rtol)]
+        return [to_taem_crossing(veh, ent_p, fly(veh, ent_p, x), control, cl_scale, cd_scale, rtol, integrator)]
     asc_p, oms_p, ent_p = (phases[n] for n in ("ascent", "oms", "entry"))
     x = asc_p.x[0] if x0 is None else np.asarray(x0, float)
     asc = fly(veh, asc_p, x)
@@ -147,7 +147,7 @@ def fly_plan(veh, sol, control: str = "plan", cl_scale: float = 1.0, cd_scale: f
     oms = fly(veh, oms_p, x2)
     x3 = np.concatenate([oms.final, ent_p.x[0, 7:9]])  # plan's entry alpha and bank
     ent = fly(veh, ent_p, x3)
-    return [asc, oms, to_taem_crossing(veh, ent_p, ent, control, cl_scale, cd_scale, rtol)]
+    return [asc, oms, to_taem_crossing(veh, ent_p, ent, control, cl_scale, cd_scale, rtol, integrator)]
 
 
 def _phase_control(ps: PhaseSolution, mode: str):
@@ -159,18 +159,32 @@ def _phase_control(ps: PhaseSolution, mode: str):
 
 
 def to_taem_crossing(veh, ps: PhaseSolution, arc: Arc, mode: str = "plan", cl_scale: float = 1.0,
-                     cd_scale: float = 1.0, rtol: float = RTOL) -> Arc:
+                     cd_scale: float = 1.0, rtol: float = RTOL, integrator: str = "scipy") -> Arc:
     """The entry arc cut at, or extended to, its first h_TAEM crossing (Arc.event = "taem").
 
-    A crossing between two samples is located by integrating that stretch again with a terminal
-    event; a glide still above h_TAEM at the plan's end flies on with its last attitude held
-    (alpha and bank rates zero) for at most EXTEND_MAX_S. Arc.event is None if it never crosses."""
+    A crossing between two samples is located by integrating that stretch again: with a terminal
+    event (scipy), or by Newton on the stretch's end time with the compiled integrator
+    (integrator "cvodes" with the plan's controls: `playback.taem_crossing`). A glide still above
+    h_TAEM at the plan's end flies on with its last attitude held (alpha and bank rates zero)
+    for at most EXTEND_MAX_S. Arc.event is None if it never crosses."""
     h_taem = veh.Re + veh.taem_h
     ev = {"taem": lambda t, x: x[0] - h_taem}
     kw = dict(rtol=rtol, atol=rtol, cl_scale=cl_scale, cd_scale=cd_scale)
     k = taem.crossing_index(veh, arc.x[:, 0] - veh.Re)
     if k == 0:
         return Arc(arc.phase, arc.t[:1], arc.x[:1], arc.u[:1], "taem")
+    if integrator == "cvodes" and mode == "plan":
+        if k is not None:
+            tc, xc = playback.taem_crossing(veh, ps, arc, k, rtol, cl_scale, cd_scale)
+            uc = actuators.saturate(veh, "entry", ps.interpolate(np.array([tc]))[1][0])
+            return Arc(arc.phase, np.append(arc.t[:k], tc), np.vstack([arc.x[:k], xc]),
+                       np.vstack([arc.u[:k], uc]), "taem")
+        t1 = float(arc.t[-1])
+        te, xe, crossed = playback.held_attitude_crossing(veh, arc.final, t1, t1 + EXTEND_MAX_S, rtol,
+                                                          cl_scale, cd_scale)
+        ue = np.zeros((len(te), len(dyn.ENTRY_CONTROLS)))
+        return Arc(arc.phase, np.concatenate([arc.t, te]), np.vstack([arc.x, xe]), np.vstack([arc.u, ue]),
+                   "taem" if crossed else None)
     if k is not None:
         sub = integrate_phase(veh, "entry", arc.x[k - 1], arc.t[k - 1], arc.t[k] + 1.0,
                               _phase_control(ps, mode), events=ev, **kw)

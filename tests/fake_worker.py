@@ -4,7 +4,7 @@ and restarts can be tested without building NLPs. The state may carry test contr
 ``sleep_s`` (solve time; ``sleep_s_<site>`` for one site), ``status_<site>`` (the answer's
 status, default infeasible), ``edge_<site>`` (a ``boundary`` request at t_ahead is solved before
 it, infeasible after), ``margin_<site>`` (a ``reach`` request is solved with this many km to
-spare in each direction asked; failed without it), ``crash`` (os._exit in the solve), ``hang`` (never
+spare in each direction asked; failed without it), ``cost_<site>`` (a solved answer's cost), ``crash`` (os._exit in the solve), ``hang`` (never
 answer). A readiness, boundary or reach solve stops when pre-empted, as the real one does at its
 next IPOPT iteration."""
 import os
@@ -55,4 +55,6 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
             res["margins"] = {d: float(st.get(f"margin_{site_id}", "nan"))
                               for d in req.get("directions") or ("long", "short", "left", "right")}
         res["status"] = "failed" if stopped else status
+        if res["status"] == "solved" and f"cost_{site_id}" in st:
+            res["score_total"] = float(st[f"cost_{site_id}"])
         res_conn.send(("result", site_id, res))

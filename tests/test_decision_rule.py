@@ -1,5 +1,7 @@
 """The decision rule shared by the decision node and the in-process planner port."""
-from tal_planner.decision_rule import decide_now, decision_time
+import math
+
+from tal_planner.decision_rule import decide_now, decision_time, plan_later, release
 
 SITES = ("senegal", "spain", "dakar")
 
@@ -54,3 +56,37 @@ def test_a_site_that_cannot_win_is_not_waited_for():
     assert decision_time({"spain": (0.5, True), "senegal": (1.0, True), "dakar": (3.0, True)},
                          costs={"spain": 2.99, "senegal": 2.68, "dakar": 3.3},
                          readiness_costs={"dakar": 3.3}) == (1.0, {"spain", "senegal"})
+
+
+# readiness verdicts: site -> (state time [s], reachable?, cost)
+VERDICTS = {"dakar": (300.0, True, 3.00), "banjul": (300.0, True, 3.10), "moron": (300.0, True, 3.40),
+            "istres": (300.0, False, math.nan), "zaragoza": (240.0, True, 3.00)}
+
+
+def test_sites_that_cannot_win_are_planned_later():
+    later = plan_later(VERDICTS, 305.0)
+    # moron 13 % dearer than dakar, istres unreachable; banjul within 5 %; zaragoza's verdict is
+    # 65 s old (not fresh: never deferred); a site with no verdict is planned at once
+    assert set(later) == {"moron", "istres"}
+    assert "unreachable" in later["istres"] and "3.400" in later["moron"] and "3.000" in later["moron"]
+    assert plan_later(VERDICTS, 305.0, margin=0.2) == {"istres": later["istres"]}
+    # no site found reachable: every one may be needed, none waits
+    assert plan_later({"istres": (300.0, False, math.nan), "moron": (300.0, False, math.nan)}, 305.0) == {}
+    # a verdict from after the failure is not fresh either
+    assert plan_later(VERDICTS, 299.0) == {}
+
+
+def test_deferred_sites_released_when_they_are_needed():
+    waiting = plan_later(VERDICTS, 305.0)
+    first = {"dakar", "banjul", "zaragoza"}
+    assert release(waiting, VERDICTS, {}, first, 0.2) == set()
+    # a feasible plan in at 3.30: moron (3.40) is within 5 % of it, the decision would wait for it
+    assert release(waiting, VERDICTS, {"dakar": (True, 3.30)}, first, 0.3) == {"moron"}
+    assert release(waiting, VERDICTS, {"dakar": (True, 3.05)}, first, 0.3) == set()
+    # every first site answered: all of them, the unreachable one too
+    answered = {"dakar": (True, 3.05), "banjul": (False, math.nan), "zaragoza": (True, 3.2)}
+    assert release(waiting, VERDICTS, answered, first, 0.5) == {"moron", "istres"}
+    # nothing feasible in a second after the failure: all of them
+    assert release(waiting, VERDICTS, {"dakar": (False, math.nan)}, first, 0.9) == set()
+    assert release(waiting, VERDICTS, {"dakar": (False, math.nan)}, first, 1.0) == {"moron", "istres"}
+    assert release({}, VERDICTS, {}, first, 5.0) == set()

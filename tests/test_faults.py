@@ -749,6 +749,61 @@ def _stop_unneeded_plans(planner):
     assert not planner.pool.cancel("senegal", 390)  # nothing outstanding: nothing to stop
 
 
+def _readiness_verdicts(planner, t, **controls):
+    """One readiness round at state time t with the fake worker's controls (status_/cost_<site>)."""
+    from rclpy.parameter import Parameter
+    assert planner.set_parameters([Parameter("readiness_enabled", value=True)])[0].successful
+    try:
+        with planner._lock:  # as the state callback calls it
+            planner._maybe_readiness(dict(S50, t0=t, **controls))
+        assert wait_for(lambda: all(planner.readiness_newest.get(s) == t for s in SITES), 5)
+    finally:
+        planner.set_parameters([Parameter("readiness_enabled", value=False)])
+
+
+@pytest.mark.parametrize("case", ["first-answered", "decided-first", "nothing-feasible"])
+def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
+    """Readiness: Senegal reachable at cost 1.0, Spain at 1.2 (more than 5 % dearer: it cannot
+    win). At the failure only Senegal's plan is requested; Spain's is requested once Senegal's
+    is in (first-answered), never if the decision comes first (answered FAILED "not planned"),
+    or 1 s after the failure while no feasible plan is in (nothing-feasible: Senegal's 1.6 s
+    solve ends infeasible)."""
+    from tal_msgs.msg import AbortDecision
+    new_flight(planner)
+    _readiness_verdicts(planner, T50 - 5.0, status_senegal="solved", cost_senegal=1.0,
+                        status_spain="solved", cost_spain=1.2)
+    assert planner.readiness_verdicts["spain"] == (T50 - 5.0, True, 1.2)
+    fid = {"first-answered": 395, "decided-first": 396, "nothing-feasible": 397}[case]
+    sen = {"status_senegal": "solved", "cost_senegal": 1.05} if case != "nothing-feasible" else {}
+    send_state(planner, sleep_s_senegal=1.6 if case == "nothing-feasible" else 0.6, sleep_s_spain=0.0,
+               status_spain="solved", cost_spain=1.2, **sen)
+    w = time.monotonic()
+    planner._on_failure(failure_msg(fid))
+    assert planner.pool.busy("senegal") and not planner.pool.busy("spain")
+    assert set(planner.failures[fid]["waiting"]) == {"spain"}
+    if case == "decided-first":
+        d = AbortDecision()
+        d.failure_id, d.feasible, d.chosen_site_id = fid, True, "senegal"
+        planner._on_decision(d)
+        r = results(planner, fid, "spain")
+        assert len(r) == 1 and r[0]["status"] == "failed" and "not planned: decided before its turn" in r[0]["reason"]
+        assert "1.200" in r[0]["reason"] and not planner.failures[fid].get("waiting")
+        time.sleep(0.2)
+        assert not planner.pool.busy("spain")
+        assert wait_for(lambda: results(planner, fid, "senegal"), 5)
+        return
+    if case == "first-answered":
+        time.sleep(0.3)
+        assert not planner.pool.busy("spain") and not results(planner, fid, "spain")
+        assert wait_for(lambda: results(planner, fid, "spain"), 5)
+        assert results(planner, fid, "senegal")[0]["status"] == "solved"
+    else:
+        assert wait_for(lambda: planner.pool.busy("spain") or results(planner, fid, "spain"), 5)
+        assert 0.9 <= time.monotonic() - w < 2.0 and not results(planner, fid, "senegal")
+        assert wait_for(lambda: results(planner, fid, "senegal"), 5)
+    assert results(planner, fid, "spain")[0]["status"] == "solved"
+
+
 def test_planner_second_failure_and_duplicate(planner):
     new_flight(planner)
     planner._on_state(state_msg(t=T50))

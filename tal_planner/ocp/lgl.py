@@ -114,13 +114,10 @@ def barycentric_weights(nodes) -> np.ndarray:
     return lam
 
 
-def barycentric_interpolate(nodes, values, t_query, weights=None) -> np.ndarray:
-    """Lagrange interpolant through (nodes, values) evaluated at t_query (second barycentric form).
-
-    values: (N+1, ...) array; returns (len(t_query), ...) (or (...) for a scalar query).
-    """
+def barycentric_matrix(nodes, t_query, weights=None) -> np.ndarray:
+    """(len(t_query), N+1) matrix B of the Lagrange interpolant through `nodes` at t_query
+    (second barycentric form): the interpolant of values f (N+1, ...) is B @ f."""
     x = np.asarray(nodes, dtype=float)
-    f = np.asarray(values, dtype=float)
     tq = np.atleast_1d(np.asarray(t_query, dtype=float))
     lam = barycentric_weights(x) if weights is None else weights
     diff = tq[:, None] - x[None, :]
@@ -130,5 +127,27 @@ def barycentric_interpolate(nodes, values, t_query, weights=None) -> np.ndarray:
     hit = exact.any(axis=1)
     c[hit] = exact[hit].astype(float)
     c /= c.sum(axis=1, keepdims=True)
-    out = np.tensordot(c, f, axes=(1, 0))
+    return c
+
+
+def lgl_barycentric_weights(N: int) -> np.ndarray:
+    """barycentric_weights(lgl_nodes(N)), computed once per N (read-only)."""
+    lam = _LGL_WEIGHTS.get(N)
+    if lam is None:
+        lam = barycentric_weights(_nodes(N))
+        lam.setflags(write=False)
+        _LGL_WEIGHTS[N] = lam
+    return lam
+
+
+_LGL_WEIGHTS: dict[int, np.ndarray] = {}
+
+
+def barycentric_interpolate(nodes, values, t_query, weights=None) -> np.ndarray:
+    """Lagrange interpolant through (nodes, values) evaluated at t_query (second barycentric form).
+
+    values: (N+1, ...) array; returns (len(t_query), ...) (or (...) for a scalar query).
+    """
+    c = barycentric_matrix(nodes, t_query, weights)
+    out = np.tensordot(c, np.asarray(values, dtype=float), axes=(1, 0))
     return out if np.ndim(t_query) else out[0]

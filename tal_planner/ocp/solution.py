@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .lgl import barycentric_interpolate, barycentric_weights, lgl_nodes
+from .lgl import barycentric_matrix, lgl_barycentric_weights, lgl_nodes
 from .mesh import Mesh
 
 
@@ -65,12 +65,9 @@ class PhaseSolution:
 
     def _segment_eval(self, s: int, phi_local: np.ndarray):
         a, N = self.seg_start[s], self.mesh.nodes[s]
-        tau = lgl_nodes(N)
-        lam = barycentric_weights(tau)
+        B = barycentric_matrix(lgl_nodes(N), 2.0 * np.asarray(phi_local, float) - 1.0, lgl_barycentric_weights(N))
         sl = slice(a, a + N + 1)
-        xq = barycentric_interpolate(tau, self.x[sl], 2.0 * phi_local - 1.0, lam)
-        uq = barycentric_interpolate(tau, self.u[sl], 2.0 * phi_local - 1.0, lam)
-        return xq, uq
+        return B @ self.x[sl], B @ self.u[sl]
 
     def interpolate_segment(self, s: int, t) -> tuple[np.ndarray, np.ndarray]:
         """Lagrange interpolant of segment s at times t (s); returns (x (m,nx), u (m,nu))."""

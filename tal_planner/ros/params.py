@@ -59,6 +59,11 @@ PLANNER_PARAMS = [
     Param("reach_period_s", 20.0, "reach margins (km to spare downrange and crossrange, tal_planner.reach) "
           "of each site reachable now, measured in idle time from the latest nominal state at most this "
           "often [s of sim time] (0 = off)", 0.0, 3600.0),
+    Param("failure_priority", True, "at a failure, plan first the sites that can win by the latest readiness "
+          "verdicts; a site found unreachable, or whose readiness cost is more than 5 % above the cheapest "
+          "reachable site's, is planned once the others have answered, once a feasible plan it could beat is in, "
+          "or 1 s after the failure with no feasible plan in (tal_planner.decision_rule.plan_later; false: every "
+          "site at once)"),
     Param("replan_period_s", 0.0, "sim-time period of in-flight re-plans to the chosen site after the "
           "decision (0 = only on request)", 0.0, 3600.0),
     Param("max_state_age_s", 5.0, "a failure is planned from the latest state only if it is at most "

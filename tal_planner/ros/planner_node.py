@@ -24,9 +24,11 @@ import math
 import threading
 import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
+from tal_planner.decision_rule import PRIORITY_RELEASE_S, plan_later, release
 from tal_planner.ros import convert as C
 from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import PLANNER_PARAMS, declare_all, install_validation, values
@@ -67,6 +69,7 @@ class PlannerNode(LifecycleNode):
         self.readiness_submitted: dict[str, float] = {}  # site -> state time of its latest readiness solve
         self.readiness_newest: dict[str, float] = {}     # site -> state time of its newest finished one
         self.readiness_reachable: dict[str, bool] = {}   # site -> its latest readiness verdict (plan or proof)
+        self.readiness_verdicts: dict[str, tuple] = {}   # site -> (state time, reachable?, cost) of that verdict
         self.callouts: list[dict] = []                   # {t_s, site_id, text} of this flight
         self.boundary_pending: dict[str, float] = {}     # site -> failure time of its bisection solve out
         self.boundary_log: list[dict] = []               # {site_id, t_s, status, solve_time_s} of each
@@ -183,7 +186,6 @@ class PlannerNode(LifecycleNode):
 
     def _make_diagnostics(self):
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.clock import Clock, ClockType
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -205,6 +207,7 @@ class PlannerNode(LifecycleNode):
             self._drop_readiness()
             self.readiness_newest.clear()
             self.readiness_reachable.clear()
+            self.readiness_verdicts.clear()
             self.callouts.clear()
             self.boundary_log.clear()
             self.reach_log.clear()
@@ -587,28 +590,77 @@ class PlannerNode(LifecycleNode):
                 self.get_logger().warning(f"failure {fid}: {note}")
             for s in self.unknown:
                 self._publish_result(C.failed_result(s, self.unknown[s], failure_id=fid, weights=self.p["weights"]))
-            for s, site in self.sites.items():
-                if self.pool is None or not self.pool.alive(s):
-                    self._publish_result(C.failed_result(s, f"planner worker for {s} is not running: "
-                                                            f"{self.pool.errors.get(s, '') if self.pool else ''}",
-                                                         failure_id=fid, site_name=site.name,
-                                                         weights=self.p["weights"]))
-                    continue
-                if self.pool.busy(s):
-                    self.get_logger().info(f"failure {fid}: worker {s} busy (readiness), request queued")
-                try:
-                    self.pool.submit(s, "failure", st, failure_id=fid, weights=self.p["weights"])
-                except (RuntimeError, OSError) as exc:
-                    self._publish_result(C.failed_result(s, f"planner worker for {s} is not running: {exc}",
-                                                         failure_id=fid, site_name=site.name,
-                                                         weights=self.p["weights"]))
-                    continue
-                rec["submitted"].append(s)
-            if rec["submitted"]:
+            # the sites that cannot win by the latest readiness verdicts are planned after the
+            # others (decision_rule.plan_later): they take no core from the sites that can
+            later = plan_later(self.readiness_verdicts, t_fail) if self.p.get("failure_priority", True) else {}
+            rec.update(state=st, waiting={}, answered={}, first=set())
+            for s in self.sites:
+                if s in later and self.pool is not None and self.pool.alive(s):
+                    rec["waiting"][s] = later[s]
+                elif self._submit_failure(fid, s, st):
+                    rec["first"].add(s)
+            if rec["submitted"] or rec["waiting"]:
                 self.active_failure = fid
                 self._drop_readiness()
             self.get_logger().info(f"failure {fid}: planning from t={st['t0']:.2f} s to "
-                                   f"{', '.join(rec['submitted'])}")
+                                   f"{', '.join(rec['submitted'])}" + "".join(
+                                       f"; {s} after them ({why})" for s, why in rec["waiting"].items()))
+            if rec["waiting"]:
+                self._release_deferred(fid)
+                if rec["waiting"]:  # its own thread: released on time even while the executor is busy
+                    rec["timer"] = threading.Timer(PRIORITY_RELEASE_S, self._release_timer, args=(fid,))
+                    rec["timer"].daemon = True
+                    rec["timer"].start()
+
+    def _submit_failure(self, fid: int, s: str, st: dict) -> bool:
+        """Send failure fid's plan request from state st to site s's worker (answered FAILED at
+        once if the worker is down); True when it was sent."""
+        site = self.sites[s]
+        rec = self.failures[fid]
+        if self.pool is None or not self.pool.alive(s):
+            self._publish_result(C.failed_result(s, f"planner worker for {s} is not running: "
+                                                    f"{self.pool.errors.get(s, '') if self.pool else ''}",
+                                                 failure_id=fid, site_name=site.name, weights=self.p["weights"]))
+            return False
+        if self.pool.busy(s):
+            self.get_logger().info(f"failure {fid}: worker {s} busy (readiness), request queued")
+        try:
+            self.pool.submit(s, "failure", st, failure_id=fid, weights=self.p["weights"])
+        except (RuntimeError, OSError) as exc:
+            self._publish_result(C.failed_result(s, f"planner worker for {s} is not running: {exc}",
+                                                 failure_id=fid, site_name=site.name, weights=self.p["weights"]))
+            return False
+        rec["submitted"].append(s)
+        return True
+
+    def _release_deferred(self, fid: int) -> None:
+        """Plan the deferred sites of failure fid that `decision_rule.release` says are due."""
+        rec = self.failures.get(fid)
+        if rec is None or not rec.get("waiting") or fid != self.active_failure:
+            return
+        due = release(rec["waiting"], self.readiness_verdicts, rec["answered"], rec["first"],
+                      time.perf_counter() - rec["wall"])
+        for s in sorted(due):
+            why = rec["waiting"].pop(s)
+            self.get_logger().info(f"failure {fid}: planning {s} now (deferred: {why})")
+            if self._submit_failure(fid, s, rec["state"]):
+                rec["first"].add(s)
+        if not rec["waiting"]:
+            self._cancel_release_timer(rec)
+
+    @guarded
+    def _release_timer(self, fid: int) -> None:
+        with self._lock:
+            rec = self.failures.get(fid)
+            if rec is not None:
+                self._cancel_release_timer(rec)
+                self._release_deferred(fid)
+
+    @staticmethod
+    def _cancel_release_timer(rec: dict) -> None:
+        timer = rec.pop("timer", None)
+        if timer is not None:
+            timer.cancel()
 
     @guarded
     def _on_decision(self, msg) -> None:
@@ -624,6 +676,13 @@ class PlannerNode(LifecycleNode):
             for s in self.sites:
                 if s != msg.chosen_site_id and self.pool is not None and self.pool.cancel(s, msg.failure_id):
                     self.get_logger().info(f"failure {msg.failure_id}: {s}'s plan stopped (decided without it)")
+            rec = self.failures.get(int(msg.failure_id))
+            if rec is not None and rec.get("waiting"):  # deferred sites never planned: say so
+                self._cancel_release_timer(rec)
+                for s, why in sorted(rec.pop("waiting").items()):
+                    self._publish_result(C.failed_result(
+                        s, f"not planned: decided before its turn ({why})", failure_id=int(msg.failure_id),
+                        site_name=self.sites[s].name, weights=self.p["weights"]))
 
     @guarded
     def _on_replan_request(self, msg) -> None:
@@ -717,6 +776,10 @@ class PlannerNode(LifecycleNode):
                 r["pending"].discard(res["site_id"])
                 if res["status"] in ("solved", "infeasible"):  # a plan or a proof, not a killed or failed solve
                     self.readiness_newest[res["site_id"]] = max(res["t0"], self.readiness_newest.get(res["site_id"], -math.inf))
+                    if res["t0"] >= self.readiness_verdicts.get(res["site_id"], (-math.inf,))[0]:
+                        self.readiness_verdicts[res["site_id"]] = (
+                            float(res["t0"]), res["status"] == "solved",
+                            float(res.get("score_total", math.nan)) if res["status"] == "solved" else math.nan)
                     self._callout(res["site_id"], res["status"] == "solved", res["t0"])
                     if self.capability is not None:
                         self.capability.observe(res["site_id"], res["t0"], res["status"] == "solved",
@@ -728,6 +791,11 @@ class PlannerNode(LifecycleNode):
                 self._maybe_boundary()
                 return
             self._publish_result(res)
+            if res["kind"] == "failure":
+                rec = self.failures.get(int(res.get("failure_id", 0)))
+                if rec is not None and res["site_id"] in rec.get("first", ()):
+                    rec["answered"][res["site_id"]] = (res["status"] == "solved", float(res.get("score_total", math.nan)))
+                    self._release_deferred(int(res["failure_id"]))
 
     def _callout(self, site: str, reachable: bool, t: float) -> None:
         """Call out a crossed TAL boundary, once per crossing: "TAL <SITE> AVAILABLE" when a site's

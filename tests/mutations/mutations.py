@@ -301,4 +301,28 @@ MUTATIONS = [
         "new": "YIELDING = (\"reach\",)",
         "tests": ["tests/test_faults.py", "-k", "pre_empts_the_bisection"],
     },
+    {
+        "name": "failure-plans-all-at-once",
+        "what": "a site that cannot win by its readiness verdict is planned at once, taking a core from the sites that can",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "            later = plan_later(self.readiness_verdicts, t_fail) if self.p.get(\"failure_priority\", True) else {}\n",
+        "new": "            later = {}\n",
+        "tests": ["tests/test_faults.py", "-k", "cannot_win_is_planned"],
+    },
+    {
+        "name": "deferred-site-never-released-without-a-feasible-plan",
+        "what": "a deferred site waits for every other site even when nothing feasible is in after 1 s",
+        "file": "tal_planner/decision_rule.py",
+        "old": "    if all(s in answered for s in first) or (not math.isfinite(best) and since_s >= release_s):\n",
+        "new": "    if all(s in answered for s in first):\n",
+        "tests": ["tests/test_faults.py", "tests/test_decision_rule.py", "-k", "cannot_win_is_planned or released"],
+    },
+    {
+        "name": "mesh-error-control-off-the-segment",
+        "what": "the compiled mesh-error integrator evaluates the control polynomial at a shifted point of the segment",
+        "file": "tal_planner/ocp/mesh.py",
+        "old": "    tau = 2.0 * s - 1.0\n",
+        "new": "    tau = 2.0 * s - 0.9\n",
+        "tests": ["tests/test_transcription.py", "-k", "error_estimate"],
+    },
 ]
