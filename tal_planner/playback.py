@@ -89,8 +89,9 @@ def prepare(veh, meshes: dict, rtol: float = 1e-10) -> None:
             segment_integrator(veh, phase, N, N + 1, rtol)
             if phase == "entry":
                 segment_integrator(veh, phase, N, 1, rtol)
-    if "entry" in meshes:
-        segment_integrator(veh, "entry", 1, 1, rtol)  # the held-attitude extension
+    if "entry" in meshes:  # the held-attitude extension
+        segment_integrator(veh, "entry", 1, 1, rtol)
+        segment_integrator(veh, "entry", 1, HOLD_SAMPLES, rtol)
 
 
 def fly_phase(veh, ps, x0, rtol: float = 1e-10, cl_scale: float = 1.0, cd_scale: float = 1.0,
@@ -116,6 +117,7 @@ def fly_phase(veh, ps, x0, rtol: float = 1e-10, cl_scale: float = 1.0, cd_scale:
 
 
 R_TOL_M = 1e-4  # m: how close to h_TAEM the located crossing is
+HOLD_SAMPLES = 20  # samples per 20 s chunk of a held-attitude extension
 
 
 def _r_crossing(F, U, ta, tb, sa, za, sb, r_target, sc, rs_b, max_iter=30):
@@ -164,23 +166,31 @@ def taem_crossing(veh, ps, arc: Arc, k: int, rtol: float = 1e-10, cl_scale: floa
 
 
 def held_attitude_crossing(veh, x0, t0: float, t_max: float, rtol: float = 1e-10, cl_scale: float = 1.0,
-                           cd_scale: float = 1.0, chunk_s: float = 20.0):
+                           cd_scale: float = 1.0, chunk_s: float = 20.0, samples: int = HOLD_SAMPLES):
     """The entry flown on from (t0, x0) with its attitude held (alpha and bank rates zero) until
-    it first falls to h_TAEM, at most to t_max: ([t], [x]) at every chunk_s s and at the
-    crossing, and whether it crossed."""
+    it first falls to h_TAEM, at most to t_max: ([t], [x]) every chunk_s / samples s (1 s) up to
+    the crossing, and whether it crossed. The samples catch a dip below h_TAEM and back (a
+    held high alpha pulls up: measured, Banjul at 338.6 s, below for ~15 s, 0.9 s after the plan's end)."""
     r_target = veh.Re + veh.taem_h
     sc = state_scales(veh, "entry")
+    scan = segment_integrator(veh, "entry", 1, samples, rtol, cl_scale, cd_scale)
     F = segment_integrator(veh, "entry", 1, 1, rtol, cl_scale, cd_scale)
     U = np.zeros(2 * len(dyn.ENTRY_CONTROLS))
     ts, xs, t, z = [], [], float(t0), np.asarray(x0, float) / sc
     while t < t_max - 1e-9:
         tb = min(t + chunk_s, t_max)
-        zb = np.asarray(F(x0=z, p=np.concatenate([U, [t, tb, 0.0, 1.0]]))["xf"]).ravel()
-        if zb[0] * sc[0] <= r_target:
-            hit = _r_crossing(F, U, t, tb, 0.0, z, 1.0, r_target, sc, float(zb[0] * sc[0]))
-            s, zc = hit if hit is not None else (1.0, zb)
-            ts.append(t + s * (tb - t)), xs.append(zc * sc)
+        Z = np.asarray(scan(x0=z, p=np.concatenate([U, [t, tb, 0.0, 1.0]]))["xf"]).T  # (samples, nx)
+        sq = np.arange(1, samples + 1) / samples
+        below = np.flatnonzero(Z[:, 0] * sc[0] <= r_target)
+        if below.size:
+            j = int(below[0])
+            sa, za = (sq[j - 1], Z[j - 1]) if j > 0 else (0.0, z)
+            hit = _r_crossing(F, U, t, tb, sa, za, sq[j], r_target, sc, float(Z[j, 0] * sc[0]))
+            s, zc = hit if hit is not None else (sq[j], Z[j])
+            ts += list(t + sq[:j] * (tb - t)) + [t + s * (tb - t)]
+            xs += list(Z[:j] * sc) + [zc * sc]
             return np.array(ts), np.array(xs).reshape(-1, len(sc)), True
-        t, z = tb, zb
-        ts.append(t), xs.append(z * sc)
+        ts += list(t + sq * (tb - t))
+        xs += list(Z * sc)
+        t, z = tb, Z[-1]
     return np.array(ts), np.array(xs).reshape(-1, len(sc)), False

@@ -110,6 +110,29 @@ def test_compiled_playback_agrees_with_scipy(planner, plan50, cl_scale):
         fly_plan(veh, sol, integrator="euler")
 
 
+def test_held_attitude_extension_finds_the_first_crossing(planner):
+    """A glide 52 m above h_TAEM at the plan's end, at a held alpha of 35 deg (Banjul's plan at
+    338.6 s): it falls through h_TAEM within a second, then pulls up above it again. The
+    compiled extension (`playback.held_attitude_crossing`) finds that first crossing, as scipy's
+    event-located DOP853 integration does (independent integrator and root finding); a scan of
+    its 20 s chunk ends alone would miss it and fly on ~47 s to a later crossing."""
+    from tal_planner.integrate import integrate_phase
+    veh = planner.veh
+    x0 = np.array([veh.Re + veh.taem_h + 52.0, -0.27629, 0.21844, 753.1, -0.0764, 0.27516, 112166.0,
+                   0.605137, -0.114112])
+    ref = integrate_phase(veh, "entry", x0, 0.0, 900.0, lambda t, x: np.zeros(2), rtol=1e-11, atol=1e-11,
+                          events={"taem": lambda t, x: x[0] - veh.Re - veh.taem_h})
+    t, x, crossed = playback.held_attitude_crossing(veh, x0, 0.0, 900.0)
+    assert ref.event == "taem" and crossed
+    assert ref.t[-1] < 2.0  # the first crossing, right after the start
+    later = integrate_phase(veh, "entry", ref.final, ref.t[-1], ref.t[-1] + 20.0, lambda t, x: np.zeros(2))
+    assert later.x[-1, 0] > veh.Re + veh.taem_h  # ... and above h_TAEM again 20 s later (the dip)
+    assert t[-1] == pytest.approx(ref.t[-1], abs=1e-6)
+    assert x[-1, 0] - veh.Re == pytest.approx(veh.taem_h, abs=1e-3)
+    sc = playback.state_scales(veh, "entry")
+    assert np.abs((x[-1] - ref.final) / sc).max() < 1e-6
+
+
 def test_spline_and_perturbed_scores(planner, plan50):
     veh, sol = planner.veh, plan50.solution
     s_nom = score_plan(veh, sol, "plan")

@@ -325,4 +325,12 @@ MUTATIONS = [
         "new": "    tau = 2.0 * s - 0.9\n",
         "tests": ["tests/test_transcription.py", "-k", "error_estimate"],
     },
+    {
+        "name": "held-attitude-extension-scans-chunk-ends",
+        "what": "the held-attitude extension checks h_TAEM only at its 20 s chunk ends: a dip below and back is missed",
+        "file": "tal_planner/playback.py",
+        "old": "                           cd_scale: float = 1.0, chunk_s: float = 20.0, samples: int = HOLD_SAMPLES):",
+        "new": "                           cd_scale: float = 1.0, chunk_s: float = 20.0, samples: int = 1):",
+        "tests": ["tests/test_planner.py", "-k", "held_attitude"],
+    },
 ]
