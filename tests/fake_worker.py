@@ -10,7 +10,7 @@ next IPOPT iteration."""
 import os
 import time
 
-from tal_planner.ros.site_workers import _watch_parent
+from tal_planner.ros.site_workers import CANCELLED_BEFORE_START, _watch_parent, cancelled_before_start
 
 
 def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, preempt, parent_pid):
@@ -33,6 +33,10 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
             os._exit(7)
         if st.get("hang"):
             time.sleep(3600)
+        if cancelled_before_start(preempt, req["kind"]):
+            res_conn.send(("result", site_id, failed_result(site_id, CANCELLED_BEFORE_START, kind="failure",
+                                                            failure_id=req["failure_id"], request_id=req["request_id"])))
+            continue
         low = req["kind"] in ("readiness", "boundary", "reach")
         if not low and preempt is not None:
             preempt.value = 0

@@ -804,6 +804,25 @@ def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
     assert results(planner, fid, "spain")[0]["status"] == "solved"
 
 
+def test_a_failure_plan_cancelled_while_queued_is_not_solved(planner):
+    """The decision can come while a site's failure request still waits in its pipe (released
+    late, its worker finishing a re-plan): the cancel then holds for it when it starts, and it is
+    answered at once instead of solved (it used to clear the cancel and run its whole solve)."""
+    from tal_planner.ros.site_workers import CANCELLED_BEFORE_START
+    new_flight(planner)
+    pool = planner.pool
+    pool.submit("spain", "replan", dict(S50, sleep_s=1.0), failure_id=398)
+    time.sleep(0.3)  # the re-plan has started (a request starting clears the flag for itself)
+    pool.submit("spain", "failure", dict(S50, sleep_s=5.0), failure_id=399)
+    w = time.monotonic()
+    assert pool.cancel("spain", 399)
+    assert wait_for(lambda: results(planner, 399, "spain"), 5)
+    assert time.monotonic() - w < 2.0
+    r = results(planner, 399, "spain")[0]
+    assert r["status"] == "failed" and r["reason"] == CANCELLED_BEFORE_START
+    assert wait_for(lambda: not pool.busy("spain"), 2)
+
+
 def test_planner_second_failure_and_duplicate(planner):
     new_flight(planner)
     planner._on_state(state_msg(t=T50))

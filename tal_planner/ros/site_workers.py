@@ -149,6 +149,18 @@ def _reach(measure, site, memory: dict, req: dict, stop) -> dict:
     return res
 
 
+CANCELLED_BEFORE_START = "pre-empted: cancelled before it started (the decision was taken without it)"
+
+
+def cancelled_before_start(preempt, kind: str) -> bool:  # child
+    """A failure plan cancelled while its request waited in the pipe (`SiteWorkerPool.cancel`
+    after `submit`, which set the flag to 1): not to be solved. Clears the flag."""
+    if preempt is None or kind != "failure" or preempt.value != CANCEL:
+        return False
+    preempt.value = 0
+    return True
+
+
 def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None, preempt=None,
                  parent_pid=None) -> None:  # child
     for k, v in SINGLE_THREADED.items():  # before the BLAS libraries load (at the NLP's build)
@@ -221,6 +233,11 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         elif kind == "replan" and float(req.get("deadline_s", 0.0)) > 0:
             from tal_planner.planner import deadline
             stop = deadline(float(req["deadline_s"]))
+        if cancelled_before_start(preempt, kind):
+            res_conn.send(("result", site_id, failed_result(
+                site_id, CANCELLED_BEFORE_START, kind=kind, failure_id=fid, site_name=site.name, weights=weights,
+                request_id=rid, t0=t0)))
+            continue
         if preempt is not None and kind not in LOW_PRIORITY:
             preempt.value = 0
         try:

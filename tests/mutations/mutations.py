@@ -333,4 +333,12 @@ MUTATIONS = [
         "new": "                           cd_scale: float = 1.0, chunk_s: float = 20.0, samples: int = 1):",
         "tests": ["tests/test_planner.py", "-k", "held_attitude"],
     },
+    {
+        "name": "cancel-lost-while-queued",
+        "what": "a failure plan cancelled while its request waited in the pipe clears the cancel and is solved in full",
+        "file": "tal_planner/ros/site_workers.py",
+        "old": "    if preempt is None or kind != \"failure\" or preempt.value != CANCEL:\n        return False\n",
+        "new": "    return False\n",
+        "tests": ["tests/test_faults.py", "-k", "cancelled_while_queued"],
+    },
 ]
