@@ -351,7 +351,8 @@ class AbortPlanner:
 
     def plan(self, state: dict, site: Site, weights=(1.0, 1.0, 1.0), warm: Solution | None = None,
              e_nom: float | None = None, progress: Callable[[str], None] | None = None,
-             spline_score: bool = True, should_stop: Callable[[], bool] | None = None) -> PlanOutcome:
+             spline_score: bool = True, should_stop: Callable[[], bool] | None = None,
+             use_table: bool = True) -> PlanOutcome:
         """Plan from `state` {t0, r, theta, phi, v, gamma, chi, m1, m2} (SI) to `site`, or, when
         state["phase"] == "entry", the glide from {t0, r, theta, phi, v, gamma, chi, m, alpha, sigma}.
         spline_score=False skips the thesis-style cubic-spline score (not needed on board).
@@ -359,9 +360,12 @@ class AbortPlanner:
         INFEASIBLE against the shrunk box is re-checked against the full box (warm, from the
         elastic solution) before it is the verdict. A failure plan without a warm start nearer
         in time than the warm-start table's entry starts from that entry (`nearer_warm_start`;
-        the attempts then begin with {"step": "table", "t_s": entry time})."""
+        the attempts then begin with {"step": "table", "t_s": entry time}). use_table=False: never
+        (an in-flight re-plan: the vehicle is on its plan's trajectory, off the nominal ascent the
+        table's failures start from; measured, Banjul 20 s after a failure at 338.6 s: 44 + 18
+        iterations from the table's 355 s entry, against 12 from the plan flown)."""
         t_tab = time.perf_counter()
-        warm, t_entry = self.nearer_warm_start(state, site, warm)
+        warm, t_entry = self.nearer_warm_start(state, site, warm) if use_table else (warm, None)
         lookup = {"step": "table", "t_s": t_entry, "time_s": time.perf_counter() - t_tab}
         out = self._plan(state, site, weights, warm, e_nom, progress, spline_score, should_stop,
                          1.0 - self.box_margin)

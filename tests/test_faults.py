@@ -773,7 +773,7 @@ def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
     _readiness_verdicts(planner, T50 - 5.0, status_senegal="solved", cost_senegal=1.0,
                         status_spain="solved", cost_spain=1.2)
     assert planner.readiness_verdicts["spain"] == (T50 - 5.0, True, 1.2)
-    fid = {"first-answered": 395, "decided-first": 396, "nothing-feasible": 397}[case]
+    fid = {"first-answered": 471, "decided-first": 472, "nothing-feasible": 473}[case]
     sen = {"status_senegal": "solved", "cost_senegal": 1.05} if case != "nothing-feasible" else {}
     send_state(planner, sleep_s_senegal=1.6 if case == "nothing-feasible" else 0.6, sleep_s_spain=0.0,
                status_spain="solved", cost_spain=1.2, **sen)
@@ -811,14 +811,14 @@ def test_a_failure_plan_cancelled_while_queued_is_not_solved(planner):
     from tal_planner.ros.site_workers import CANCELLED_BEFORE_START
     new_flight(planner)
     pool = planner.pool
-    pool.submit("spain", "replan", dict(S50, sleep_s=1.0), failure_id=398)
+    pool.submit("spain", "replan", dict(S50, sleep_s=1.0), failure_id=478)
     time.sleep(0.3)  # the re-plan has started (a request starting clears the flag for itself)
-    pool.submit("spain", "failure", dict(S50, sleep_s=5.0), failure_id=399)
+    pool.submit("spain", "failure", dict(S50, sleep_s=5.0), failure_id=479)
     w = time.monotonic()
-    assert pool.cancel("spain", 399)
-    assert wait_for(lambda: results(planner, 399, "spain"), 5)
+    assert pool.cancel("spain", 479)
+    assert wait_for(lambda: results(planner, 479, "spain"), 5)
     assert time.monotonic() - w < 2.0
-    r = results(planner, 399, "spain")[0]
+    r = results(planner, 479, "spain")[0]
     assert r["status"] == "failed" and r["reason"] == CANCELLED_BEFORE_START
     assert wait_for(lambda: not pool.busy("spain"), 2)
 

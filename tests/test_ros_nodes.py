@@ -372,6 +372,10 @@ def test_solved_replan_is_published_on_abort_plan(system):
         [(c.site_id, c.status, c.reason[:80]) for c in got]
     assert plans[0].status == AbortPlan.SOLVED and plans[0].site_id == d.chosen_site_id
     assert [p.name for p in plans[0].phases] == ["ascent", "oms", "entry"]
+    # warm from the plan flown, never from the warm-start table (its failures start on the nominal
+    # ascent; its 205 s entry is nearer in time than the 193.5 s failure plan)
+    rp = [r for r in system.planner.results if r["kind"] == "replan" and r["failure_id"] == 40]
+    assert rp and rp[-1]["warm_source"] == "plan", rp[-1].get("warm_source")
 
 
 def test_killed_worker_failed_at_once_decision_by_deadline_and_site_back(system):

@@ -341,4 +341,12 @@ MUTATIONS = [
         "new": "    return False\n",
         "tests": ["tests/test_faults.py", "-k", "cancelled_while_queued"],
     },
+    {
+        "name": "replan-warm-from-the-table",
+        "what": "an in-flight re-plan starts from the warm-start table's nominal-ascent entry when it is nearer in time than the plan flown",
+        "file": "tal_planner/ros/site_workers.py",
+        "old": "spline_score=False, use_table=kind != \"replan\" or warm is None)",
+        "new": "spline_score=False, use_table=True)",
+        "tests": ["tests/test_ros_nodes.py", "-k", "solved_replan_is_published"],
+    },
 ]
