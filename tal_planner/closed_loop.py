@@ -291,7 +291,7 @@ class InProcessPlanner(PlannerPort):
         st = (state if kind == "abort" else oms_replan_state(state, self.planner.veh) if kind == "oms"
               else dict(state, phase="entry"))
         best = self.planner.plan(st, get_site(site_id), self.weights, warm=self.warm, spline_score=False,
-                                 should_stop=stop, use_table=False)
+                                 should_stop=stop, in_flight=True)
         self.outcomes.append(best)
         return (best if best.feasible else None), None
 

@@ -313,9 +313,12 @@ class AbortPlanner:
 
     @staticmethod
     def _meshes_of(guess, default: dict[str, Mesh]) -> dict[str, Mesh]:
-        """A warm-start Solution keeps its own (possibly refined) mesh; anything else uses the default."""
-        if isinstance(guess, Solution) and set(guess.phases) == set(default):
-            return {n: guess.phases[n].mesh for n in default}
+        """A warm-start Solution keeps its own (possibly refined) mesh, and so does a Guess made
+        of one with its multipliers (a plan from now on, `_remaining_guess`); anything else uses
+        the default."""
+        src = guess if isinstance(guess, Solution) else getattr(guess, "multipliers", None)
+        if isinstance(src, Solution) and set(src.phases) == set(default):
+            return {n: src.phases[n].mesh for n in default}
         return default
 
     # -- acceptance --------------------------------------------------------------------------
@@ -352,7 +355,7 @@ class AbortPlanner:
     def plan(self, state: dict, site: Site, weights=(1.0, 1.0, 1.0), warm: Solution | None = None,
              e_nom: float | None = None, progress: Callable[[str], None] | None = None,
              spline_score: bool = True, should_stop: Callable[[], bool] | None = None,
-             use_table: bool = True) -> PlanOutcome:
+             in_flight: bool = False) -> PlanOutcome:
         """Plan from `state` {t0, r, theta, phi, v, gamma, chi, m1, m2} (SI) to `site`, or, when
         state["phase"] == "entry", the glide from {t0, r, theta, phi, v, gamma, chi, m, alpha, sigma}.
         spline_score=False skips the thesis-style cubic-spline score (not needed on board).
@@ -360,13 +363,16 @@ class AbortPlanner:
         INFEASIBLE against the shrunk box is re-checked against the full box (warm, from the
         elastic solution) before it is the verdict. A failure plan without a warm start nearer
         in time than the warm-start table's entry starts from that entry (`nearer_warm_start`;
-        the attempts then begin with {"step": "table", "t_s": entry time}). use_table=False: never
-        (an in-flight re-plan: the vehicle is on its plan's trajectory, off the nominal ascent the
-        table's failures start from; measured, Banjul 20 s after a failure at 338.6 s: 44 + 18
-        iterations from the table's 355 s entry, against 12 from the plan flown)."""
+        the attempts then begin with {"step": "table", "t_s": entry time}).
+        in_flight: `warm` is the plan the vehicle flies (an in-flight re-plan): never the table (its
+        entries start on the nominal ascent, the vehicle is on its plan's trajectory: measured,
+        Banjul 20 s after a failure at 338.6 s, 44 + 18 iterations from the table's 355 s entry
+        against 9 from the plan flown), and the plan is taken from now on (`_remaining_guess`)."""
         t_tab = time.perf_counter()
-        warm, t_entry = self.nearer_warm_start(state, site, warm) if use_table else (warm, None)
+        warm, t_entry = (warm, None) if in_flight else self.nearer_warm_start(state, site, warm)
         lookup = {"step": "table", "t_s": t_entry, "time_s": time.perf_counter() - t_tab}
+        if in_flight and isinstance(warm, Solution) and state.get("phase") != "entry":
+            warm = _remaining_guess(warm, float(state.get("t0", 0.0)))
         out = self._plan(state, site, weights, warm, e_nom, progress, spline_score, should_stop,
                          1.0 - self.box_margin)
         if t_entry is not None:
@@ -613,6 +619,21 @@ def _attitude_in_bounds(state: dict, veh) -> dict:
         b = veh.bounds[f"{name}_entry"]
         out[name] = min(max(float(state[name]), b.lo), b.hi)
     return out
+
+
+def _remaining_guess(sol: Solution, t_now: float) -> "Guess | Solution":
+    """Warm start for an ascent re-plan from t_now on the plan `sol` being flown: its ascent
+    phase from t_now to its end, the other phases as planned, its multipliers (matched by
+    name); `sol` itself when t_now is not inside its ascent. As a raw vector the plan would start
+    its ascent at the failure state, t_now - t_failure before now. Measured, 20 s after the
+    failure: Senegal at 145.1 s 39 -> 14 IPOPT iterations, Banjul at 106.4 s 42 -> 14."""
+    asc = sol.phases.get("ascent")
+    if asc is None or not asc.t0 < t_now < asc.tf:
+        return sol
+    g = Guess.from_solution(sol)
+    g.phases["ascent"] = PhaseGuess(duration=asc.tf - t_now, x=lambda tq: asc.interpolate(t_now + np.asarray(tq))[0],
+                                    u=lambda tq: asc.interpolate(t_now + np.asarray(tq))[1])
+    return Guess(g.phases, multipliers=sol)
 
 
 def _remaining_entry_guess(sol: Solution, t_now: float) -> Guess:

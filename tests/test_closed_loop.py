@@ -359,7 +359,7 @@ class _SlowProofPlanner:
     def __init__(self):
         self.stops = []
 
-    def plan(self, state, site, weights, warm=None, spline_score=False, should_stop=None):
+    def plan(self, state, site, weights, warm=None, spline_score=False, should_stop=None, in_flight=False):
         import time
         from tal_planner.planner import PlanInterrupted
         self.stops.append(should_stop)

@@ -242,7 +242,7 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
             preempt.value = 0
         try:
             out = planner.plan(state, site, weights=weights, warm=warm, should_stop=stop,
-                               spline_score=False, use_table=kind != "replan" or warm is None)
+                               spline_score=False, in_flight=kind == "replan" and warm is memory.get("plan"))
             res = outcome_to_result(out, kind=kind, request_id=rid, failure_id=fid, t0=t0)
             res["warm"] = warm is not None
             # where the first solve started: this flight's readiness / previous plan, the shipped

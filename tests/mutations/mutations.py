@@ -345,8 +345,16 @@ MUTATIONS = [
         "name": "replan-warm-from-the-table",
         "what": "an in-flight re-plan starts from the warm-start table's nominal-ascent entry when it is nearer in time than the plan flown",
         "file": "tal_planner/ros/site_workers.py",
-        "old": "spline_score=False, use_table=kind != \"replan\" or warm is None)",
-        "new": "spline_score=False, use_table=True)",
+        "old": "spline_score=False, in_flight=kind == \"replan\" and warm is memory.get(\"plan\"))",
+        "new": "spline_score=False, in_flight=False)",
         "tests": ["tests/test_ros_nodes.py", "-k", "solved_replan_is_published"],
+    },
+    {
+        "name": "replan-warm-from-the-failure-state",
+        "what": "an ascent re-plan is warm-started from the plan flown as a raw vector, its ascent still starting at the failure state",
+        "file": "tal_planner/planner.py",
+        "old": "        if in_flight and isinstance(warm, Solution) and state.get(\"phase\") != \"entry\":\n",
+        "new": "        if False:\n",
+        "tests": ["tests/test_planner.py", "-k", "in_flight_replan"],
     },
 ]
