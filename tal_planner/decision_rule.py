@@ -30,8 +30,8 @@ at 2-4 s). DEFAULT_GRACE_S = 2 s: the abort cost of the sites differs by a few p
 The planner side of the same rules (`plan_later`, `release`): at a failure, the sites that cannot
 win by the latest readiness verdicts are planned only after the others, so they take no core
 from them (six sites on two cores: each warm plan ~0.2 s of CPU, the decision waits for every
-site that can win). They are released when every other site has answered, when a feasible plan
-is in that they could beat, or PRIORITY_RELEASE_S after the failure with no feasible plan in.
+site that can win). They are released when a feasible plan is in that they could beat, or, while none is in, when
+every other site has answered or PRIORITY_RELEASE_S after the failure.
 """
 from __future__ import annotations
 
@@ -97,17 +97,17 @@ def plan_later(verdicts: dict, t_fail: float, max_age_s: float = PRIORITY_MAX_AG
 def release(waiting: dict, verdicts: dict, answered: dict, first: set, since_s: float,
             margin: float = COST_MARGIN, release_s: float = PRIORITY_RELEASE_S) -> set:
     """The deferred sites (`waiting`, from plan_later) to plan now. answered: site -> (feasible?,
-    cost) of the failure plans in; first: the sites planned at once. All of them when every site
-    in `first` has answered or no feasible plan is in release_s (wall) after the failure
-    (since_s); else the ones a feasible plan in does not outprice (dearer than it, by their
-    readiness cost: the decision would wait for them). An unreachable one waits on."""
+    cost) of the failure plans in; first: the sites planned at once. With a feasible plan in: the
+    ones it does not outprice (their readiness cost not more than margin above it: the decision
+    would wait for them); the others wait on, as the decision does not (measured, six sites at
+    377.3 s: releasing them all once the first sites had answered put three infeasibility proofs
+    beside the one site the decision still waited for, 0.5 -> 1.5 s). With none: all of them once
+    every site in `first` has answered, or release_s (wall) after the failure (since_s)."""
     if not waiting:
         return set()
     best = min((float(c) for ok, c in answered.values() if ok), default=math.inf)
-    if all(s in answered for s in first) or (not math.isfinite(best) and since_s >= release_s):
-        return set(waiting)
     if not math.isfinite(best):
-        return set()
+        return set(waiting) if all(s in answered for s in first) or since_s >= release_s else set()
     costs = {s: float(verdicts[s][2]) for s in waiting if s in verdicts and verdicts[s][1]}
     return set(costs) - dearer(costs, best, margin)
 

@@ -83,8 +83,11 @@ def test_deferred_sites_released_when_they_are_needed():
     # a feasible plan in at 3.30: moron (3.40) is within 5 % of it, the decision would wait for it
     assert release(waiting, VERDICTS, {"dakar": (True, 3.30)}, first, 0.3) == {"moron"}
     assert release(waiting, VERDICTS, {"dakar": (True, 3.05)}, first, 0.3) == set()
-    # every first site answered: all of them, the unreachable one too
+    # every first site answered, a feasible plan in: only the ones it does not outprice
     answered = {"dakar": (True, 3.05), "banjul": (False, math.nan), "zaragoza": (True, 3.2)}
+    assert release(waiting, VERDICTS, answered, first, 0.5) == set()
+    # every first site answered, none feasible: all of them, the unreachable one too
+    answered = {"dakar": (False, math.nan), "banjul": (False, math.nan), "zaragoza": (False, math.nan)}
     assert release(waiting, VERDICTS, answered, first, 0.5) == {"moron", "istres"}
     # nothing feasible in a second after the failure: all of them
     assert release(waiting, VERDICTS, {"dakar": (False, math.nan)}, first, 0.9) == set()

@@ -761,27 +761,34 @@ def _readiness_verdicts(planner, t, **controls):
         planner.set_parameters([Parameter("readiness_enabled", value=False)])
 
 
-@pytest.mark.parametrize("case", ["first-answered", "decided-first", "nothing-feasible"])
+@pytest.mark.parametrize("case", ["beatable", "outpriced", "decided-first", "nothing-feasible"])
 def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
     """Readiness: Senegal reachable at cost 1.0, Spain at 1.2 (more than 5 % dearer: it cannot
-    win). At the failure only Senegal's plan is requested; Spain's is requested once Senegal's
-    is in (first-answered), never if the decision comes first (answered FAILED "not planned"),
-    or 1 s after the failure while no feasible plan is in (nothing-feasible: Senegal's 1.6 s
-    solve ends infeasible)."""
+    win). At the failure only Senegal's plan is requested. Spain's is requested once Senegal's
+    plan is in at 1.15, which Spain could beat (beatable); not when it is in at 1.05 (outpriced:
+    answered FAILED "not planned" at the decision, as when the decision comes first); and 1 s
+    after the failure while no feasible plan is in (nothing-feasible: Senegal's 1.6 s solve ends
+    infeasible)."""
     from tal_msgs.msg import AbortDecision
     new_flight(planner)
     _readiness_verdicts(planner, T50 - 5.0, status_senegal="solved", cost_senegal=1.0,
                         status_spain="solved", cost_spain=1.2)
     assert planner.readiness_verdicts["spain"] == (T50 - 5.0, True, 1.2)
-    fid = {"first-answered": 471, "decided-first": 472, "nothing-feasible": 473}[case]
-    sen = {"status_senegal": "solved", "cost_senegal": 1.05} if case != "nothing-feasible" else {}
+    fid = {"beatable": 471, "decided-first": 472, "nothing-feasible": 473, "outpriced": 474}[case]
+    sen = {"status_senegal": "solved", "cost_senegal": 1.15 if case == "beatable" else 1.05} \
+        if case != "nothing-feasible" else {}
     send_state(planner, sleep_s_senegal=1.6 if case == "nothing-feasible" else 0.6, sleep_s_spain=0.0,
                status_spain="solved", cost_spain=1.2, **sen)
     w = time.monotonic()
     planner._on_failure(failure_msg(fid))
     assert planner.pool.busy("senegal") and not planner.pool.busy("spain")
     assert set(planner.failures[fid]["waiting"]) == {"spain"}
-    if case == "decided-first":
+    if case == "outpriced":
+        assert wait_for(lambda: results(planner, fid, "senegal"), 5)
+        time.sleep(0.3)
+        assert not planner.pool.busy("spain") and not results(planner, fid, "spain")
+        assert set(planner.failures[fid]["waiting"]) == {"spain"}
+    if case in ("decided-first", "outpriced"):
         d = AbortDecision()
         d.failure_id, d.feasible, d.chosen_site_id = fid, True, "senegal"
         planner._on_decision(d)
@@ -792,7 +799,7 @@ def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
         assert not planner.pool.busy("spain")
         assert wait_for(lambda: results(planner, fid, "senegal"), 5)
         return
-    if case == "first-answered":
+    if case == "beatable":
         time.sleep(0.3)
         assert not planner.pool.busy("spain") and not results(planner, fid, "spain")
         assert wait_for(lambda: results(planner, fid, "spain"), 5)

@@ -313,8 +313,8 @@ MUTATIONS = [
         "name": "deferred-site-never-released-without-a-feasible-plan",
         "what": "a deferred site waits for every other site even when nothing feasible is in after 1 s",
         "file": "tal_planner/decision_rule.py",
-        "old": "    if all(s in answered for s in first) or (not math.isfinite(best) and since_s >= release_s):\n",
-        "new": "    if all(s in answered for s in first):\n",
+        "old": "        return set(waiting) if all(s in answered for s in first) or since_s >= release_s else set()\n",
+        "new": "        return set(waiting) if all(s in answered for s in first) else set()\n",
         "tests": ["tests/test_faults.py", "tests/test_decision_rule.py", "-k", "cannot_win_is_planned or released"],
     },
     {
@@ -356,5 +356,13 @@ MUTATIONS = [
         "old": "        if in_flight and isinstance(warm, Solution) and state.get(\"phase\") != \"entry\":\n",
         "new": "        if False:\n",
         "tests": ["tests/test_planner.py", "-k", "in_flight_replan"],
+    },
+    {
+        "name": "outpriced-sites-released-once-the-first-answered",
+        "what": "once the first sites have answered, every deferred site is planned, even those the feasible plan in outprices",
+        "file": "tal_planner/decision_rule.py",
+        "old": "    if not math.isfinite(best):\n        return set(waiting) if",
+        "new": "    if not math.isfinite(best) or all(s in answered for s in first):\n        return set(waiting) if",
+        "tests": ["tests/test_faults.py", "tests/test_decision_rule.py", "-k", "cannot_win_is_planned or released"],
     },
 ]
