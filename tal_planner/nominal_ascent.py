@@ -28,7 +28,7 @@ import numpy as np
 
 from . import dynamics as dyn
 from .integrate import integrate_phase
-from .ocp.lgl import barycentric_interpolate, barycentric_weights, lgl_nodes
+from .ocp.lgl import barycentric_interpolate, lgl_barycentric_weights, lgl_nodes
 from .thesis_cases import THESIS_PCTS, thesis_state
 from .vehicle.config import VehicleConfig, load_vehicle
 
@@ -115,7 +115,6 @@ class ControlLaw:
             b = nxt if (nxt < len(self.t_nodes) and self.phase_of_node[nxt] == ph) else nxt - 1
             segs.append((int(ph), int(a), int(b)))
         self.segments = segs
-        self._lam = {}
 
     def segment_times(self) -> list[tuple[float, float]]:
         return [(self.t_nodes[a], self.t_nodes[b]) for _, a, b in self.segments]
@@ -127,10 +126,7 @@ class ControlLaw:
     def eval_segment(self, s: int, t) -> np.ndarray:
         _, a, b = self.segments[s]
         N = b - a
-        if N not in self._lam:
-            tau = lgl_nodes(N)
-            self._lam[N] = (tau, barycentric_weights(tau))
-        tau, lam = self._lam[N]
+        tau, lam = lgl_nodes(N), lgl_barycentric_weights(N)
         ta, tb = self.t_nodes[a], self.t_nodes[b]
         t = np.atleast_1d(np.asarray(t, float))
         u = barycentric_interpolate(tau, self.u_nodes[a:b + 1], 2.0 * (t - ta) / (tb - ta) - 1.0, lam)

@@ -630,10 +630,14 @@ def _remaining_guess(sol: Solution, t_now: float) -> "Guess | Solution":
     asc = sol.phases.get("ascent")
     if asc is None or not asc.t0 < t_now < asc.tf:
         return sol
-    g = Guess.from_solution(sol)
-    g.phases["ascent"] = PhaseGuess(duration=asc.tf - t_now, x=lambda tq: asc.interpolate(t_now + np.asarray(tq))[0],
-                                    u=lambda tq: asc.interpolate(t_now + np.asarray(tq))[1])
-    return Guess(g.phases, multipliers=sol)
+    phases = dict(Guess.from_solution(sol).phases, ascent=_phase_from(asc, t_now, asc.tf - t_now))
+    return Guess(phases, multipliers=sol)
+
+
+def _phase_from(ps, t_start: float, duration: float) -> PhaseGuess:
+    """The guess of phase `ps` (a PhaseSolution) flown from t_start on, for `duration` s."""
+    return PhaseGuess(duration=duration, x=lambda tq: ps.interpolate(t_start + np.asarray(tq))[0],
+                      u=lambda tq: ps.interpolate(t_start + np.asarray(tq))[1])
 
 
 def _remaining_entry_guess(sol: Solution, t_now: float) -> Guess:
@@ -642,7 +646,4 @@ def _remaining_entry_guess(sol: Solution, t_now: float) -> Guess:
     the latency benchmark's entry re-plans: 8-17 IPOPT iterations instead of 25-48 (primal only)."""
     ps = sol.phases["entry"]
     a = min(max(t_now, ps.t0), ps.tf)
-    return Guess({"entry": PhaseGuess(duration=max(ps.tf - a, 1.0),
-                                      x=lambda tq: ps.interpolate(a + np.asarray(tq))[0],
-                                      u=lambda tq: ps.interpolate(a + np.asarray(tq))[1])},
-                 multipliers=sol)
+    return Guess({"entry": _phase_from(ps, a, max(ps.tf - a, 1.0))}, multipliers=sol)

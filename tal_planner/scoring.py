@@ -38,7 +38,7 @@ from . import dynamics as dyn
 from . import playback
 from . import taem
 from .integrate import Arc, integrate_phase
-from .ocp.lgl import barycentric_weights, lgl_nodes
+from .ocp.lgl import lgl_barycentric_weights, lgl_nodes
 from .ocp.solution import PhaseSolution, Solution
 from .vehicle import environment as env
 
@@ -76,8 +76,7 @@ def _segment_control_interpolant(ps: PhaseSolution, seg: int):
     barycentric weights computed once (this is the integrator's hot path)."""
     a, N = ps.seg_start[seg], ps.mesh.nodes[seg]
     ta, tb = ps.segment_bounds()[seg]
-    tau = lgl_nodes(N)
-    lam = barycentric_weights(tau)
+    tau, lam = lgl_nodes(N), lgl_barycentric_weights(N)
     U = ps.u[a:a + N + 1]
     span = (tb - ta) if tb > ta else 1.0
 

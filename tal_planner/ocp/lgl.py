@@ -130,17 +130,12 @@ def barycentric_matrix(nodes, t_query, weights=None) -> np.ndarray:
     return c
 
 
+@lru_cache(maxsize=None)
 def lgl_barycentric_weights(N: int) -> np.ndarray:
     """barycentric_weights(lgl_nodes(N)), computed once per N (read-only)."""
-    lam = _LGL_WEIGHTS.get(N)
-    if lam is None:
-        lam = barycentric_weights(_nodes(N))
-        lam.setflags(write=False)
-        _LGL_WEIGHTS[N] = lam
+    lam = barycentric_weights(_nodes(N))
+    lam.setflags(write=False)
     return lam
-
-
-_LGL_WEIGHTS: dict[int, np.ndarray] = {}
 
 
 def barycentric_interpolate(nodes, values, t_query, weights=None) -> np.ndarray:

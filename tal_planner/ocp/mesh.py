@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -92,10 +93,13 @@ DEGREE_CAP = 12  # controls up to this LGL degree share one compiled integrator 
 _INTEGRATORS: dict = {}  # (id(problem), phase, degree cap, rtol) -> (problem, casadi integrator)
 
 
+@lru_cache(maxsize=None)
 def chebyshev_coefficients(N: int) -> np.ndarray:
     """(N+1, N+1) matrix C: the Chebyshev coefficients c = C u of the degree-N polynomial through
-    values u at the LGL nodes (u(tau) = sum_j c_j T_j(tau), tau in [-1, 1])."""
-    return np.linalg.inv(np.polynomial.chebyshev.chebvander(lgl_nodes(N), N))
+    values u at the LGL nodes (u(tau) = sum_j c_j T_j(tau), tau in [-1, 1]); once per N, read-only."""
+    C = np.linalg.inv(np.polynomial.chebyshev.chebvander(lgl_nodes(N), N))
+    C.setflags(write=False)
+    return C
 
 
 def _interval_integrator(problem, phase, cap: int, rtol: float):

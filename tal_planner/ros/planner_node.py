@@ -593,12 +593,12 @@ class PlannerNode(LifecycleNode):
             # the sites that cannot win by the latest readiness verdicts are planned after the
             # others (decision_rule.plan_later): they take no core from the sites that can
             later = plan_later(self.readiness_verdicts, t_fail) if self.p.get("failure_priority", True) else {}
-            rec.update(state=st, waiting={}, answered={}, first=set())
+            rec.update(state=st, waiting={}, answered={})
             for s in self.sites:
                 if s in later and self.pool is not None and self.pool.alive(s):
                     rec["waiting"][s] = later[s]
-                elif self._submit_failure(fid, s, st):
-                    rec["first"].add(s)
+                else:
+                    self._submit_failure(fid, s, st)
             if rec["submitted"] or rec["waiting"]:
                 self.active_failure = fid
                 self._drop_readiness()
@@ -612,16 +612,16 @@ class PlannerNode(LifecycleNode):
                     rec["timer"].daemon = True
                     rec["timer"].start()
 
-    def _submit_failure(self, fid: int, s: str, st: dict) -> bool:
+    def _submit_failure(self, fid: int, s: str, st: dict) -> None:
         """Send failure fid's plan request from state st to site s's worker (answered FAILED at
-        once if the worker is down); True when it was sent."""
+        once if the worker is down; rec["submitted"] lists the sites it was sent to)."""
         site = self.sites[s]
         rec = self.failures[fid]
         if self.pool is None or not self.pool.alive(s):
             self._publish_result(C.failed_result(s, f"planner worker for {s} is not running: "
                                                     f"{self.pool.errors.get(s, '') if self.pool else ''}",
                                                  failure_id=fid, site_name=site.name, weights=self.p["weights"]))
-            return False
+            return
         if self.pool.busy(s):
             self.get_logger().info(f"failure {fid}: worker {s} busy (readiness), request queued")
         try:
@@ -629,22 +629,20 @@ class PlannerNode(LifecycleNode):
         except (RuntimeError, OSError) as exc:
             self._publish_result(C.failed_result(s, f"planner worker for {s} is not running: {exc}",
                                                  failure_id=fid, site_name=site.name, weights=self.p["weights"]))
-            return False
+            return
         rec["submitted"].append(s)
-        return True
 
     def _release_deferred(self, fid: int) -> None:
         """Plan the deferred sites of failure fid that `decision_rule.release` says are due."""
         rec = self.failures.get(fid)
         if rec is None or not rec.get("waiting") or fid != self.active_failure:
             return
-        due = release(rec["waiting"], self.readiness_verdicts, rec["answered"], rec["first"],
+        due = release(rec["waiting"], self.readiness_verdicts, rec["answered"], set(rec["submitted"]),
                       time.perf_counter() - rec["wall"])
         for s in sorted(due):
             why = rec["waiting"].pop(s)
             self.get_logger().info(f"failure {fid}: planning {s} now (deferred: {why})")
-            if self._submit_failure(fid, s, rec["state"]):
-                rec["first"].add(s)
+            self._submit_failure(fid, s, rec["state"])
         if not rec["waiting"]:
             self._cancel_release_timer(rec)
 
@@ -793,7 +791,7 @@ class PlannerNode(LifecycleNode):
             self._publish_result(res)
             if res["kind"] == "failure":
                 rec = self.failures.get(int(res.get("failure_id", 0)))
-                if rec is not None and res["site_id"] in rec.get("first", ()):
+                if rec is not None and res["site_id"] in rec["submitted"]:
                     rec["answered"][res["site_id"]] = (res["status"] == "solved", float(res.get("score_total", math.nan)))
                     self._release_deferred(int(res["failure_id"]))
 
