@@ -107,6 +107,17 @@ IPOPT_WARM = dict(IPOPT_FAST, warm_start_init_point="yes", mu_init=1e-6, warm_st
 # (benchmarks/solve_cases.py runs both).
 IPOPT_SEQUENCE = dict(IPOPT_WARM)
 
+# In-flight ascent re-plan, warm from the plan being flown taken from now on (`_remaining_guess`):
+# that plan is already the optimum of a problem a few seconds older, so the barrier starts at
+# 1e-8 (below the 1e-7 tolerance). Measured over ten failure-time / site pairs of the six sites,
+# re-planned 20 s after the failure from the plan's own state and from states 500 m, 10 m/s and
+# 0.1 deg off it: 53 IPOPT iterations in all against 140 at IPOPT_WARM's 1e-6 (Dakar at 87.1 s
+# 25 -> 7), the same optimum to 4e-7. Failure plans keep 1e-6: their warm start (the table, a
+# readiness plan) is a different problem's optimum, and 1e-8 cost iterations there (Istres at
+# 225 s 25 -> 43, Dakar at 377.3 s 29 -> 30).
+IPOPT_REPLAN = dict(IPOPT_WARM, mu_init=1e-8)
+WARM_OPTIONS = (IPOPT_WARM, IPOPT_REPLAN)  # option sets that start from the guess's multipliers
+
 
 # In-flight re-plans (ascent catch-ups, OMS-phase and entry re-plans) stop after this much wall
 # time: the vehicle flies its current plan under guidance meanwhile, and a re-plan that late is
@@ -246,7 +257,7 @@ class AbortPlanner:
             tr = self.transcription(self.kinds[kind].meshes, kind)
             coarse = self.transcription(self._coarse(self.kinds[kind].meshes), kind) if mesh_sequencing else None
             if prebuild:  # the IPOPT solvers of the first attempts too (measured: ~1.3 s each)
-                for opts in (IPOPT_FAST, IPOPT_WARM):
+                for opts in (IPOPT_FAST, IPOPT_WARM) + ((IPOPT_REPLAN,) if kind == "abort" else ()):
                     tr.prepare(opts, interruptible=True)
                 if coarse is not None:
                     coarse.prepare(IPOPT_FAST, interruptible=True)
@@ -371,10 +382,12 @@ class AbortPlanner:
         t_tab = time.perf_counter()
         warm, t_entry = (warm, None) if in_flight else self.nearer_warm_start(state, site, warm)
         lookup = {"step": "table", "t_s": t_entry, "time_s": time.perf_counter() - t_tab}
+        warm_opts = IPOPT_WARM
         if in_flight and isinstance(warm, Solution) and state.get("phase") != "entry":
             warm = _remaining_guess(warm, float(state.get("t0", 0.0)))
+            warm_opts = IPOPT_REPLAN if isinstance(warm, Guess) else IPOPT_WARM  # (from now on)
         out = self._plan(state, site, weights, warm, e_nom, progress, spline_score, should_stop,
-                         1.0 - self.box_margin)
+                         1.0 - self.box_margin, warm_opts)
         if t_entry is not None:
             out.attempts.insert(0, lookup)
         if out.status != "infeasible" or self.box_margin == 0.0:
@@ -389,7 +402,7 @@ class AbortPlanner:
         return full
 
     def _plan(self, state, site, weights, warm, e_nom, progress, spline_score, should_stop,
-              box_fraction: float) -> PlanOutcome:
+              box_fraction: float, warm_opts: dict = IPOPT_WARM) -> PlanOutcome:
         kname = "entry" if state.get("phase") == "entry" else "abort"
         kind = self.kinds[kname]
         kind.check(state)
@@ -417,8 +430,9 @@ class AbortPlanner:
             # primal-dual warm start from a neighbouring plan (same NLP, or the entry phase of
             # an abort plan for an entry re-plan: multipliers matched by name)
             donor = guess if isinstance(guess, Solution) else getattr(guess, "multipliers", None)
-            duals = opts is IPOPT_WARM and donor is not None and donor.lam_g is not None
-            opts = IPOPT_FAST if (opts is IPOPT_WARM and not duals) else opts
+            warm_set = any(opts is o for o in WARM_OPTIONS)
+            duals = warm_set and donor is not None and donor.lam_g is not None
+            opts = IPOPT_FAST if (warm_set and not duals) else opts
             # always interruptible: one solver per option set serves readiness and failure plans
             sol = tr.solve(params, guess, opts, variable_bounds=bounds, warm_start_duals=duals,
                            should_stop=should_stop or _never)
@@ -505,7 +519,7 @@ class AbortPlanner:
             if verdict is not None:
                 return verdict
             warm = elastic if converged else None
-        if warm is not None and (done := try_hard("hard-warm", warm, IPOPT_WARM)):
+        if warm is not None and (done := try_hard("hard-warm", warm, warm_opts)):
             return done
         direct = True  # the planning mesh from the guess
         if self.mesh_sequencing:

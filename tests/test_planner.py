@@ -139,7 +139,8 @@ def test_in_flight_replan_starts_from_the_plan_flown_from_now_on():
     entries start on the nominal ascent), it converges in a few iterations to the plan's own
     continuation: the same TAEM point, the same cost to 1 %. As a raw vector (its
     ascent still starting at the failure state, 10 s back) it took 74 (12 shifted; 46 / 17 at
-    20 s; at 50 % 14 / 13)."""
+    20 s; at 50 % 14 / 13); shifted, with the barrier started at 1e-8 (IPOPT_REPLAN), 4 (at 1e-6,
+    the failure plans' start: 12)."""
     from tal_planner import dynamics as dyn
     from tal_planner.planner import _remaining_guess
     planner = AbortPlanner()  # the failure plan seeded from the shipped table, as on board
@@ -152,7 +153,7 @@ def test_in_flight_replan_starts_from_the_plan_flown_from_now_on():
     st = dict(zip(dyn.ASCENT_STATES, x), t0=t)
     out = planner.plan(st, site, warm=sol, in_flight=True, spline_score=False)
     assert out.status == "solved" and [a["step"] for a in out.attempts] == ["hard-warm"]
-    assert out.iterations <= 20, out.iterations
+    assert out.iterations <= 8, out.iterations
     assert out.score.total == pytest.approx(base.score.total, rel=1e-2)  # (its integrals from now on)
     e = planner.veh.taem_box_half_width
     xa, xb = out.solution.phases["entry"].x[-1], sol.phases["entry"].x[-1]

@@ -365,4 +365,12 @@ MUTATIONS = [
         "new": "    if not math.isfinite(best) or all(s in answered for s in first):\n        return set(waiting) if",
         "tests": ["tests/test_faults.py", "tests/test_decision_rule.py", "-k", "cannot_win_is_planned or released"],
     },
+    {
+        "name": "replan-barrier-starts-as-a-failure-plans",
+        "what": "an in-flight ascent re-plan starts IPOPT's barrier at the failure plans' 1e-6, not 1e-8, though its warm start is the optimum it continues",
+        "file": "tal_planner/planner.py",
+        "old": "IPOPT_REPLAN = dict(IPOPT_WARM, mu_init=1e-8)\n",
+        "new": "IPOPT_REPLAN = dict(IPOPT_WARM, mu_init=1e-6)\n",
+        "tests": ["tests/test_planner.py", "-k", "in_flight_replan"],
+    },
 ]
