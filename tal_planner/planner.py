@@ -116,7 +116,15 @@ IPOPT_SEQUENCE = dict(IPOPT_WARM)
 # readiness plan) is a different problem's optimum, and 1e-8 cost iterations there (Istres at
 # 225 s 25 -> 43, Dakar at 377.3 s 29 -> 30).
 IPOPT_REPLAN = dict(IPOPT_WARM, mu_init=1e-8)
-WARM_OPTIONS = (IPOPT_WARM, IPOPT_REPLAN)  # option sets that start from the guess's multipliers
+# A failure (or readiness) plan warm from a neighbouring failure time's plan (the warm-start
+# table's entry, this flight's readiness plan): the barrier starts at 1e-7. Measured over 48
+# failure-time / site pairs of the six sites from the table (9.7-358 s): 531 IPOPT iterations in
+# all against 672 at 1e-6, the same costs to 1e-5 (most plans 12-15 -> 7-9; five of the 48 took
+# more, Dakar at 319.9 s 18 -> 27). Entry re-plans keep IPOPT_WARM: their warm start is the plan
+# flown under other aerodynamics, far from the new optimum, and 1e-7 cost iterations there
+# (27 glides re-planned under CL x 0.95-1.08: 2582 against 2347).
+IPOPT_NEIGHBOUR = dict(IPOPT_WARM, mu_init=1e-7)
+WARM_OPTIONS = (IPOPT_WARM, IPOPT_REPLAN, IPOPT_NEIGHBOUR)  # option sets that start from the guess's multipliers
 
 
 # In-flight re-plans (ascent catch-ups, OMS-phase and entry re-plans) stop after this much wall
@@ -257,7 +265,7 @@ class AbortPlanner:
             tr = self.transcription(self.kinds[kind].meshes, kind)
             coarse = self.transcription(self._coarse(self.kinds[kind].meshes), kind) if mesh_sequencing else None
             if prebuild:  # the IPOPT solvers of the first attempts too (measured: ~1.3 s each)
-                for opts in (IPOPT_FAST, IPOPT_WARM) + ((IPOPT_REPLAN,) if kind == "abort" else ()):
+                for opts in (IPOPT_FAST, IPOPT_WARM) + ((IPOPT_NEIGHBOUR, IPOPT_REPLAN) if kind == "abort" else ()):
                     tr.prepare(opts, interruptible=True)
                 if coarse is not None:
                     coarse.prepare(IPOPT_FAST, interruptible=True)
@@ -382,7 +390,7 @@ class AbortPlanner:
         t_tab = time.perf_counter()
         warm, t_entry = (warm, None) if in_flight else self.nearer_warm_start(state, site, warm)
         lookup = {"step": "table", "t_s": t_entry, "time_s": time.perf_counter() - t_tab}
-        warm_opts = IPOPT_WARM
+        warm_opts = IPOPT_WARM if in_flight or state.get("phase") == "entry" else IPOPT_NEIGHBOUR
         if in_flight and isinstance(warm, Solution) and state.get("phase") != "entry":
             warm = _remaining_guess(warm, float(state.get("t0", 0.0)))
             warm_opts = IPOPT_REPLAN if isinstance(warm, Guess) else IPOPT_WARM  # (from now on)

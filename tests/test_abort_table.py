@@ -69,7 +69,9 @@ def test_a_failure_between_grid_times_starts_from_the_nearest_entry_and_reaches_
     o = planner.plan(st, site, spline_score=False)
     assert o.status == "solved"
     assert [a["step"] for a in o.attempts][:2] == ["table", "hard-warm"] and o.attempts[0]["t_s"] == 195.0
-    assert o.iterations < 30
+    # primal-dual from the entry 1.5 s away, the barrier started at 1e-7 (IPOPT_NEIGHBOUR):
+    # measured 9 iterations (14 at IPOPT_WARM's 1e-6)
+    assert o.iterations <= 10, o.attempts
     monkeypatch.setattr(planner, "table", None)
     cold = planner.plan(st, site, spline_score=False)
     assert cold.attempts[0]["step"] == "guess"

@@ -373,4 +373,12 @@ MUTATIONS = [
         "new": "IPOPT_REPLAN = dict(IPOPT_WARM, mu_init=1e-6)\n",
         "tests": ["tests/test_planner.py", "-k", "in_flight_replan"],
     },
+    {
+        "name": "failure-plan-barrier-starts-as-an-entry-replans",
+        "what": "a failure plan warm from the table's neighbouring entry starts IPOPT's barrier at 1e-6, not 1e-7",
+        "file": "tal_planner/planner.py",
+        "old": "IPOPT_NEIGHBOUR = dict(IPOPT_WARM, mu_init=1e-7)\n",
+        "new": "IPOPT_NEIGHBOUR = dict(IPOPT_WARM, mu_init=1e-6)\n",
+        "tests": ["tests/test_abort_table.py", "-k", "between_grid_times"],
+    },
 ]
