@@ -273,7 +273,7 @@ def test_infeasibility_reason_gives_downrange_and_crossrange_in_km(planner, veh)
 def test_infeasible_against_the_shrunk_box_is_retried_against_the_full_box(planner, monkeypatch):
     calls = []
 
-    def fake(state, site, weights, warm, e_nom, progress, spline_score, should_stop, box_fraction):
+    def fake(state, site, weights, warm, e_nom, progress, spline_score, should_stop, box_fraction, warm_opts=None):
         calls.append(box_fraction)
         if box_fraction < 1.0:
             return PlanOutcome(site, "infeasible", "shrunk box out of reach", weights, elastic="E")
