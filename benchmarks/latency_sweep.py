@@ -15,7 +15,10 @@ deactivated and activated: no warm memory, no readiness verdicts). Modes:
 
 Per point: latency = the sim's EngineFailure publish -> the probe's reception of the
 AbortDecision (wall, one clock); each site's readiness age at the failure (sim s since the
-state of its newest finished readiness plan; inf, null in the JSON = none); with --replan-at S > 0 the ascent
+state of its newest finished readiness plan; inf, null in the JSON = none) and verdict age (its
+newest verdict, a readiness plan's or, with --table-verdicts on (the planner's
+readiness_from_table), the warm-start table's, with its source); per mode the points more than
+one period after the start with no plan / no verdict for some site; with --replan-at S > 0 the ascent
 re-plan S s after the failure (request -> plan, the sim's wall timer). Two site sets: the
 thesis's two sites and the six real TAL sites (dakar, banjul, ben_guerir, moron, zaragoza,
 istres), each on the same cores. Prints per-point rows, p50 / p95 / max per (sites, mode), and
@@ -23,7 +26,7 @@ ends with one JSON line (`warm_max_s`, `cold_max_s`, `replan_max_s`, `warm_p95_s
 
     .venv/bin/python benchmarks/latency_sweep.py [--n 40] [--site-sets thesis,six]
         [--modes warm-demo,warm-afap,cold] [--lead 25] [--period 10] [--replan-at 20]
-        [--warm-table shipped|none|PATH]
+        [--warm-table shipped|none|PATH] [--table-verdicts on|off]
 """
 from __future__ import annotations
 
@@ -69,6 +72,7 @@ def run_point(system, probe, fid, t_fail, mode, a):
     warm = mode != "cold"
     extra = {} if a.boundary_tolerance is None else {"boundary_tolerance_s": float(a.boundary_tolerance)}
     extra.update({} if a.reach_period is None else {"reach_period_s": float(a.reach_period)})
+    extra.update(readiness_from_table=a.table_verdicts == "on")
     new_flight(system, readiness_enabled=warm, readiness_period_s=a.period, **extra)
     start = max(a.t_lo, t_fail - a.lead)
     rate = a.demo_rate if mode == "warm-demo" else 0.0
@@ -81,12 +85,15 @@ def run_point(system, probe, fid, t_fail, mode, a):
                           name=f"sim_sweep_{fid}")
     sim.start()
     got_fail = wait_for(lambda: getattr(sim, "failure_wall", None) is not None, 600)
-    ages = {}
+    ages, vages, vsrc = {}, {}, {}
     if got_fail:
         newest = dict(system.planner.readiness_newest)
         ages = {s: (t_fail - newest[s]) if s in newest else math.inf for s in system.planner.sites}
+        verdicts, vsrc = dict(system.planner.readiness_verdicts), dict(system.planner.verdict_source)
+        vages = {s: (t_fail - verdicts[s][0]) if s in verdicts else math.inf for s in system.planner.sites}
     dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
-    row = {"t_fail": t_fail, "mode": mode, "failure_id": fid, "start_s": start, "readiness_age_s": ages}
+    row = {"t_fail": t_fail, "mode": mode, "failure_id": fid, "start_s": start, "readiness_age_s": ages,
+           "verdict_age_s": vages, "verdict_source": vsrc}
     if not dec:
         row.update(latency_s=math.nan, chosen="", feasible=False, replan_s=math.nan)
     else:
@@ -149,10 +156,12 @@ def run_site_set(name, sites, a, ctx):
                 fid += 1
                 r = run_point(system, probe, fid, t_fail, mode, a) | {"sites": name}
                 rows.append(r)
-                ages = [v for v in r["readiness_age_s"].values()]
+                ages, vages = list(r["readiness_age_s"].values()), list(r["verdict_age_s"].values())
                 print(f"[{name}] {mode:<9} t_fail {t_fail:6.1f} s: decision {r['latency_s']:6.2f} s "
                       f"-> {r['chosen'] or 'NONE':<10} replan {r['replan_s']:5.2f} s  "
-                      f"readiness age max {max(ages) if ages else math.nan:5.1f} s", flush=True)
+                      f"readiness age max {max(ages) if ages else math.nan:5.1f} s, verdict age max "
+                      f"{max(vages) if vages else math.nan:5.1f} s ({', '.join(sorted(set(r['verdict_source'].values()))) or '-'})",
+                      flush=True)
                 if a.verbose:
                     for sid, sp in sorted(r.get("site_plans", {}).items(), key=lambda kv: kv[1]["in_s"] or math.inf):
                         print(f"    {sid:<10} in {sp['in_s'] if sp['in_s'] is not None else math.nan:5.2f} s "
@@ -179,6 +188,8 @@ def main():
     ap.add_argument("--demo-rate", type=float, default=4.0)
     ap.add_argument("--replan-at", type=float, default=20.0, help="ascent re-plan this many sim s after the failure (0 = none)")
     ap.add_argument("--warm-table", default="shipped", help="planner warm_table: shipped, none or a path")
+    ap.add_argument("--table-verdicts", choices=("on", "off"), default="on",
+                    help="planner readiness_from_table: the warm-start table's verdicts while on its ascent")
     ap.add_argument("--out", default=None, help="write the rows as JSON lines here")
     ap.add_argument("--domain-id", type=int, default=None)
     a = ap.parse_args()
@@ -208,16 +219,24 @@ def main():
 
     table = {}
     print("\nsites   mode       failure->decision p50 / p95 / max [s]   re-plan p50 / p95 / max [s]   "
-          "readiness age max [s]   no decision")
+          "readiness age max [s]   verdict age max [s]   no decision")
     for name in sets:
         for mode in a.modes:
             rs = [r for r in rows if r["sites"] == name and r["mode"] == mode]
             lat, rp = stats(r["latency_s"] for r in rs), stats(r["replan_s"] for r in rs)
             age = max((v for r in rs for v in r["readiness_age_s"].values()), default=math.nan)
+            vage = max((v for r in rs for v in r["verdict_age_s"].values()), default=math.nan)
+            # the issue's bar: a round finished before every failure more than one period after the start
+            late = [r for r in rs if r["t_fail"] - r["start_s"] > a.period]
             table[f"{name}/{mode}"] = {"decision": lat, "replan": rp, "readiness_age_max_s": age,
+                                       "verdict_age_max_s": vage,
+                                       "no_plan_after_a_period": sum(1 for r in late if any(
+                                           not math.isfinite(v) for v in r["readiness_age_s"].values())),
+                                       "no_verdict_after_a_period": sum(1 for r in late if any(
+                                           not math.isfinite(v) for v in r["verdict_age_s"].values())),
                                        "no_decision": sum(1 for r in rs if not math.isfinite(r["latency_s"]))}
             print(f"{name:<7} {mode:<10} {lat['p50']:8.2f} / {lat['p95']:6.2f} / {lat['max']:6.2f}"
-                  f"{rp['p50']:20.2f} / {rp['p95']:5.2f} / {rp['max']:5.2f}{age:18.1f}"
+                  f"{rp['p50']:20.2f} / {rp['p95']:5.2f} / {rp['max']:5.2f}{age:18.1f}{vage:22.1f}"
                   f"{table[f'{name}/{mode}']['no_decision']:14d}")
 
     def worst(key, sel, field="max"):
@@ -229,6 +248,8 @@ def main():
         "replan_max_s": worst("replan", lambda k: True),
         "warm_p95_six_sites_s": worst("decision", lambda k: k.startswith("six/warm"), "p95"),
         "readiness_age_max_s": {k: t["readiness_age_max_s"] for k, t in table.items() if "/warm" in k},
+        "verdict_age_max_s": {k: t["verdict_age_max_s"] for k, t in table.items() if "/warm" in k},
+        "table_verdicts": a.table_verdicts,
         "table": table, "warm_table": a.warm_table, "n": a.n, "lead_s": a.lead, "period_s": a.period, "configure_s": cfgs,
         "cpu_count": os.cpu_count(), "load_average_end": os.getloadavg(), "wall_s": time.perf_counter() - t0,
     }

@@ -15,6 +15,11 @@ in the table (the nearest entry is 1.5-5 s away from each). Each site's plans ar
 guess; the better of the two is kept (solved before infeasible, then the lower NLP objective: a
 chain can drift into a worse local minimum). Onboard planner, weights (1, 1, 1).
 
+Each entry is also the planner's verdict for that state (solved with its Eq. 7.1 cost, or
+infeasible): a readiness verdict that needs no solve while the vehicle flies the ascent the table
+was planned on (`verdict_for`; the planner node's `readiness_from_table`: at rate 0 the vehicle
+crosses a readiness period in a fraction of a round's wall time).
+
 Stored per site and grid time: the raw (scaled) decision vector in float32 and the multipliers
 in float16 scaled by their largest magnitude (a warm start, not a plan: the planner re-solves and
 re-checks it; measured at 50 % -> Senegal: 13-14 IPOPT iterations from float64, float32 or
@@ -38,9 +43,9 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["AbortTable", "TableIncompatible", "NO_TABLE", "table_path", "GRID_S", "DEFAULT_PATH", "structure_digest", "build_site",
-           "build_table", "main"]
+           "build_table", "on_entry_ascent", "main"]
 
-FORMAT = 1
+FORMAT = 2  # 2: the verdict's cost per entry
 DEFAULT_PATH = Path(__file__).resolve().parent / "data" / "abort_table.npz"
 GRID_S = tuple(5.0 + 10.0 * k for k in range(39))  # 5 ... 385 s
 # A table entry is used only for a failure state this close to the entry's (the nominal ascent
@@ -50,9 +55,16 @@ MAX_DT_S = 10.0
 MAX_DISTANCE_M = 150e3
 MAX_DV_MPS = 300.0
 STATUS = ("solved", "infeasible", "failed")
+# An entry is the verdict for a state (`verdict_for`) when that state is the entry's own failure
+# state moved on by at most VERDICT_MAX_DT_S of flight: within VERDICT_MAX_DISTANCE_M of where the
+# entry's velocity takes it and VERDICT_MAX_DV_MPS of its speed (a nominal-ascent replay matches to
+# interpolation round-off; a dispersed ascent does not, and waits for its own readiness plan).
+VERDICT_MAX_DT_S = 1.0
+VERDICT_MAX_DISTANCE_M = 2000.0
+VERDICT_MAX_DV_MPS = 5.0 + 40.0 * VERDICT_MAX_DT_S  # (the mated stack accelerates at up to ~3 g)
 STATE_KEYS = ("t0", "r", "theta", "phi", "v", "gamma", "chi", "m1", "m2")
 F16_TOP = 3.0e4  # the largest stored |multiplier| maps here (float16 tops out at 65504)
-_FIELDS = ("t", "status", "x", "lam_x", "lam_g", "lam_scale", "p", "s0")
+_FIELDS = ("t", "status", "x", "lam_x", "lam_g", "lam_scale", "p", "s0", "cost")
 
 
 NO_TABLE = ("", "none")  # warm_table values (node parameter) that mean no table
@@ -85,6 +97,7 @@ class _SiteEntries:
     lam_scale: np.ndarray  # (n,) multiplier scale (largest |multiplier| / F16_TOP)
     p: np.ndarray        # (n, np) NLP parameter vectors
     s0: np.ndarray       # (n, len(STATE_KEYS)) failure states (SI)
+    cost: np.ndarray     # (n,) Eq. 7.1 total of the accepted plan (NaN: infeasible)
 
 
 class AbortTable:
@@ -118,6 +131,23 @@ class AbortTable:
         if abs(e.t[i] - t0) > MAX_DT_S or dist > MAX_DISTANCE_M or abs(float(state["v"]) - s["v"]) > MAX_DV_MPS:
             return None
         return i, float(e.t[i])
+
+    def verdict_for(self, site_id: str, state: dict) -> tuple[float, bool, float] | None:
+        """(entry time, reachable?, Eq. 7.1 cost or NaN) of the newest entry for `site_id` at or
+        before state["t0"] whose failure state this state is, moved on by at most
+        VERDICT_MAX_DT_S (`on_entry_ascent`); None when there is none."""
+        e = self.sites.get(site_id)
+        if e is None or not len(e.t):
+            return None
+        t0 = float(state["t0"])
+        back = np.flatnonzero((e.t <= t0 + 1e-9) & (e.t >= t0 - VERDICT_MAX_DT_S))
+        if not len(back):
+            return None
+        i = int(back[np.argmax(e.t[back])])
+        if not on_entry_ascent(state, dict(zip(STATE_KEYS, e.s0[i]))):
+            return None
+        ok = STATUS[int(e.status[i])] == "solved"
+        return float(e.t[i]), ok, float(e.cost[i]) if ok else math.nan
 
     def solution(self, site_id: str, index: int, tr):
         """The stored entry as a Solution of transcription `tr` (TableIncompatible if `tr` is
@@ -200,7 +230,8 @@ def build_site(site_id: str, times=GRID_S, planner=None, log=None) -> dict:
         st = nom.state_at(t)
         k = max(float(np.max(np.abs(sol.lam_x))), float(np.max(np.abs(sol.lam_g))), 1e-300) / F16_TOP
         rows.append((float(t), STATUS.index(v.status), sol.x_raw, sol.lam_x / k, sol.lam_g / k, k,
-                     tr.param_vector(sol.params), [float(st[key]) for key in STATE_KEYS]))
+                     tr.param_vector(sol.params), [float(st[key]) for key in STATE_KEYS],
+                     float(v.cost) if v.status == "solved" else math.nan))
     cols = list(zip(*rows)) if rows else [[]] * len(_FIELDS)
     nw, ng = tr.w.numel(), len(tr.lbg)
     arrays = {"t": np.array(cols[0], dtype=float), "status": np.array(cols[1], dtype=np.int8),
@@ -209,9 +240,29 @@ def build_site(site_id: str, times=GRID_S, planner=None, log=None) -> dict:
               "lam_g": np.array(cols[4], dtype=np.float16).reshape(-1, ng),
               "lam_scale": np.array(cols[5], dtype=float),
               "p": np.array(cols[6], dtype=float).reshape(len(rows), -1),
-              "s0": np.array(cols[7], dtype=float).reshape(-1, len(STATE_KEYS))}
+              "s0": np.array(cols[7], dtype=float).reshape(-1, len(STATE_KEYS)),
+              "cost": np.array(cols[8], dtype=float)}
     return {"site_id": site_id, "arrays": arrays, "verdicts": verdicts, "skipped": skipped,
             "digest": structure_digest(tr), "wall_s": time.perf_counter() - w0}
+
+
+def on_entry_ascent(state: dict, s0: dict) -> bool:
+    """Is `state` {t0, r, theta, phi, v, ...} the state s0 (an entry's failure state) moved on along
+    its velocity for dt = state t0 - s0 t0 in [0, VERDICT_MAX_DT_S]: within VERDICT_MAX_DISTANCE_M of
+    that point (great-circle along the heading, straight up; over <= 8 km) and VERDICT_MAX_DV_MPS in
+    speed?"""
+    from .geometry import central_angle, point_along
+    dt = float(state["t0"]) - float(s0["t0"])
+    if not -1e-9 <= dt <= VERDICT_MAX_DT_S + 1e-9:
+        return False
+    if abs(float(state["v"]) - float(s0["v"])) > VERDICT_MAX_DV_MPS:
+        return False
+    r0, v0, gamma0 = float(s0["r"]), float(s0["v"]), float(s0["gamma"])
+    # where s0's velocity takes it in dt: along its heading chi (east = 0, north = pi/2), and up
+    lon, lat = point_along(float(s0["theta"]), float(s0["phi"]), float(s0["chi"]), v0 * math.cos(gamma0) * dt / r0)
+    off_h = r0 * float(central_angle(lon, lat, float(state["theta"]), float(state["phi"])))
+    off_r = float(state["r"]) - r0 - v0 * math.sin(gamma0) * dt
+    return math.hypot(off_h, off_r) <= VERDICT_MAX_DISTANCE_M
 
 
 def _better(va, sa, vb, sb) -> bool:

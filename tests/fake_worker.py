@@ -5,7 +5,8 @@ and restarts can be tested without building NLPs. The state may carry test contr
 status, default infeasible), ``edge_<site>`` (a ``boundary`` request at t_ahead is solved before
 it, infeasible after), ``margin_<site>`` (a ``reach`` request is solved with this many km to
 spare in each direction asked; failed without it), ``cost_<site>`` (a solved answer's cost), ``crash`` (os._exit in the solve), ``hang`` (never
-answer). A readiness, boundary or reach solve stops when pre-empted, as the real one does at its
+answer). planner_kwargs: ``build_s`` (build time), ``table_loaded`` ({site: True}: its
+"ready" says the warm-start table is loaded). A readiness, boundary or reach solve stops when pre-empted, as the real one does at its
 next IPOPT iteration."""
 import os
 import time
@@ -17,7 +18,10 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
     from tal_planner.ros.convert import failed_result
     _watch_parent(parent_pid)
     time.sleep(float((planner_kwargs or {}).get("build_s", 0.0)))
-    res_conn.send(("ready", site_id, 0.01))
+    # planner_kwargs "table_loaded": {site: True} says this site's planner loaded the warm-start table
+    res_conn.send(("ready", site_id, {"build_s": 0.01,
+                                      "table": bool((planner_kwargs or {}).get("table_loaded", {}).get(site_id))})
+                  if (planner_kwargs or {}).get("table_loaded") else ("ready", site_id, 0.01))
     while True:
         try:
             req = req_conn.recv()

@@ -292,6 +292,20 @@ def test_a_site_whose_readiness_cost_cannot_win_is_not_waited_for(decision, spai
         assert "costs 3.200" in spain.reason and "5%" in spain.reason, spain.reason
 
 
+def test_the_newest_readiness_verdict_holds(decision):
+    """A readiness round can finish after a later verdict (the warm-start table's, source "table"):
+    Spain unreachable at T50 - 5 s stays its verdict when a round from T50 - 10 s finds it
+    reachable, so Spain is not waited for (it was overwritten by the older verdict)."""
+    node = decision(deadline_s=30.0, decision_grace_s=30.0)
+    newer = readiness_msg(T50 - 5.0, {"senegal": True, "spain": False})
+    newer.source = "table"
+    node._on_readiness(newer)
+    node._on_readiness(readiness_msg(T50 - 10.0, {"senegal": True, "spain": True}))
+    assert node.readiness_verdicts["spain"] == (T50 - 5.0, False, pytest.approx(math.nan, nan_ok=True))
+    spain = _senegal_in_spain_missing(node, 475, "newest", True)
+    assert "not waited for" in spain.reason
+
+
 def capability_msg(t, windows: dict):
     """AbortCapability at t: site -> (open, open_unc, close, close_unc)."""
     from tal_msgs.msg import AbortCapability
@@ -809,6 +823,77 @@ def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
         assert 0.9 <= time.monotonic() - w < 2.0 and not results(planner, fid, "senegal")
         assert wait_for(lambda: results(planner, fid, "senegal"), 5)
     assert results(planner, fid, "spain")[0]["status"] == "solved"
+
+
+def test_readiness_verdicts_from_the_table_while_on_its_ascent(ctx):
+    """readiness_from_table: a nominal state 0.4 s after a table entry's failure time gives each
+    site whose worker loaded the table (the stand-in says so in its "ready") the entry's verdict
+    for that time, at once, as no readiness solve could at rate 0: one SiteReachability (source
+    "table"); the failure priority then defers the site the table finds unreachable. Not for a
+    state 5 km off the ascent, not 1.5 s after the entry, not for a worker without the table, not
+    with the parameter off; a readiness solve from a later state replaces it."""
+    from tal_planner.ros.planner_node import PlannerNode
+    from tal_planner.propagate import nominal
+    from tal_planner.abort_table import STATUS
+    n = PlannerNode(f"planner_table_{next(_names)}", context=ctx, parameter_overrides=[
+        Parameter("sites", value=SITES), Parameter("readiness_enabled", value=True),
+        Parameter("readiness_period_s", value=600.0), Parameter("boundary_tolerance_s", value=0.0),
+        Parameter("reach_period_s", value=0.0)])
+    n.worker_target = fake_worker_main
+    n.worker_kwargs = {"table_loaded": {"senegal": True, "spain": True}}
+    n.trigger_configure()
+    n.trigger_activate()
+    try:
+        assert n.table is not None and all(n.pool.has_table(s) for s in SITES)
+        e_sen, e_spa = n.table.sites["senegal"], n.table.sites["spain"]
+        # a grid time where Senegal is reachable and Spain is not (late in the ascent)
+        tg = max(t for t in e_spa.t if t <= 375.0 and t in e_sen.t and STATUS[int(e_spa.status[list(e_spa.t).index(t)])] == "infeasible"
+                 and STATUS[int(e_sen.status[list(e_sen.t).index(t)])] == "solved")
+        cost_sen = float(e_sen.cost[list(e_sen.t).index(tg)])
+        nom = nominal()
+        sent = n.published.get(T.ABORT_READINESS, 0)
+
+        def table_verdicts(st):
+            with n._lock:
+                n._readiness_from_table(st)
+            return {s: v for s, v in n.readiness_verdicts.items() if n.verdict_source.get(s) == "table"}
+
+        off = dict(nom.state_at(tg + 0.4))
+        off["r"] += 5000.0
+        assert table_verdicts(off) == {}
+        assert table_verdicts(nom.state_at(tg + 1.5)) == {}
+        assert n.set_parameters([Parameter("readiness_from_table", value=False)])[0].successful
+        assert table_verdicts(nom.state_at(tg + 0.4)) == {}
+        assert n.set_parameters([Parameter("readiness_from_table", value=True)])[0].successful
+        got = table_verdicts(nom.state_at(tg + 0.4))
+        assert got["senegal"] == (tg, True, pytest.approx(cost_sen)) and math.isfinite(cost_sen)
+        assert got["spain"][:2] == (tg, False)
+        assert n.published.get(T.ABORT_READINESS, 0) == sent + 1
+        assert table_verdicts(nom.state_at(tg + 0.6)) == got  # once per entry
+        assert n.published.get(T.ABORT_READINESS, 0) == sent + 1
+        # the failure: Spain (unreachable by the table) is planned after Senegal (no readiness
+        # solve due at the failure's state: the table's verdicts alone)
+        n.readiness_submitted.update({s: tg + 0.9 for s in SITES})
+        n._on_state(state_msg(t=tg + 0.9))
+        n.latest_state.update(sleep_s=0.5, status_senegal="solved", cost_senegal=1.0)
+        n._on_failure(failure_msg(476, tg + 0.9))
+        assert set(n.failures[476]["waiting"]) == {"spain"} and "unreachable" in n.failures[476]["waiting"]["spain"]
+        assert wait_for(lambda: results(n, 476, "senegal"), 5)
+        # a new flight: a readiness solve from a later state replaces the table's verdict
+        new_flight(n)
+        table_verdicts(nom.state_at(tg + 0.4))
+        with n._lock:
+            n._maybe_readiness(dict(nom.state_at(tg + 2.0), status_spain="solved", cost_spain=3.0))
+        assert wait_for(lambda: n.verdict_source.get("spain") == "readiness", 5)
+        assert n.readiness_verdicts["spain"] == (tg + 2.0, True, 3.0)
+        # a worker that did not load the table gives no table verdicts
+        n.pool._workers["spain"].table = False
+        new_flight(n)
+        assert set(table_verdicts(nom.state_at(tg + 0.4))) == {"senegal"}
+    finally:
+        n.trigger_deactivate()
+        n.trigger_cleanup()
+        n.destroy_node()
 
 
 def test_a_failure_plan_cancelled_while_queued_is_not_solved(planner):

@@ -135,7 +135,7 @@ def test_field_types():
     lambda: EngineFailure(t_failure_s=212.5, engine=2, failure_id=99),
     lambda: ReplanRequest(t_request_s=1034.7, failure_id=99, lift_scale=1.196, drag_scale=1.049),
     lambda: SiteReachability(t_s=5.0, site_ids=["A", "B"], reachable=[True, False],
-                             cost=[1.0, float("inf")], reason=["", "range"]),
+                             cost=[1.0, float("inf")], reason=["", "range"], source="table"),
     lambda: sample_phase(),
 ])
 def test_cdr_round_trip(make):

@@ -6,3 +6,5 @@ string[] site_ids
 bool[] reachable
 float64[] cost                  # score_total of the readiness plan (NaN if not reachable)
 string[] reason                 # empty if reachable
+string source                   # "readiness": planned in flight from the state of t_s; "table": the
+                                # warm-start table's verdicts for that state (tal_planner.abort_table)

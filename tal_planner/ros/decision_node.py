@@ -216,14 +216,16 @@ class DecisionNode(LifecycleNode):
             self.get_logger().warning(f"malformed readiness verdicts at t={msg.t_s}: ignored")
             return
         with self._lock:
-            if self._latched("readiness", msg, (repr(t),)):
+            if self._latched("readiness", msg, (repr(t), msg.source)):  # (a solve and the table can share t)
                 return
             reasons = list(msg.reason) + [""] * (len(msg.site_ids) - len(msg.reason))
             costs = list(msg.cost) + [math.nan] * (len(msg.site_ids) - len(msg.cost))
             for sid, ok, why, c in zip(msg.site_ids, msg.reachable, reasons, costs):
                 # a verdict is a SOLVED plan or an infeasibility proof ("infeasible: ..."); a site
                 # not planned (worker down, solve killed or failed) has none and stays waited for
-                if ok or why.startswith("infeasible"):
+                # the newest verdict per site (a readiness solve can finish after a later
+                # verdict from the warm-start table: SiteReachability.source)
+                if (ok or why.startswith("infeasible")) and t >= self.readiness_verdicts.get(str(sid), (-math.inf,))[0]:
                     self.readiness_verdicts[str(sid)] = (t, bool(ok), float(c) if ok else math.nan)
 
     @guarded

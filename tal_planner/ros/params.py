@@ -59,6 +59,13 @@ PLANNER_PARAMS = [
     Param("reach_period_s", 20.0, "reach margins (km to spare downrange and crossrange, tal_planner.reach) "
           "of each site reachable now, measured in idle time from the latest nominal state at most this "
           "often [s of sim time] (0 = off)", 0.0, 3600.0),
+    Param("readiness_from_table", True, "while the vehicle flies the ascent the warm-start table was planned "
+          "on (its state that of an entry's failure state moved on by at most 1 s: within 2 km, "
+          "tal_planner.abort_table.verdict_for), take the entry as the site's readiness verdict for the entry's "
+          "time (solved with its cost, or infeasible) for the sites whose worker loaded that table; published on "
+          "/abort/readiness with source 'table', replaced by a readiness solve from a later state. Keeps the "
+          "verdicts up at any replay rate (at rate 0 a readiness period passes in a fraction of a round's wall "
+          "time); false: verdicts from readiness solves only"),
     Param("failure_priority", True, "at a failure, plan first the sites that can win by the latest readiness "
           "verdicts; a site found unreachable, or whose readiness cost is more than 5 % above the cheapest "
           "reachable site's, is planned once the others have answered, once a feasible plan it could beat is in, "

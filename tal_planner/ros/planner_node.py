@@ -70,6 +70,8 @@ class PlannerNode(LifecycleNode):
         self.readiness_newest: dict[str, float] = {}     # site -> state time of its newest finished one
         self.readiness_reachable: dict[str, bool] = {}   # site -> its latest readiness verdict (plan or proof)
         self.readiness_verdicts: dict[str, tuple] = {}   # site -> (state time, reachable?, cost) of that verdict
+        self.verdict_source: dict[str, str] = {}         # site -> "readiness" (a solve) or "table" (readiness_from_table)
+        self.table = None                                # the warm-start table's entries (configure), for their verdicts
         self.callouts: list[dict] = []                   # {t_s, site_id, text} of this flight
         self.boundary_pending: dict[str, float] = {}     # site -> failure time of its bisection solve out
         self.boundary_log: list[dict] = []               # {site_id, t_s, status, solve_time_s} of each
@@ -153,6 +155,7 @@ class PlannerNode(LifecycleNode):
             try:
                 table = AbortTable.load(path)
                 predicted = table_verdicts(table)
+                self.table = table
                 self.get_logger().info(f"abort capability predicted from {path} (built {table.meta.get('built', '?')})")
             except (OSError, ValueError, KeyError) as exc:
                 self.get_logger().error(f"abort capability: no prediction ({type(exc).__name__}: {exc}); "
@@ -208,6 +211,7 @@ class PlannerNode(LifecycleNode):
             self.readiness_newest.clear()
             self.readiness_reachable.clear()
             self.readiness_verdicts.clear()
+            self.verdict_source.clear()
             self.callouts.clear()
             self.boundary_log.clear()
             self.reach_log.clear()
@@ -289,6 +293,7 @@ class PlannerNode(LifecycleNode):
         with self._lock:
             t_now = self.latest_state["t0"] if self.latest_state else math.nan
             ready_age = {s: t_now - t for s, t in self.readiness_newest.items()}
+            verdict = {s: (t_now - v[0], self.verdict_source.get(s, "")) for s, v in self.readiness_verdicts.items()}
         for s in list(self.sites) + list(self.unknown):
             st = DiagnosticStatus()
             st.name = f"{self.get_name()}: worker {s}"
@@ -307,7 +312,9 @@ class PlannerNode(LifecycleNode):
                   "last_death": h.get("last_death", ""), "running_s": f"{h.get('running_s', 0.0):.2f}",
                   "last_solve_kind": last.get("kind", ""), "last_solve_status": last.get("status", ""),
                   "last_solve_time_s": f"{last.get('solve_time_s', math.nan):.3f}",
-                  "readiness_age_s": f"{ready_age.get(s, math.nan):.1f}", "watchdog_kills": str(self.watchdog_kills),
+                  "readiness_age_s": f"{ready_age.get(s, math.nan):.1f}",
+                  "verdict_age_s": f"{verdict.get(s, (math.nan,))[0]:.1f}", "verdict_source": verdict.get(s, ("", ""))[1],
+                  "watchdog_kills": str(self.watchdog_kills),
                   "callback_errors": str(self.errors_caught)}
             st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
             arr.status.append(st)
@@ -339,6 +346,7 @@ class PlannerNode(LifecycleNode):
                 self._start_replan(fid, "requested")
                 return
             if msg.flight_phase == 0 and self.active_failure is None:
+                self._readiness_from_table(st)
                 self._maybe_readiness(st)
                 self._maybe_boundary()
             elif msg.flight_phase in (msg.ABORT_ASCENT, msg.ENTRY) and self.p.get("replan_period_s", 0) > 0:
@@ -778,6 +786,7 @@ class PlannerNode(LifecycleNode):
                         self.readiness_verdicts[res["site_id"]] = (
                             float(res["t0"]), res["status"] == "solved",
                             float(res.get("score_total", math.nan)) if res["status"] == "solved" else math.nan)
+                        self.verdict_source[res["site_id"]] = "readiness"
                     self._callout(res["site_id"], res["status"] == "solved", res["t0"])
                     if self.capability is not None:
                         self.capability.observe(res["site_id"], res["t0"], res["status"] == "solved",
@@ -817,33 +826,63 @@ class PlannerNode(LifecycleNode):
     def _finish_readiness(self, r: dict) -> None:
         """Publish the SiteReachability of a finished group: its sites, the sites whose worker was
         down when it started, and the unknown sites."""
-        from tal_msgs.msg import SiteReachability
         self.readiness_groups.pop(r["t"], None)
         if self._pub_ready is None or not self._active:
             return
+        rows = []
+        for s in [s for s in self.sites if s in r["results"] or s in r["down"]] + list(self.unknown):
+            res = r["results"].get(s)
+            if res is None:
+                rows.append((s, False, math.nan, self.unknown.get(s) or r["down"].get(s, "planner worker not running")))
+            else:
+                ok = res["status"] == "solved"
+                rows.append((s, ok, res["score_total"] if ok else math.nan, "" if ok else f"{res['status']}: {res['reason']}"))
+        self._publish_reachability(r["t"], rows, "readiness")
+        wall = time.perf_counter() - r["wall"]
+        self.readiness_log.append({"t": r["t"], "wall_s": wall, "sites": {s: (ok, c) for s, ok, c, _w in rows}})
+        self.get_logger().info(f"readiness t={r['t']:.1f} s ({wall:.1f} s wall): " + ", ".join(
+            f"{s} {'OK %.3f' % c if ok else 'NO'}" for s, ok, c, _w in rows))
+        self._publish_capability(r["t"])
+
+    def _publish_reachability(self, t: float, rows: list[tuple], source: str) -> None:
+        """One SiteReachability for state time t: rows (site, reachable?, cost, reason)."""
+        from tal_msgs.msg import SiteReachability
         m = SiteReachability()
         m.header.stamp = C.now_stamp(self)
         m.header.frame_id = "earth"
-        m.t_s = float(r["t"])
-        ids, reach, cost, why = [], [], [], []
-        for s in [s for s in self.sites if s in r["results"] or s in r["down"]] + list(self.unknown):
-            res = r["results"].get(s)
-            ids.append(s)
-            if res is None:
-                reach.append(False), cost.append(math.nan)
-                why.append(self.unknown.get(s) or r["down"].get(s, "planner worker not running"))
-            else:
-                ok = res["status"] == "solved"
-                reach.append(ok), cost.append(res["score_total"] if ok else math.nan)
-                why.append("" if ok else f"{res['status']}: {res['reason']}")
-        m.site_ids, m.reachable, m.cost, m.reason = ids, reach, cost, why
+        m.t_s = float(t)
+        m.site_ids = [r[0] for r in rows]
+        m.reachable = [bool(r[1]) for r in rows]
+        m.cost = [float(r[2]) for r in rows]
+        m.reason = [r[3] for r in rows]
+        m.source = source
         self._pub_ready.publish(m)
         self._count(T.ABORT_READINESS)
-        wall = time.perf_counter() - r["wall"]
-        self.readiness_log.append({"t": r["t"], "wall_s": wall, "sites": dict(zip(ids, zip(reach, cost)))})
-        self.get_logger().info(f"readiness t={r['t']:.1f} s ({wall:.1f} s wall): " + ", ".join(
-            f"{s} {'OK %.3f' % c if ok else 'NO'}" for s, ok, c in zip(ids, reach, cost)))
-        self._publish_capability(r["t"])
+
+    def _readiness_from_table(self, st: dict) -> None:
+        """The warm-start table's verdicts for this nominal state (`AbortTable.verdict_for`: the state
+        is an entry's failure state moved on by at most 1 s): for each site whose worker loaded the
+        table (its NLP checked) and whose newest verdict is older than the entry, the entry (solved
+        with its cost, or infeasible) is its readiness verdict for the entry's time. One
+        SiteReachability (source "table") per entry time; a readiness solve from a later state
+        replaces it. Parameter readiness_from_table."""
+        if (not self.p.get("readiness_enabled") or not self.p.get("readiness_from_table", True)
+                or self.table is None or self.pool is None or self._pub_ready is None or not self._active):
+            return
+        got: dict[float, dict] = {}
+        for s in self.sites:
+            if not self.pool.has_table(s):
+                continue
+            v = self.table.verdict_for(s, st)
+            if v is not None and v[0] > self.readiness_verdicts.get(s, (-math.inf,))[0] + 1e-9:
+                got.setdefault(v[0], {})[s] = v
+        for t, vs in sorted(got.items()):
+            self.readiness_verdicts.update(vs)
+            self.verdict_source.update({s: "table" for s in vs})
+            self._publish_reachability(t, [(s, ok, c, "" if ok else f"infeasible: the warm-start table's verdict for "
+                                            f"the nominal state of t={t:.1f} s") for s, (_t, ok, c) in vs.items()], "table")
+            self.get_logger().info(f"readiness t={t:.1f} s from the warm-start table: " + ", ".join(
+                f"{s} {'OK %.3f' % c if ok else 'NO'}" for s, (_t, ok, c) in vs.items()))
 
     def _count(self, topic: str) -> None:
         self.published[topic] = self.published.get(topic, 0) + 1

@@ -178,7 +178,9 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
         # arriving meanwhile (measured: +0.3 s to a decision at 100 %)
         from tal_planner.reach import ReachMeasure
         reach_measure = ReachMeasure(planner)
-        res_conn.send(("ready", site_id, time.perf_counter() - t))
+        # the warm-start table loaded (its NLP's structure checked here): the node may take its
+        # entries as readiness verdicts (planner parameter readiness_from_table)
+        res_conn.send(("ready", site_id, {"build_s": time.perf_counter() - t, "table": planner.table is not None}))
     except Exception as exc:  # noqa: BLE001
         res_conn.send(("error", site_id, f"{type(exc).__name__}: {exc}"))
         return
@@ -281,6 +283,14 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
             break
 
 
+def _ready_payload(payload) -> tuple[float, bool]:
+    """(build time [s], table loaded?) of a worker's "ready" message: {"build_s", "table"}, or the
+    build time alone (a worker without a table, e.g. a test stand-in)."""
+    if isinstance(payload, dict):
+        return float(payload.get("build_s", math.nan)), bool(payload.get("table", False))
+    return float(payload), False
+
+
 class _Worker:
     """One site's process, its pipes, its pre-empt flag and the requests it holds."""
 
@@ -294,6 +304,7 @@ class _Worker:
                                                      os.getpid()), name=f"tal-planner-{site_id}", daemon=True)
         self.built = False
         self.build_time = math.nan
+        self.table = False  # its planner loaded the warm-start table (checked against its NLP)
         self.error = ""
         self.started_wall = math.nan
         self.outstanding: dict[int, dict] = {}   # request id -> request (without the state)
@@ -372,8 +383,8 @@ class SiteWorkerPool:
                         continue  # read its last message first
                     tag, payload = "error", "worker process died while building"
                 if tag == "ready":
-                    w.built, w.build_time = True, float(payload)
-                    self.build_times[s] = float(payload)
+                    w.built, w.build_time, w.table = True, *_ready_payload(payload)
+                    self.build_times[s] = w.build_time
                 else:
                     w.error = self.errors[s] = str(payload)
                     w.dead = True
@@ -392,6 +403,11 @@ class SiteWorkerPool:
     def alive(self, site_id: str) -> bool:
         w = self._workers.get(site_id)
         return w is not None and w.built and not w.dead and w.proc.is_alive()
+
+    def has_table(self, site_id: str) -> bool:
+        """The site's worker is up and its planner loaded the warm-start table (its NLP checked)."""
+        w = self._workers.get(site_id)
+        return self.alive(site_id) and bool(w.table)
 
     def busy(self, site_id: str) -> bool:
         with self._lock:
@@ -538,12 +554,12 @@ class SiteWorkerPool:
     def _handle(self, w: _Worker, msg) -> None:
         tag, site, payload = msg
         if tag == "ready":
-            w.built, w.build_time = True, float(payload)
-            self.build_times[site] = float(payload)
+            w.built, w.build_time, w.table = True, *_ready_payload(payload)
+            self.build_times[site] = w.build_time
             self.errors.pop(site, None)
             if self.deaths.get(site):
-                self.log(f"planner worker for {site} restarted (build {payload:.1f} s)")
-                self.on_event("restarted", site, f"{payload:.1f} s")
+                self.log(f"planner worker for {site} restarted (build {w.build_time:.1f} s)")
+                self.on_event("restarted", site, f"{w.build_time:.1f} s")
             return
         if tag == "error":
             w.error = self.errors[site] = str(payload)
