@@ -59,9 +59,14 @@ STATUS = ("solved", "infeasible", "failed")
 # state moved on by at most VERDICT_MAX_DT_S of flight: within VERDICT_MAX_DISTANCE_M of where the
 # entry's velocity takes it and VERDICT_MAX_DV_MPS of its speed (a nominal-ascent replay matches to
 # interpolation round-off; a dispersed ascent does not, and waits for its own readiness plan).
-VERDICT_MAX_DT_S = 1.0
+# 5 s, not less: at rate 0 the planner node processes the newest state and drops the rest
+# (measured in a rate-0 sweep: the first state it took after the 105 s entry was 1.4 s after it,
+# so a 1 s bound missed that entry); the constant-velocity extrapolation is off the nominal ascent
+# by at most 14 m after 1 s and 335 m after 5 s (speed 28 / 133 m/s: the stack accelerates at up
+# to ~3 g), inside the bounds.
+VERDICT_MAX_DT_S = 5.0
 VERDICT_MAX_DISTANCE_M = 2000.0
-VERDICT_MAX_DV_MPS = 5.0 + 40.0 * VERDICT_MAX_DT_S  # (the mated stack accelerates at up to ~3 g)
+VERDICT_MAX_DV_MPS = 5.0 + 40.0 * VERDICT_MAX_DT_S
 STATE_KEYS = ("t0", "r", "theta", "phi", "v", "gamma", "chi", "m1", "m2")
 F16_TOP = 3.0e4  # the largest stored |multiplier| maps here (float16 tops out at 65504)
 _FIELDS = ("t", "status", "x", "lam_x", "lam_g", "lam_scale", "p", "s0", "cost")
@@ -249,7 +254,7 @@ def build_site(site_id: str, times=GRID_S, planner=None, log=None) -> dict:
 def on_entry_ascent(state: dict, s0: dict) -> bool:
     """Is `state` {t0, r, theta, phi, v, ...} the state s0 (an entry's failure state) moved on along
     its velocity for dt = state t0 - s0 t0 in [0, VERDICT_MAX_DT_S]: within VERDICT_MAX_DISTANCE_M of
-    that point (great-circle along the heading, straight up; over <= 8 km) and VERDICT_MAX_DV_MPS in
+    that point (great-circle along the heading, straight up; over <= 40 km) and VERDICT_MAX_DV_MPS in
     speed?"""
     from .geometry import central_angle, point_along
     dt = float(state["t0"]) - float(s0["t0"])

@@ -69,17 +69,17 @@ def test_an_entry_is_a_converged_plan_of_todays_model(planner, site_id, t):
     assert np.max(np.abs(resolved.x_raw - stored.x_raw)) < 1e-3
 
 
-def test_an_entry_is_the_verdict_for_its_state_moved_on_by_up_to_a_second(planner):
-    """verdict_for: the nominal state 0-1 s after an entry's failure time is that entry's state
-    moved on along its velocity (to ~10 m over a second); 1.5 s after, 2.5 km off its track, or
-    60 m/s off its speed, it is not (a verdict for a dispersed ascent is its own readiness plan's)."""
+def test_an_entry_is_the_verdict_for_its_state_moved_on_by_up_to_5_s(planner):
+    """verdict_for: the nominal state 0-5 s after an entry's failure time is that entry's state
+    moved on along its velocity (to ~340 m over 5 s); 5.5 s after, 2.5 km off its track, or
+    250 m/s off its speed, it is not (a verdict for a dispersed ascent is its own readiness plan's)."""
     tab, nom = planner.table, nominal()
     e = tab.sites["senegal"]
     i = int(np.flatnonzero(e.t == 195.0)[0])
     want = (195.0, at.STATUS[int(e.status[i])] == "solved", pytest.approx(float(e.cost[i]), nan_ok=True))
-    for dt in (0.0, 0.5, 1.0):
+    for dt in (0.0, 1.0, 5.0):
         assert tab.verdict_for("senegal", nom.state_at(195.0 + dt)) == want, dt
-    assert tab.verdict_for("senegal", nom.state_at(196.5)) is None
+    assert tab.verdict_for("senegal", nom.state_at(200.5)) is None
     assert tab.verdict_for("senegal", nom.state_at(194.5)) is None  # (the entry before is 9.5 s back)
     st = nom.state_at(195.5)
     s0 = dict(zip(at.STATE_KEYS, e.s0[i]))
@@ -88,7 +88,7 @@ def test_an_entry_is_the_verdict_for_its_state_moved_on_by_up_to_a_second(planne
     assert tab.verdict_for("senegal", dict(st, r=st["r"] + 1500.0)) == want
     assert tab.verdict_for("senegal", dict(st, r=st["r"] + 2500.0)) is None
     assert tab.verdict_for("senegal", dict(st, phi=st["phi"] + 2500.0 / st["r"])) is None
-    assert tab.verdict_for("senegal", dict(st, v=st["v"] + 60.0)) is None
+    assert tab.verdict_for("senegal", dict(st, v=st["v"] + 250.0)) is None
     assert tab.verdict_for("atlantis", st) is None
 
 

@@ -830,7 +830,7 @@ def test_readiness_verdicts_from_the_table_while_on_its_ascent(ctx):
     site whose worker loaded the table (the stand-in says so in its "ready") the entry's verdict
     for that time, at once, as no readiness solve could at rate 0: one SiteReachability (source
     "table"); the failure priority then defers the site the table finds unreachable. Not for a
-    state 5 km off the ascent, not 1.5 s after the entry, not for a worker without the table, not
+    state 5 km off the ascent, not 5.5 s after the entry, not for a worker without the table, not
     with the parameter off; a readiness solve from a later state replaces it."""
     from tal_planner.ros.planner_node import PlannerNode
     from tal_planner.propagate import nominal
@@ -861,7 +861,7 @@ def test_readiness_verdicts_from_the_table_while_on_its_ascent(ctx):
         off = dict(nom.state_at(tg + 0.4))
         off["r"] += 5000.0
         assert table_verdicts(off) == {}
-        assert table_verdicts(nom.state_at(tg + 1.5)) == {}
+        assert table_verdicts(nom.state_at(tg + 5.5)) == {}
         assert n.set_parameters([Parameter("readiness_from_table", value=False)])[0].successful
         assert table_verdicts(nom.state_at(tg + 0.4)) == {}
         assert n.set_parameters([Parameter("readiness_from_table", value=True)])[0].successful

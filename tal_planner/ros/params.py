@@ -60,7 +60,7 @@ PLANNER_PARAMS = [
           "of each site reachable now, measured in idle time from the latest nominal state at most this "
           "often [s of sim time] (0 = off)", 0.0, 3600.0),
     Param("readiness_from_table", True, "while the vehicle flies the ascent the warm-start table was planned "
-          "on (its state that of an entry's failure state moved on by at most 1 s: within 2 km, "
+          "on (its state that of an entry's failure state moved on by at most 5 s: within 2 km, "
           "tal_planner.abort_table.verdict_for), take the entry as the site's readiness verdict for the entry's "
           "time (solved with its cost, or infeasible) for the sites whose worker loaded that table; published on "
           "/abort/readiness with source 'table', replaced by a readiness solve from a later state. Keeps the "

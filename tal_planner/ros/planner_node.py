@@ -861,7 +861,7 @@ class PlannerNode(LifecycleNode):
 
     def _readiness_from_table(self, st: dict) -> None:
         """The warm-start table's verdicts for this nominal state (`AbortTable.verdict_for`: the state
-        is an entry's failure state moved on by at most 1 s): for each site whose worker loaded the
+        is an entry's failure state moved on by at most 5 s): for each site whose worker loaded the
         table (its NLP checked) and whose newest verdict is older than the entry, the entry (solved
         with its cost, or infeasible) is its readiness verdict for the entry's time. One
         SiteReachability (source "table") per entry time; a readiness solve from a later state
