@@ -87,9 +87,13 @@ def run_point(system, probe, fid, t_fail, mode, a):
     got_fail = wait_for(lambda: getattr(sim, "failure_wall", None) is not None, 600)
     ages, vages, vsrc = {}, {}, {}
     if got_fail:
-        newest = dict(system.planner.readiness_newest)
+        # as the planner had them when it planned the failure (it can still be working through the
+        # states before it when the sim publishes the failure, at rate 0)
+        wait_for(lambda: "verdicts_at_failure" in system.planner.failures.get(fid, {}), 10)
+        rec = system.planner.failures.get(fid, {})
+        newest = dict(rec.get("readiness_newest_at_failure", system.planner.readiness_newest))
         ages = {s: (t_fail - newest[s]) if s in newest else math.inf for s in system.planner.sites}
-        verdicts, vsrc = dict(system.planner.readiness_verdicts), dict(system.planner.verdict_source)
+        verdicts, vsrc = dict(rec.get("verdicts_at_failure", system.planner.readiness_verdicts)), dict(system.planner.verdict_source)
         vages = {s: (t_fail - verdicts[s][0]) if s in verdicts else math.inf for s in system.planner.sites}
     dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
     row = {"t_fail": t_fail, "mode": mode, "failure_id": fid, "start_s": start, "readiness_age_s": ages,
@@ -102,7 +106,9 @@ def run_point(system, probe, fid, t_fail, mode, a):
                    decision_latency_s=d.decision_latency_s)
         row["replan_s"] = math.nan
         if a.replan_at > 0 and d.feasible:
-            ev = wait_for(lambda: [e for e in sim.events if e["what"] == "replan"], 300)
+            # (a failure late in the ascent has no ascent left to re-plan at replan_at: the flight ends first)
+            wait_for(lambda: [e for e in sim.events if e["what"] == "replan"] or sim.done.is_set(), 300)
+            ev = [e for e in sim.events if e["what"] == "replan"]
             if ev:
                 row["replan_s"] = float(ev[0]["latency_wall_s"])
     # each site's failure plan: when it came in (s after the failure), status, solve, iterations,

@@ -88,8 +88,8 @@ def plan_later(verdicts: dict, t_fail: float, max_age_s: float = PRIORITY_MAX_AG
     if not costs:
         return {}
     best = min(costs.values())
-    out = {s: f"unreachable at the readiness round of t={t:.1f} s" for s, (t, ok, _c) in fresh.items() if not ok}
-    out.update({s: f"its readiness plan (t={fresh[s][0]:.1f} s) costs {costs[s]:.3f}, more than {margin:.0%} "
+    out = {s: f"unreachable by its readiness verdict of t={t:.1f} s" for s, (t, ok, _c) in fresh.items() if not ok}
+    out.update({s: f"its readiness verdict (t={fresh[s][0]:.1f} s) costs {costs[s]:.3f}, more than {margin:.0%} "
                    f"above the cheapest ({best:.3f})" for s in dearer(costs, best, margin)})
     return out
 

@@ -878,6 +878,7 @@ def test_readiness_verdicts_from_the_table_while_on_its_ascent(ctx):
         n.latest_state.update(sleep_s=0.5, status_senegal="solved", cost_senegal=1.0)
         n._on_failure(failure_msg(476, tg + 0.9))
         assert set(n.failures[476]["waiting"]) == {"spain"} and "unreachable" in n.failures[476]["waiting"]["spain"]
+        assert n.failures[476]["verdicts_at_failure"]["spain"][:2] == (tg, False)
         assert wait_for(lambda: results(n, 476, "senegal"), 5)
         # a new flight: a readiness solve from a later state replaces the table's verdict
         new_flight(n)

@@ -601,7 +601,10 @@ class PlannerNode(LifecycleNode):
             # the sites that cannot win by the latest readiness verdicts are planned after the
             # others (decision_rule.plan_later): they take no core from the sites that can
             later = plan_later(self.readiness_verdicts, t_fail) if self.p.get("failure_priority", True) else {}
-            rec.update(state=st, waiting={}, answered={})
+            # what the priority went on (the readiness plans' and verdicts' state times, as at
+            # this failure: a benchmark reading them later, or at the sim's publish, would race)
+            rec.update(state=st, waiting={}, answered={}, verdicts_at_failure=dict(self.readiness_verdicts),
+                       readiness_newest_at_failure=dict(self.readiness_newest))
             for s in self.sites:
                 if s in later and self.pool is not None and self.pool.alive(s):
                     rec["waiting"][s] = later[s]
