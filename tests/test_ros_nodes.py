@@ -141,7 +141,8 @@ def test_failure_50pct_readiness_decision_replan_and_bag(system, tmp_path):
     t_fail = next(w for w, m in probe.timed(T.ENGINE_FAILURE) if m.failure_id == 1)
     ready = [(w, m) for w, m in probe.timed(T.ABORT_READINESS) if w < t_fail]
     assert ready, "no readiness before the failure"
-    assert list(ready[0][1].site_ids) == SITES and ready[0][1].reachable[0]
+    assert list(ready[0][1].site_ids) == SITES and ready[0][1].reachable[0]  # (the table's or a round's)
+    assert any(m.source == "readiness" for _w, m in ready)  # a readiness round's, not only the table's verdicts
     # one candidate per configured site; the unknown one FAILED with a reason
     # (the failure plan's: the first per site; in-flight re-plans of the chosen site follow on the topic)
     cands = {}

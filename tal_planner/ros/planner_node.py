@@ -882,8 +882,10 @@ class PlannerNode(LifecycleNode):
         for t, vs in sorted(got.items()):
             self.readiness_verdicts.update(vs)
             self.verdict_source.update({s: "table" for s in vs})
+            # (the unknown sites too, as in a readiness round's: never reachable, with the reason)
             self._publish_reachability(t, [(s, ok, c, "" if ok else f"infeasible: the warm-start table's verdict for "
-                                            f"the nominal state of t={t:.1f} s") for s, (_t, ok, c) in vs.items()], "table")
+                                            f"the nominal state of t={t:.1f} s") for s, (_t, ok, c) in vs.items()]
+                                       + [(s, False, math.nan, why) for s, why in self.unknown.items()], "table")
             self.get_logger().info(f"readiness t={t:.1f} s from the warm-start table: " + ", ".join(
                 f"{s} {'OK %.3f' % c if ok else 'NO'}" for s, (_t, ok, c) in vs.items()))
 
