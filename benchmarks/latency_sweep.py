@@ -93,8 +93,9 @@ def run_point(system, probe, fid, t_fail, mode, a):
         rec = system.planner.failures.get(fid, {})
         newest = dict(rec.get("readiness_newest_at_failure", system.planner.readiness_newest))
         ages = {s: (t_fail - newest[s]) if s in newest else math.inf for s in system.planner.sites}
-        verdicts, vsrc = dict(rec.get("verdicts_at_failure", system.planner.readiness_verdicts)), dict(system.planner.verdict_source)
+        verdicts = rec.get("verdicts_at_failure", {})  # site -> (state time, reachable?, cost, source)
         vages = {s: (t_fail - verdicts[s][0]) if s in verdicts else math.inf for s in system.planner.sites}
+        vsrc = {s: v[3] for s, v in verdicts.items()}
     dec = wait_for(lambda: probe.timed(T.ABORT_DECISION, lambda m: m.failure_id == fid), 300)
     row = {"t_fail": t_fail, "mode": mode, "failure_id": fid, "start_s": start, "readiness_age_s": ages,
            "verdict_age_s": vages, "verdict_source": vsrc}

@@ -19,9 +19,8 @@ def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, pree
     _watch_parent(parent_pid)
     time.sleep(float((planner_kwargs or {}).get("build_s", 0.0)))
     # planner_kwargs "table_loaded": {site: True} says this site's planner loaded the warm-start table
-    res_conn.send(("ready", site_id, {"build_s": 0.01,
-                                      "table": bool((planner_kwargs or {}).get("table_loaded", {}).get(site_id))})
-                  if (planner_kwargs or {}).get("table_loaded") else ("ready", site_id, 0.01))
+    table = bool((planner_kwargs or {}).get("table_loaded", {}).get(site_id))
+    res_conn.send(("ready", site_id, {"build_s": 0.01, "table": table}))
     while True:
         try:
             req = req_conn.recv()

@@ -150,7 +150,7 @@ class PlannerNode(LifecycleNode):
         from tal_planner.capability import CapabilityTracker, table_verdicts
         from tal_planner.abort_table import AbortTable, table_path
         path = table_path(self.p["warm_table"])
-        predicted = {}
+        predicted, self.table = {}, None  # (a re-configure whose load fails keeps no older table)
         if path is not None:
             try:
                 table = AbortTable.load(path)
@@ -603,7 +603,9 @@ class PlannerNode(LifecycleNode):
             later = plan_later(self.readiness_verdicts, t_fail) if self.p.get("failure_priority", True) else {}
             # what the priority went on (the readiness plans' and verdicts' state times, as at
             # this failure: a benchmark reading them later, or at the sim's publish, would race)
-            rec.update(state=st, waiting={}, answered={}, verdicts_at_failure=dict(self.readiness_verdicts),
+            rec.update(state=st, waiting={}, answered={},
+                       verdicts_at_failure={s: v + (self.verdict_source.get(s, ""),)
+                                            for s, v in self.readiness_verdicts.items()},
                        readiness_newest_at_failure=dict(self.readiness_newest))
             for s in self.sites:
                 if s in later and self.pool is not None and self.pool.alive(s):

@@ -283,12 +283,9 @@ def _worker_main(site_id: str, req_conn, res_conn, veh_path, planner_kwargs=None
             break
 
 
-def _ready_payload(payload) -> tuple[float, bool]:
-    """(build time [s], table loaded?) of a worker's "ready" message: {"build_s", "table"}, or the
-    build time alone (a worker without a table, e.g. a test stand-in)."""
-    if isinstance(payload, dict):
-        return float(payload.get("build_s", math.nan)), bool(payload.get("table", False))
-    return float(payload), False
+def _ready_payload(payload: dict) -> tuple[float, bool]:
+    """(build time [s], table loaded?) of a worker's "ready" message {"build_s", "table"}."""
+    return float(payload["build_s"]), bool(payload.get("table", False))
 
 
 class _Worker:
