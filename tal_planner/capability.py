@@ -43,9 +43,11 @@ SNAPSHOT_FIELDS = ("verdict_t_s", "cost_now", "window_open_s", "window_open_unce
                    "window_close_uncertainty_s", "time_to_close_s", "downrange_miss_km", "crossrange_miss_km",
                    "margin_t_s", "downrange_spare_long_km", "downrange_spare_short_km", "crossrange_spare_left_km",
                    "crossrange_spare_right_km")
-# reach margin direction (tal_planner.reach.DIRECTIONS) -> its snapshot field
-MARGIN_FIELDS = {"long": "downrange_spare_long_km", "short": "downrange_spare_short_km",
-                 "left": "crossrange_spare_left_km", "right": "crossrange_spare_right_km"}
+# the reach margins' directions (`tal_planner.reach` measures them; defined here, where the node
+# process needs them, so that it need not import the NLP code) -> their snapshot fields
+DIRECTIONS = ("long", "short", "left", "right")
+MARGIN_FIELDS = dict(zip(DIRECTIONS, ("downrange_spare_long_km", "downrange_spare_short_km",
+                                      "crossrange_spare_left_km", "crossrange_spare_right_km")))
 
 
 @dataclass(frozen=True)

@@ -36,11 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .abort_problem import REACH_LINE, SLACKS, abort_parameters, build_abort_problem
+from .capability import DIRECTIONS
 from .geometry import unit_vector
 from .ocp import Solution, Transcription
 from .planner import ACCEPT_VIOLATION, IPOPT_ADAPTIVE, IPOPT_WARM, PlanInterrupted, reach_miss
 
-DIRECTIONS = ("long", "short", "left", "right")
 REACH_WEIGHT = 10.0     # cost per TAEM-box half-width moved (a plan's cost terms are O(1-10))
 SLACK_WEIGHT = 0.01     # per half-width of released box (keeps the opposite slacks at zero)
 SLACK_MAX = 300.0       # half-widths (~26 000 km): never binding

@@ -4,6 +4,7 @@ listed in docs/ros.md). Fast: the decision and planner nodes are driven by calli
 callbacks; the planner's workers are `fake_worker` stand-ins (no NLP builds); recordings are
 killed in subprocesses. Private DDS domain, discovery on localhost (conftest)."""
 import itertools
+import json
 import math
 import os
 import signal
@@ -673,9 +674,38 @@ def test_planner_bad_failure_input_is_answered_failed(planner, fid):
         t, phase = s.pop("t", T50), s.pop("phase", 0)
         planner._on_state(state_msg(t=t, phase=phase, **s))
     planner._on_failure(failure_msg(fid, **fkw))
+    # (no state, or a stale one: answered after STALE_STATE_WAIT_S, newer states never came)
+    assert wait_for(lambda: len(results(planner, fid)) == 3, 5)
     got = results(planner, fid)
     assert {r["site_id"] for r in got} == set(SITES + ["atlantis"])
     assert all(r["status"] == "failed" for r in got) and why in got[0]["reason"], got[0]["reason"]
+
+
+def test_planner_failure_waits_for_the_states_queued_before_it(planner):
+    """A failure can be taken ahead of the states published before it (at rate 0 the planner fell
+    5.5 s of states behind behind a stalled callback, and refused the failure as stale): with the
+    newest state older than max_state_age_s it waits (STALE_STATE_WAIT_S) for them and plans from
+    the first fresh one; an abort-phase state (no ascent state is coming) ends the wait at once."""
+    from tal_planner.ros.planner_node import STALE_STATE_WAIT_S
+    new_flight(planner)
+    planner._on_state(state_msg(t=T50 - 6.0))
+    planner._on_failure(failure_msg(482, T50))
+    assert results(planner, 482) == [] and planner.awaiting_state is not None
+    planner._on_state(state_msg(t=T50 - 0.5))  # the queued state
+    assert planner.awaiting_state is None and 482 in planner.failures
+    assert abs(planner.failures[482]["state"]["t0"] - T50) < 1e-9  # propagated from it to the failure
+    assert wait_for(lambda: {r["site_id"] for r in results(planner, 482) if r["status"] == "infeasible"} == set(SITES), 10)
+    assert all(abs(r["t0"] - T50) < 1e-9 for r in results(planner, 482) if r["site_id"] in SITES)  # (planned)
+    # no fresh ascent state before the abort's: refused as stale when the abort's state comes
+    new_flight(planner)
+    planner._on_state(state_msg(t=T50 - 6.0))
+    w = time.monotonic()
+    planner._on_failure(failure_msg(483, T50))
+    planner._on_failure(failure_msg(483, T50))  # a re-delivery while it waits
+    planner._on_state(state_msg(t=T50 + 0.5, phase=1))
+    got = results(planner, 483)
+    assert time.monotonic() - w < STALE_STATE_WAIT_S and len(got) == 3
+    assert all(r["status"] == "failed" and "older than max_state_age_s" in r["reason"] for r in got)
 
 
 def test_planner_ignores_failure_id_zero(planner):
@@ -954,6 +984,63 @@ def test_planner_fresh_state_is_not_propagated(planner):
     planner._on_failure(failure_msg(131, T50))
     assert wait_for(lambda: len(results(planner, 131)) == 3, 10)
     assert len(planner.propagated) == n
+
+
+CALLBACK_IMPORT_SCRIPT = textwrap.dedent("""
+    import json, sys, time
+    sys.path.insert(0, {tests!r})
+    import rclpy
+    from rclpy.parameter import Parameter
+    from fake_worker import fake_worker_main
+    import tal_msgs_py as T
+    from tal_msgs.msg import EngineFailure, VehicleState
+    from tal_planner.ros import convert as C
+    from tal_planner.ros.planner_node import PlannerNode
+    from tal_planner.ros.runner import wait_for
+    if __name__ == "__main__":
+        st, t_fail = json.loads(sys.argv[1]), float(sys.argv[2])
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=int(sys.argv[3]))
+        n = PlannerNode("planner_imports", context=ctx, parameter_overrides=[
+            Parameter("sites", value=["senegal", "spain"]), Parameter("readiness_enabled", value=True),
+            Parameter("reach_period_s", value=10.0)])
+        n.worker_target, n.worker_kwargs = fake_worker_main, {{}}
+        n.trigger_configure()
+        n.trigger_activate()
+        before = set(sys.modules)
+        for k in range(4):  # nominal states: readiness (from the table too), bisection, reach margins
+            m = C.fill_state_msg(VehicleState(), t_fail - 3.0 + 0.5 * k, dict(st, t0=t_fail - 3.0 + 0.5 * k),
+                                 phase=0, engines=3, tank=True, mass_total=1.0e6)
+            n._on_state(m)
+        f = EngineFailure()
+        f.t_failure_s, f.engine, f.failure_id = t_fail, 1, 7
+        n._on_failure(f)  # the newest state is 1.5 s old: propagated to the failure
+        ok = wait_for(lambda: len([r for r in n.results if r.get("failure_id") == 7]) >= 2, 20)
+        print(json.dumps({{"answered": ok, "propagated": len(n.propagated),
+                          "new": sorted(set(sys.modules) - before)}}), flush=True)
+        n.trigger_deactivate()
+        n.trigger_cleanup()
+        n.destroy_node()
+""")
+
+
+def test_planner_callbacks_import_nothing(tmp_path):
+    """The state and failure callbacks import no module: everything they use is loaded at
+    configure. The failure's state propagation imported casadi, scipy and the nominal ascent at
+    the first failure (~0.7 s in a fresh process, added to its latency), and the first nominal
+    state's reach-margin bookkeeping imported the NLP code (0.6-0.8 s with the executor held: at
+    rate 0 the planner fell 5.5 s of states behind and refused the failure as stale). A fresh
+    interpreter, so that nothing was imported before."""
+    from tal_planner.propagate import nominal
+    st = {k: float(v) for k, v in nominal().state_at(T50 - 3.0).items()}
+    script = tmp_path / "imports.py"
+    script.write_text(CALLBACK_IMPORT_SCRIPT.format(tests=str(Path(__file__).parent)))
+    r = subprocess.run([PY, str(script), json.dumps(st), str(T50 - 1.5), str(private_domain_id())],
+                       capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["answered"] and got["propagated"] == 1
+    assert got["new"] == [], got["new"]
 
 
 @pytest.mark.parametrize("how", ["sigkill", "crash_in_solve"])

@@ -28,6 +28,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
+from tal_planner.capability import DIRECTIONS
 from tal_planner.decision_rule import PRIORITY_RELEASE_S, plan_later, release
 from tal_planner.ros import convert as C
 from tal_planner.ros.runner import DIAGNOSTICS, guarded
@@ -35,6 +36,11 @@ from tal_planner.ros.params import PLANNER_PARAMS, declare_all, install_validati
 from tal_planner.ros.site_workers import YIELDING, SiteWorkerPool
 
 STALE_REACH_PERIODS = 3.0  # a reach-margin set started this many reach periods ago is dropped unfinished
+
+# A failure whose newest nominal state is too old (max_state_age_s) waits this long (wall) for the
+# states published before it, which may still be queued behind it, before it is refused as stale
+STALE_STATE_WAIT_S = 1.0
+
 
 class PlannerNode(LifecycleNode):
     #: worker process entry point (None: site_workers._worker_main; tests put a stand-in here)
@@ -52,6 +58,7 @@ class PlannerNode(LifecycleNode):
         self.sites: dict = {}          # known: id -> Site
         self.unknown: dict = {}        # unknown id -> reason
         self._lock = threading.RLock()
+        self.awaiting_state = None       # (failure msg, timer): a failure waiting for the states queued before it
         self._subs = []
         self._pub_cand = self._pub_ready = self._pub_plan = self._pub_callout = None
         self.latest_msg = None           # last VehicleState received (valid or not)
@@ -121,6 +128,11 @@ class PlannerNode(LifecycleNode):
         self.get_logger().info(f"configure: starting {len(self.sites)} planner worker process(es) "
                                f"({self.p['start_method']}): {', '.join(self.sites) or 'none'}")
         t = time.perf_counter()
+        # the failure's state propagation (casadi, scipy and the nominal ascent: ~0.7 s to import
+        # and load) here, not in the first failure's callback; no callback imports a module
+        from tal_planner import propagate
+        propagate.nominal()
+        self._propagate = propagate.propagate_three_engine
         from tal_planner.abort_table import NO_TABLE
         self.pool = SiteWorkerPool(list(self.sites), self._on_result, start_method=self.p["start_method"],
                                    log=lambda m: self.get_logger().error(m), on_event=self._on_worker_event,
@@ -222,6 +234,7 @@ class PlannerNode(LifecycleNode):
             self.last_replan_t = -math.inf
             self.latest_msg = self.latest_state = self.latest_nominal = None
             self.pending_replan = None
+            self._stop_awaiting_state()
             self.p = values(self, PLANNER_PARAMS) | {"sites": self.p.get("sites", [])}
             if self.pool is not None:  # flight isolation: no warm start from the previous flight
                 self.pool.reset_memory()
@@ -340,6 +353,13 @@ class PlannerNode(LifecycleNode):
                     self.get_logger().warning(f"rejected vehicle state at t={msg.t_s}: {exc}")
                 return
             st = self.latest_state
+            if self.awaiting_state is not None:
+                f = self.awaiting_state[0]
+                if msg.flight_phase != 0 or float(f.t_failure_s) - st["t0"] <= self.p["max_state_age_s"]:
+                    # fresh enough now, or the ascent's states are over (the abort's): decide on it
+                    self._stop_awaiting_state()
+                    self._on_failure(f, waited=True)
+                    return
             if self.pending_replan is not None and st["t0"] >= self.pending_replan[1] - 1e-6:
                 fid, _ = self.pending_replan
                 self.pending_replan = None
@@ -402,7 +422,6 @@ class PlannerNode(LifecycleNode):
         ago or more. One direction per request (0.1-2 s), so a readiness solve falling due waits
         for at most one (and pre-empts it: site_workers YIELD). Called by `_maybe_boundary` (its
         preconditions hold, nothing else out)."""
-        from tal_planner.reach import DIRECTIONS
         period_r = float(self.p.get("reach_period_s", 0.0) or 0.0)
         t_now, period = st["t0"], self.p["readiness_period_s"]
         if period_r <= 0:
@@ -439,7 +458,6 @@ class PlannerNode(LifecycleNode):
         capability (re-published); a pre-empted direction is asked again at the next idle slot,
         a failed one ends the set (tried again after reach_period_s). The next background solve
         starts."""
-        from tal_planner.reach import DIRECTIONS
         s, t = res["site_id"], float(res["t0"])
         pending = self.reach_pending.get(s)
         if pending is None or abs(pending - t) > 1e-6:
@@ -525,9 +543,8 @@ class PlannerNode(LifecycleNode):
         st = dict(self.latest_state if st is None else st)
         if t_fail - st["t0"] <= 1e-6:
             return st, ""
-        from tal_planner.propagate import propagate_three_engine
         t_w = time.perf_counter()
-        out = propagate_three_engine(st, t_fail)
+        out = self._propagate(st, t_fail)
         note = (f"state of t={st['t0']:.2f} s propagated {t_fail - st['t0']:.2f} s to the failure "
                 f"(nominal three-engine controls, {time.perf_counter() - t_w:.2f} s wall)")
         self.propagated.append({"from_t": st["t0"], "to_t": t_fail, "state": dict(out)})
@@ -540,15 +557,49 @@ class PlannerNode(LifecycleNode):
         for s in list(self.sites) + list(self.unknown):
             self._publish_result(C.failed_result(s, reason, failure_id=fid, weights=self.p.get("weights", (1, 1, 1))))
 
+    def _stop_awaiting_state(self) -> None:
+        if self.awaiting_state is not None:
+            self.awaiting_state[1].cancel()
+            self.awaiting_state = None
+
+    def _awaiting_state_timeout(self, fid: int) -> None:
+        """STALE_STATE_WAIT_S after a failure that found only a stale state: decide on what there is."""
+        with self._lock:
+            if self.awaiting_state is not None and int(self.awaiting_state[0].failure_id) == fid:
+                f = self.awaiting_state[0]
+                self.awaiting_state = None
+                self._on_failure(f, waited=True)
+
+    def _stale_at_failure(self, t_fail: float) -> bool:
+        """Newer ascent states may still be queued: the latest state is a nominal-ascent one more
+        than max_state_age_s older than the failure, or there is none yet."""
+        if self.latest_msg is None:
+            return True
+        return (self.latest_msg.flight_phase == 0 and self.latest_state is not None
+                and t_fail - self.latest_state["t0"] > self.p["max_state_age_s"])
+
     @guarded
-    def _on_failure(self, msg) -> None:
+    def _on_failure(self, msg, waited: bool = False) -> None:
         fid, t_fail = int(msg.failure_id), float(msg.t_failure_s)
         with self._lock:
             if fid == 0:  # its candidates would read as readiness plans
                 self.get_logger().error("engine failure with failure_id 0 (reserved for readiness plans): ignored")
                 return
-            if fid in self.failures:
+            if fid in self.failures or (self.awaiting_state is not None and int(self.awaiting_state[0].failure_id) == fid):
                 self.get_logger().info(f"failure {fid} already handled; ignored (duplicate delivery)")
+                return
+            if (not waited and self.awaiting_state is None and self.active_failure is None and self._active
+                    and math.isfinite(t_fail) and self._stale_at_failure(t_fail)):
+                # the failure can come in ahead of the states published before it (a stalled
+                # executor, a state burst at rate 0: the queue holds up to 10): wait for them
+                # rather than refuse a plan that the next callbacks could have given
+                timer = threading.Timer(STALE_STATE_WAIT_S, self._awaiting_state_timeout, args=(fid,))
+                timer.daemon = True
+                self.awaiting_state = (msg, timer)
+                timer.start()
+                self.get_logger().warning(f"failure {fid} at t={t_fail:.2f} s: the newest state is more than "
+                                          f"max_state_age_s={self.p['max_state_age_s']} s older; waiting up to "
+                                          f"{STALE_STATE_WAIT_S} s for the states queued before it")
                 return
             rec = {"t_failure": t_fail, "wall": time.perf_counter(), "engine": int(msg.engine), "submitted": []}
             self.failures[fid] = rec
@@ -780,8 +831,11 @@ class PlannerNode(LifecycleNode):
             if res["kind"] == "readiness":
                 r = self.readiness_groups.get(res["t0"])
                 if r is None or res["site_id"] not in r["pending"]:
+                    # (the worker keeps a plan or a proof as its warm start; a pre-empted solve is gone)
+                    what = ("kept by the worker as a warm start" if res["status"] in ("solved", "infeasible")
+                            else f"{res['status']}: {str(res.get('reason', ''))[:100]}")
                     self.get_logger().info(f"readiness result for {res['site_id']} at t={res['t0']:.1f} s "
-                                           f"arrived after the failure; kept by the worker as warm start")
+                                           f"arrived after its round was dropped (a failure or a new flight); {what}")
                     return
                 r["results"][res["site_id"]] = res
                 r["pending"].discard(res["site_id"])

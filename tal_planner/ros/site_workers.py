@@ -115,7 +115,7 @@ def _reach(measure, site, memory: dict, req: dict, stop) -> dict:
     margin solves); failed (with why) on no plan, an invalid state, pre-emption or an error."""
     from tal_planner.ocp import Solution
     from tal_planner.planner import BOX_TOL, PlanInterrupted, box_miss
-    from tal_planner.reach import DIRECTIONS
+    from tal_planner.capability import DIRECTIONS
     from tal_planner.ros.convert import failed_result
     state, t0 = req["state"], float(req["state"].get("t0", math.nan))
     plan = memory.get("readiness")

@@ -413,4 +413,28 @@ MUTATIONS = [
         "new": "            if v is not None:\n",
         "tests": ["tests/test_faults.py", "-k", "verdicts_from_the_table"],
     },
+    {
+        "name": "failure-propagation-imported-at-the-first-failure",
+        "what": "the planner node imports the state propagation (casadi, scipy, the nominal ascent) in the first failure's callback",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "        from tal_planner import propagate\n        propagate.nominal()\n        self._propagate = propagate.propagate_three_engine\n",
+        "new": "        self._propagate = lambda st, t: __import__(\"tal_planner.propagate\", fromlist=[\"x\"]).propagate_three_engine(st, t)\n",
+        "tests": ["tests/test_faults.py", "-k", "callbacks_import_nothing"],
+    },
+    {
+        "name": "reach-directions-imported-in-the-state-callback",
+        "what": "the planner node's reach-margin bookkeeping imports tal_planner.reach (the NLP code) at the first nominal state",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "        period_r = float(self.p.get(\"reach_period_s\", 0.0) or 0.0)\n        t_now, period = st[\"t0\"], self.p[\"readiness_period_s\"]\n",
+        "new": "        from tal_planner.reach import DIRECTIONS  # noqa: F811\n        period_r = float(self.p.get(\"reach_period_s\", 0.0) or 0.0)\n        t_now, period = st[\"t0\"], self.p[\"readiness_period_s\"]\n",
+        "tests": ["tests/test_faults.py", "-k", "callbacks_import_nothing"],
+    },
+    {
+        "name": "stale-failure-refused-without-waiting",
+        "what": "a failure whose newest state is too old is refused at once, though the states published before it are still queued",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "            if (not waited and self.awaiting_state is None and self.active_failure is None and self._active\n",
+        "new": "            if (False and not waited and self.awaiting_state is None and self.active_failure is None and self._active\n",
+        "tests": ["tests/test_faults.py", "-k", "waits_for_the_states_queued"],
+    },
 ]
