@@ -31,7 +31,9 @@ The planner side of the same rules (`plan_later`, `release`): at a failure, the 
 win by the latest readiness verdicts are planned only after the others, so they take no core
 from them (six sites on two cores: each warm plan ~0.2 s of CPU, the decision waits for every
 site that can win). They are released when a feasible plan is in that they could beat, or, while none is in, when
-every other site has answered or PRIORITY_RELEASE_S after the failure.
+every other site has answered, or from PRIORITY_RELEASE_S after the failure on as cores come free
+(cheapest first: the sites still solving can win, and a released site beside them on 2 cores
+slows them down).
 """
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ import math
 
 __all__ = ["COST_MARGIN", "DEFAULT_GRACE_S", "PRIORITY_MAX_AGE_S", "PRIORITY_RELEASE_S", "PROVISIONAL_MAX_AGE_S",
            "PROVISIONAL_MAX_DISTANCE_M", "decide_now", "dearer", "decision_time", "fresh_plans", "plan_later",
-           "position_distance_m", "release"]
+           "position_distance_m", "release", "release_order"]
 
 DEFAULT_GRACE_S = 2.0
 COST_MARGIN = 0.05  # a site whose readiness cost is this fraction above a feasible plan in is not waited for
@@ -95,21 +97,44 @@ def plan_later(verdicts: dict, t_fail: float, max_age_s: float = PRIORITY_MAX_AG
 
 
 def release(waiting: dict, verdicts: dict, answered: dict, first: set, since_s: float,
-            margin: float = COST_MARGIN, release_s: float = PRIORITY_RELEASE_S) -> set:
+            margin: float = COST_MARGIN, release_s: float = PRIORITY_RELEASE_S, cores: int | None = None) -> set:
     """The deferred sites (`waiting`, from plan_later) to plan now. answered: site -> (feasible?,
-    cost) of the failure plans in; first: the sites planned at once. With a feasible plan in: the
+    cost) of the failure plans in; first: the sites planned so far. With a feasible plan in: the
     ones it does not outprice (their readiness cost not more than margin above it: the decision
     would wait for them); the others wait on, as the decision does not (measured, six sites at
     377.3 s: releasing them all once the first sites had answered put three infeasibility proofs
     beside the one site the decision still waited for, 0.5 -> 1.5 s). With none: all of them once
-    every site in `first` has answered, or release_s (wall) after the failure (since_s)."""
+    every site in `first` has answered; release_s (wall) after the failure (since_s), all of them,
+    or with `cores` only as many as there are cores not taken by the sites of `first` still
+    solving (at least one; the cheapest by verdict first, `release_order`): the sites still
+    solving can win, and the decision waits for them (measured, six sites at 338.6 s: Banjul's
+    41-iteration plan, the only site planned at once, took 1.33-1.64 s with all five deferred
+    sites released beside it at 1 s on 2 cores, 0.8 s alone)."""
     if not waiting:
         return set()
     best = min((float(c) for ok, c in answered.values() if ok), default=math.inf)
     if not math.isfinite(best):
-        return set(waiting) if all(s in answered for s in first) or since_s >= release_s else set()
+        if all(s in answered for s in first):
+            return set(waiting)
+        if since_s < release_s:
+            return set()
+        if cores is None:
+            return set(waiting)
+        free = max(1, int(cores) - sum(1 for s in first if s not in answered))
+        return set(release_order(waiting, verdicts)[:free])
     costs = {s: float(verdicts[s][2]) for s in waiting if s in verdicts and verdicts[s][1]}
     return set(costs) - dearer(costs, best, margin)
+
+
+def release_order(sites, verdicts: dict) -> list:
+    """`sites` in the order deferred plans are released: reachable by their verdict, cheapest
+    first, then those with no verdict, then the unreachable ones."""
+    def key(s):
+        v = verdicts.get(s)
+        if v is None:
+            return (1, 0.0, s)
+        return (0, float(v[2]), s) if v[1] and math.isfinite(float(v[2])) else (2, 0.0, s)
+    return sorted(sites, key=key)
 
 
 def decision_time(answers: dict, unreachable=frozenset(), grace_s: float = float("inf"), costs=None,

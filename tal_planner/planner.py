@@ -123,7 +123,13 @@ IPOPT_REPLAN = dict(IPOPT_WARM, mu_init=1e-8)
 # more, Dakar at 319.9 s 18 -> 27). Entry re-plans keep IPOPT_WARM: their warm start is the plan
 # flown under other aerodynamics, far from the new optimum, and 1e-7 cost iterations there
 # (27 glides re-planned under CL x 0.95-1.08: 2582 against 2347).
-IPOPT_NEIGHBOUR = dict(IPOPT_WARM, mu_init=1e-7)
+# Its optimality tolerance is 1e-6, not 1e-7 (constr_viol_tol stays 1e-8: the plan is as
+# feasible, and its flight is checked the same): a warm plan reaches 1e-7 only after IPOPT has
+# taken the barrier one more step down, 3-4 iterations for nothing a guidance engineer can see.
+# Measured over 69 six-site pairs warm from the plan 1.5 s / 4.7 s earlier (wip/tol_exp.py):
+# median 8 -> 4 / 10 -> 6 iterations, median plan 0.19 -> 0.12 s / 0.18 -> 0.14 s, Eq. 7.1 costs
+# within 4e-4 (either way), no verdict changed.
+IPOPT_NEIGHBOUR = dict(IPOPT_WARM, mu_init=1e-7, tol=1e-6)
 WARM_OPTIONS = (IPOPT_WARM, IPOPT_REPLAN, IPOPT_NEIGHBOUR)  # option sets that start from the guess's multipliers
 
 

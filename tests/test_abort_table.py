@@ -141,15 +141,22 @@ def test_round_trip_and_a_table_of_another_nlp_is_refused(planner, tmp_path, mon
     back = at.AbortTable.load(path, _abort_tr(planner))
     for k, v in r["arrays"].items():
         assert np.array_equal(getattr(back.sites["senegal"], k), v), k
-    # the stored entry against the shipped one at the same time: the same plan, to float32 /
-    # float16-of-the-largest-multiplier precision
+    # the stored entry against the shipped one at the same time (re-solved from it): the same plan
+    # to the solver's optimality tolerance (IPOPT_NEIGHBOUR, 1e-6), not the same decision vector:
+    # exo-atmospheric at 195 s the ascent's initial alpha (free, docs/model.md) is a flat direction
+    # of the optimum (measured: 7.8 against -2.0 deg, objectives 8e-5 apart)
     shipped = planner.table.sites["senegal"]
     j = int(np.flatnonzero(shipped.t == 195.0)[0])
     a = back.solution("senegal", 0, _abort_tr(planner))
     b = planner.table.solution("senegal", j, _abort_tr(planner))
     # constraint rows evaluated here, not copied: the float32 decision vector leaves ~1e-4 (scaled)
     assert a.max_violation < 1e-3 and b.max_violation < 1e-3
-    assert np.allclose(a.x_raw, b.x_raw, rtol=1e-3, atol=1e-4)
+    assert a.objective == pytest.approx(b.objective, rel=5e-4)
+    assert r["arrays"]["cost"][0] == pytest.approx(shipped.cost[j], rel=2e-3)
+    # the same TAEM point (r, lon, lat, v, gamma) and flight time (the coast and entry durations
+    # are flat too: 1-2 s apart)
+    assert np.allclose(a.phases["entry"].x[-1, :5], b.phases["entry"].x[-1, :5], rtol=1e-6, atol=1e-4)
+    assert sum(p.duration for p in a.phases.values()) == pytest.approx(sum(p.duration for p in b.phases.values()), rel=5e-3)
     bad = tmp_path / "other.npz"
     at.AbortTable(back.sites, dict(meta, structure_digest="0" * 40)).save(bad)
     with pytest.raises(at.TableIncompatible, match="another NLP"):

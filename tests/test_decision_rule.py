@@ -1,7 +1,7 @@
 """The decision rule shared by the decision node and the in-process planner port."""
 import math
 
-from tal_planner.decision_rule import decide_now, decision_time, plan_later, release
+from tal_planner.decision_rule import decide_now, decision_time, plan_later, release, release_order
 
 SITES = ("senegal", "spain", "dakar")
 
@@ -93,3 +93,25 @@ def test_deferred_sites_released_when_they_are_needed():
     assert release(waiting, VERDICTS, {"dakar": (False, math.nan)}, first, 0.9) == set()
     assert release(waiting, VERDICTS, {"dakar": (False, math.nan)}, first, 1.0) == {"moron", "istres"}
     assert release({}, VERDICTS, {}, first, 5.0) == set()
+
+
+def test_deferred_sites_released_onto_free_cores_cheapest_first():
+    """Nothing feasible a second after the failure while sites that can win still solve: only as
+    many deferred sites as there are free cores (at least one), cheapest by verdict first, the
+    unreachable ones last; all of them once every planned site has answered."""
+    verdicts = dict(VERDICTS, banjul=(300.0, True, 3.50), zaragoza=(300.0, True, 3.45))
+    waiting = {"moron": "", "istres": "", "banjul": "", "zaragoza": ""}
+    assert release_order(waiting, verdicts) == ["moron", "zaragoza", "banjul", "istres"]
+    assert release_order(["istres", "nowhere", "moron"], verdicts) == ["moron", "nowhere", "istres"]
+    # dakar still solving on 2 cores: one released (the cheapest), then one per trigger
+    assert release(waiting, verdicts, {}, {"dakar"}, 1.0, cores=2) == {"moron"}
+    assert release(waiting, verdicts, {}, {"dakar"}, 1.0, cores=4) == {"moron", "zaragoza", "banjul"}
+    assert release(waiting, verdicts, {}, {"dakar", "x", "y"}, 1.0, cores=2) == {"moron"}  # at least one
+    left = {"zaragoza": "", "banjul": "", "istres": ""}
+    assert release(left, verdicts, {"moron": (False, math.nan)}, {"dakar", "moron"}, 1.2, cores=2) == {"zaragoza"}
+    assert release(left, verdicts, {"moron": (False, math.nan)}, {"dakar", "moron"}, 0.5, cores=2) == set()
+    # every planned site answered, none feasible: all of them, whatever the cores
+    assert release(left, verdicts, {"dakar": (False, math.nan), "moron": (False, math.nan)},
+                   {"dakar", "moron"}, 1.2, cores=2) == set(left)
+    # a feasible plan in: the cost rule, not the cores
+    assert release(left, verdicts, {"dakar": (True, 3.30)}, {"dakar"}, 1.2, cores=2) == {"zaragoza"}

@@ -805,6 +805,68 @@ def _readiness_verdicts(planner, t, **controls):
         planner.set_parameters([Parameter("readiness_enabled", value=False)])
 
 
+def test_a_deferred_sites_readiness_solve_is_stopped_at_the_failure(planner):
+    """A site planned after the others (it cannot win) gets no failure request at once, and its
+    readiness solve in progress used to run on, taking a core from the sites that can win: it is
+    stopped at the failure as a planned site's is. A planned site's own readiness solve is
+    stopped by its failure request."""
+    new_flight(planner)
+    _readiness_verdicts(planner, T50 - 5.0, status_senegal="solved", cost_senegal=1.0,
+                        status_spain="solved", cost_spain=1.2)
+    for s in SITES:  # readiness solves in progress (30 s)
+        planner.pool.submit(s, "readiness", dict(S50, t0=T50 - 1.0, sleep_s=30.0))
+    send_state(planner, sleep_s_senegal=0.2, status_senegal="solved", cost_senegal=1.05)
+    assert all(planner.pool.busy(s) for s in SITES)
+    w = time.monotonic()
+    planner._on_failure(failure_msg(484))
+    assert set(planner.failures[484]["waiting"]) == {"spain"}
+    assert wait_for(lambda: not planner.pool.busy("spain"), 5), "the deferred site's readiness solve runs on"
+    assert time.monotonic() - w < 2.0
+    assert wait_for(lambda: results(planner, 484, "senegal"), 5)
+    assert not planner.pool.stop_background("senegal")  # nothing outstanding: nothing to stop
+
+
+def test_deferred_sites_released_one_core_at_a_time_cheapest_first(ctx, monkeypatch):
+    """Nothing feasible a second after the failure, the site that can win still solving: the
+    deferred sites are released onto the free cores (2 here, one taken), cheapest by verdict
+    first, then one more each PRIORITY_RELEASE_S while nothing feasible is in (all five used to
+    go at once, beside the one site the decision waited for)."""
+    import tal_planner.ros.planner_node as PN
+    from tal_planner.decision_rule import PRIORITY_RELEASE_S
+    monkeypatch.setattr(PN, "CORES", 2)
+    sites = ["dakar", "banjul", "moron", "istres"]
+    n = _planner_node(ctx, sites=sites, readiness_enabled=True, solve_timeout_s=30.0)
+    n.worker_target, n.worker_kwargs = fake_worker_main, {}
+    n.trigger_configure()
+    n.trigger_activate()
+    try:
+        costs = {"dakar": 1.0, "banjul": 1.3, "moron": 1.2, "istres": 1.4}
+        ctl = {f"{k}_{s}": v for s in sites for k, v in (("status", "solved"), ("cost", costs[s]))}
+        with n._lock:
+            n._maybe_readiness(dict(S50, t0=T50 - 5.0, **ctl))
+        assert wait_for(lambda: all(n.readiness_newest.get(s) == T50 - 5.0 for s in sites), 5)
+        assert n.set_parameters([Parameter("readiness_enabled", value=False)])[0].successful
+        n._on_state(state_msg(t=T50))
+        n.latest_state.update(sleep_s=4.0)  # every plan 4 s, infeasible
+        w = time.monotonic()
+        n._on_failure(failure_msg(485))
+        rec = n.failures[485]
+        assert rec["submitted"] == ["dakar"] and set(rec["waiting"]) == {"banjul", "moron", "istres"}
+        seen = {}
+        while len(seen) < 3 and time.monotonic() - w < 6.0:
+            for s in rec["submitted"][1:]:
+                seen.setdefault(s, time.monotonic() - w)
+            time.sleep(0.02)
+        assert list(seen) == ["moron", "banjul", "istres"], seen  # cheapest first
+        assert PRIORITY_RELEASE_S - 0.05 <= seen["moron"] < PRIORITY_RELEASE_S + 0.5
+        for a, b in (("moron", "banjul"), ("banjul", "istres")):  # one a period: not all at once, not stalled
+            assert PRIORITY_RELEASE_S - 0.1 <= seen[b] - seen[a] < PRIORITY_RELEASE_S + 0.5, seen
+    finally:
+        n.trigger_deactivate()
+        n.trigger_cleanup()
+        n.destroy_node()
+
+
 @pytest.mark.parametrize("case", ["beatable", "outpriced", "decided-first", "nothing-feasible"])
 def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
     """Readiness: Senegal reachable at cost 1.0, Spain at 1.2 (more than 5 % dearer: it cannot

@@ -21,6 +21,7 @@ exception is logged (and, for a failure, answered with FAILED candidates), never
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
@@ -29,7 +30,7 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import tal_msgs_py as T
 from tal_planner.capability import DIRECTIONS
-from tal_planner.decision_rule import PRIORITY_RELEASE_S, plan_later, release
+from tal_planner.decision_rule import PRIORITY_RELEASE_S, plan_later, release, release_order
 from tal_planner.ros import convert as C
 from tal_planner.ros.runner import DIAGNOSTICS, guarded
 from tal_planner.ros.params import PLANNER_PARAMS, declare_all, install_validation, values
@@ -40,6 +41,8 @@ STALE_REACH_PERIODS = 3.0  # a reach-margin set started this many reach periods 
 # A failure whose newest nominal state is too old (max_state_age_s) waits this long (wall) for the
 # states published before it, which may still be queued behind it, before it is refused as stale
 STALE_STATE_WAIT_S = 1.0
+# the cores the site workers share (deferred failure plans are released onto the free ones)
+CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 class PlannerNode(LifecycleNode):
@@ -661,6 +664,7 @@ class PlannerNode(LifecycleNode):
             for s in self.sites:
                 if s in later and self.pool is not None and self.pool.alive(s):
                     rec["waiting"][s] = later[s]
+                    self.pool.stop_background(s)  # (its readiness solve is of no use now)
                 else:
                     self._submit_failure(fid, s, st)
             if rec["submitted"] or rec["waiting"]:
@@ -701,14 +705,21 @@ class PlannerNode(LifecycleNode):
         rec = self.failures.get(fid)
         if rec is None or not rec.get("waiting") or fid != self.active_failure:
             return
+        since = time.perf_counter() - rec["wall"]
         due = release(rec["waiting"], self.readiness_verdicts, rec["answered"], set(rec["submitted"]),
-                      time.perf_counter() - rec["wall"])
-        for s in sorted(due):
+                      since, cores=CORES)
+        for s in release_order(due, self.readiness_verdicts):
             why = rec["waiting"].pop(s)
             self.get_logger().info(f"failure {fid}: planning {s} now (deferred: {why})")
             self._submit_failure(fid, s, rec["state"])
         if not rec["waiting"]:
             self._cancel_release_timer(rec)
+        elif (since >= PRIORITY_RELEASE_S and "timer" not in rec
+              and not any(ok for ok, _c in rec["answered"].values())):
+            # still nothing feasible: the next deferred site a period later, whatever answers
+            rec["timer"] = threading.Timer(PRIORITY_RELEASE_S, self._release_timer, args=(fid,))
+            rec["timer"].daemon = True
+            rec["timer"].start()
 
     @guarded
     def _release_timer(self, fid: int) -> None:

@@ -486,6 +486,21 @@ class SiteWorkerPool:
             w.preempt.value = CANCEL
             return True
 
+    def stop_background(self, site_id: str) -> bool:
+        """Stop the site's readiness, bisection or reach solve in progress (at its next IPOPT
+        iteration), as a failure or re-plan request for the site does: at a failure, for a site
+        whose failure plan is deferred (it would go on taking a core from the sites that can win;
+        measured at rate 0, six sites: deferred sites' readiness solves ran 0.4-0.65 s into the
+        failure and the two planned sites' 9-iteration plans took 0.54-0.60 s). True if one
+        was outstanding (and nothing else: a failure or re-plan request clears the stop itself)."""
+        with self._lock:
+            w = self._workers.get(site_id)
+            if (w is None or not w.outstanding
+                    or any(r["kind"] not in LOW_PRIORITY for r in w.outstanding.values())):
+                return False
+            w.preempt.value = 1
+            return True
+
     def reset_memory(self) -> None:
         """A new flight: every live worker forgets its warm starts (readiness and plan)."""
         for s in self.site_ids:

@@ -437,4 +437,28 @@ MUTATIONS = [
         "new": "            if (False and not waited and self.awaiting_state is None and self.active_failure is None and self._active\n",
         "tests": ["tests/test_faults.py", "-k", "waits_for_the_states_queued"],
     },
+    {
+        "name": "deferred-sites-readiness-runs-on",
+        "what": "at a failure, a site whose plan is deferred (it cannot win) keeps solving its readiness plan",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "                    self.pool.stop_background(s)  # (its readiness solve is of no use now)\n",
+        "new": "",
+        "tests": ["tests/test_faults.py", "-k", "deferred_sites_readiness"],
+    },
+    {
+        "name": "deferred-sites-all-released-beside-the-winner",
+        "what": "nothing feasible a second after the failure: every deferred site is released at once, beside the sites still solving",
+        "file": "tal_planner/decision_rule.py",
+        "old": "        if cores is None:\n            return set(waiting)\n",
+        "new": "        if True:\n            return set(waiting)\n",
+        "tests": ["tests/test_decision_rule.py"],
+    },
+    {
+        "name": "deferred-release-not-re-armed",
+        "what": "after the first release a second after the failure, the other deferred sites wait for an answer however long it takes",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "        elif (since >= PRIORITY_RELEASE_S and \"timer\" not in rec\n",
+        "new": "        elif (False and since >= PRIORITY_RELEASE_S and \"timer\" not in rec\n",
+        "tests": ["tests/test_faults.py", "-k", "one_core_at_a_time"],
+    },
 ]
