@@ -384,7 +384,7 @@ class AbortPlanner:
         """Plan from `state` {t0, r, theta, phi, v, gamma, chi, m1, m2} (SI) to `site`, or, when
         state["phase"] == "entry", the glide from {t0, r, theta, phi, v, gamma, chi, m, alpha, sigma}.
         spline_score=False skips the thesis-style cubic-spline score (not needed on board).
-        should_stop: checked every IPOPT iteration; True raises PlanInterrupted.
+        should_stop: checked every IPOPT iteration and as each solve ends; True raises PlanInterrupted.
         INFEASIBLE against the shrunk box is re-checked against the full box (warm, from the
         elastic solution) before it is the verdict. A failure plan without a warm start nearer
         in time than the warm-start table's entry starts from that entry (`nearer_warm_start`;
@@ -450,7 +450,9 @@ class AbortPlanner:
             # always interruptible: one solver per option set serves readiness and failure plans
             sol = tr.solve(params, guess, opts, variable_bounds=bounds, warm_start_duals=duals,
                            should_stop=should_stop or _never)
-            if sol.status == "User_Requested_Stop":
+            if sol.status == "User_Requested_Stop" or (should_stop is not None and should_stop()):
+                # (asked to stop as the solve ended: not the acceptance's integration on top, which a
+                # failure waiting in this worker would wait out, ~0.1 s on 2 busy cores)
                 raise PlanInterrupted(f"{site.id}: {name} stopped on request after {sol.iterations} iterations")
             rec = {"step": name, "status": sol.status, "iterations": sol.iterations, "duals": duals,
                    "time_s": sol.wall_time_s, "max_violation": sol.max_violation,

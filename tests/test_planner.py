@@ -311,3 +311,22 @@ def test_a_vanished_phase_never_lasts_less_than_zero():
     asc, oms = sol.phases["ascent"], sol.phases["oms"]
     assert asc.duration == 0.0 and asc.tf == asc.t0 == oms.t0 and np.all(np.diff(asc.t) >= 0)
 
+
+
+def test_a_stop_asked_as_a_solve_ends_skips_the_acceptance(planner, monkeypatch):
+    """A failure that comes while a readiness solve converges stops it there: the acceptance's
+    integration (~0.1 s on two busy cores) is not run first for a plan nobody will use."""
+    from tal_planner.ocp.transcription import Transcription
+    from tal_planner.planner import PlanInterrupted
+    stop, accepted = [False], []
+    solve = Transcription.solve
+
+    def solve_then_stop(self, *a, **kw):
+        sol = solve(self, *a, **kw)
+        stop[0] = True  # asked while IPOPT returned
+        return sol
+    monkeypatch.setattr(Transcription, "solve", solve_then_stop)
+    monkeypatch.setattr(planner, "_accept", lambda sol: accepted.append(sol) or (True, None, "accepted"))
+    with pytest.raises(PlanInterrupted, match="stopped on request"):
+        planner.plan(thesis_state(50), get_site("senegal"), should_stop=lambda: stop[0], spline_score=False)
+    assert accepted == []

@@ -6,7 +6,6 @@ for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 warnings.filterwarnings("ignore")
 import numpy as np
 import tal_planner.planner as P
-from tal_planner.ocp.transcription import Guess
 from tal_planner.sites import get_site
 from tal_planner.nominal_ascent import load_nominal_ascent
 variant = json.loads(sys.argv[1]) if len(sys.argv) > 1 else {}

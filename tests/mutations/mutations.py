@@ -461,4 +461,12 @@ MUTATIONS = [
         "new": "        elif (False and since >= PRIORITY_RELEASE_S and \"timer\" not in rec\n",
         "tests": ["tests/test_faults.py", "-k", "one_core_at_a_time"],
     },
+    {
+        "name": "stop-after-solve-ignored",
+        "what": "a stop asked as a solve ends is only seen at the next IPOPT iteration: the acceptance's integration runs first",
+        "file": "tal_planner/planner.py",
+        "old": "            if sol.status == \"User_Requested_Stop\" or (should_stop is not None and should_stop()):\n",
+        "new": "            if sol.status == \"User_Requested_Stop\":\n",
+        "tests": ["tests/test_planner.py", "-k", "stop_asked_as_a_solve_ends"],
+    },
 ]
