@@ -313,7 +313,7 @@ def test_a_vanished_phase_never_lasts_less_than_zero():
 
 
 
-def test_a_stop_asked_as_a_solve_ends_skips_the_acceptance(planner, monkeypatch):
+def test_a_stop_asked_as_a_solve_ends_skips_the_acceptance(planner, plan50, monkeypatch):
     """A failure that comes while a readiness solve converges stops it there: the acceptance's
     integration (~0.1 s on two busy cores) is not run first for a plan nobody will use."""
     from tal_planner.ocp.transcription import Transcription
@@ -328,5 +328,7 @@ def test_a_stop_asked_as_a_solve_ends_skips_the_acceptance(planner, monkeypatch)
     monkeypatch.setattr(Transcription, "solve", solve_then_stop)
     monkeypatch.setattr(planner, "_accept", lambda sol: accepted.append(sol) or (True, None, "accepted"))
     with pytest.raises(PlanInterrupted, match="stopped on request"):
-        planner.plan(thesis_state(50), get_site("senegal"), should_stop=lambda: stop[0], spline_score=False)
+        # warm: the first solve is one the acceptance follows
+        planner.plan(thesis_state(50), get_site("senegal"), warm=plan50.solution, should_stop=lambda: stop[0],
+                     spline_score=False)
     assert accepted == []
