@@ -872,7 +872,9 @@ def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
     """Readiness: Senegal reachable at cost 1.0, Spain at 1.2 (more than 5 % dearer: it cannot
     win). At the failure only Senegal's plan is requested. Spain's is requested once Senegal's
     plan is in at 1.15, which Spain could beat (beatable); not when it is in at 1.05 (outpriced:
-    answered FAILED "not planned" at the decision, as when the decision comes first); and 1 s
+    answered FAILED "not planned: outpriced" then, so that the decision node, whose rule reads
+    the readiness plans, need not wait for it; "not planned: decided before its turn" when the
+    decision comes first); and 1 s
     after the failure while no feasible plan is in (nothing-feasible: Senegal's 1.6 s solve ends
     infeasible)."""
     from tal_msgs.msg import AbortDecision
@@ -889,12 +891,15 @@ def test_a_site_that_cannot_win_is_planned_after_the_others(planner, case):
     planner._on_failure(failure_msg(fid))
     assert planner.pool.busy("senegal") and not planner.pool.busy("spain")
     assert set(planner.failures[fid]["waiting"]) == {"spain"}
-    if case == "outpriced":
+    if case == "outpriced":  # answered when Senegal's plan outprices it: the decision need not wait for it
         assert wait_for(lambda: results(planner, fid, "senegal"), 5)
+        r = results(planner, fid, "spain")
+        assert len(r) == 1 and r[0]["status"] == "failed" and "not planned: outpriced" in r[0]["reason"]
+        assert "1.050" in r[0]["reason"] and "1.200" in r[0]["reason"] and not planner.failures[fid]["waiting"]
         time.sleep(0.3)
-        assert not planner.pool.busy("spain") and not results(planner, fid, "spain")
-        assert set(planner.failures[fid]["waiting"]) == {"spain"}
-    if case in ("decided-first", "outpriced"):
+        assert not planner.pool.busy("spain") and len(results(planner, fid, "spain")) == 1
+        return
+    if case == "decided-first":
         d = AbortDecision()
         d.failure_id, d.feasible, d.chosen_site_id = fid, True, "senegal"
         planner._on_decision(d)

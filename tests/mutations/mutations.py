@@ -469,4 +469,12 @@ MUTATIONS = [
         "new": "            if sol.status == \"User_Requested_Stop\":\n",
         "tests": ["tests/test_planner.py", "-k", "stop_asked_as_a_solve_ends"],
     },
+    {
+        "name": "outpriced-deferred-site-left-unanswered",
+        "what": "a deferred site outpriced by a feasible plan in is answered only at the decision: the decision node waits for it to its grace",
+        "file": "tal_planner/ros/planner_node.py",
+        "old": "        if math.isfinite(best):\n            # a feasible plan is in and outprices",
+        "new": "        if False:\n            # a feasible plan is in and outprices",
+        "tests": ["tests/test_faults.py", "-k", "cannot_win and outpriced"],
+    },
 ]
