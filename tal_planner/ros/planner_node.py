@@ -718,11 +718,12 @@ class PlannerNode(LifecycleNode):
             # plan in only falls): answered now, so the decision does not wait for them (its own
             # rule takes the site's latest readiness plan, not this verdict: measured, Spain 5.0 %
             # above Senegal's verdict at 87.1 s, deferred here, waited for there to the 2 s grace)
-            for s, why in sorted(rec["waiting"].items()):
+            outpriced = sorted(rec["waiting"].items())
+            rec["waiting"].clear()  # (before the answers go out: whoever sees one sees the record done)
+            for s, why in outpriced:
                 self._publish_result(C.failed_result(
                     s, f"not planned: outpriced by the feasible plan in (cost {best:.3f}; {why})", failure_id=fid,
                     site_name=self.sites[s].name, weights=self.p["weights"]))
-            rec["waiting"].clear()
         if not rec["waiting"]:
             self._cancel_release_timer(rec)
         elif (since >= PRIORITY_RELEASE_S and "timer" not in rec
