@@ -45,6 +45,14 @@ STALE_STATE_WAIT_S = 1.0
 CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def _start_timer(delay_s: float, fn, *args) -> threading.Timer:
+    """fn(*args) after delay_s (wall) on its own daemon thread; cancel() stops it."""
+    timer = threading.Timer(delay_s, fn, args=args)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 class PlannerNode(LifecycleNode):
     #: worker process entry point (None: site_workers._worker_main; tests put a stand-in here)
     worker_target = None
@@ -560,6 +568,9 @@ class PlannerNode(LifecycleNode):
         for s in list(self.sites) + list(self.unknown):
             self._publish_result(C.failed_result(s, reason, failure_id=fid, weights=self.p.get("weights", (1, 1, 1))))
 
+    def _awaiting(self, fid: int) -> bool:
+        return self.awaiting_state is not None and int(self.awaiting_state[0].failure_id) == fid
+
     def _stop_awaiting_state(self) -> None:
         if self.awaiting_state is not None:
             self.awaiting_state[1].cancel()
@@ -568,7 +579,7 @@ class PlannerNode(LifecycleNode):
     def _awaiting_state_timeout(self, fid: int) -> None:
         """STALE_STATE_WAIT_S after a failure that found only a stale state: decide on what there is."""
         with self._lock:
-            if self.awaiting_state is not None and int(self.awaiting_state[0].failure_id) == fid:
+            if self._awaiting(fid):
                 f = self.awaiting_state[0]
                 self.awaiting_state = None
                 self._on_failure(f, waited=True)
@@ -588,7 +599,7 @@ class PlannerNode(LifecycleNode):
             if fid == 0:  # its candidates would read as readiness plans
                 self.get_logger().error("engine failure with failure_id 0 (reserved for readiness plans): ignored")
                 return
-            if fid in self.failures or (self.awaiting_state is not None and int(self.awaiting_state[0].failure_id) == fid):
+            if fid in self.failures or self._awaiting(fid):
                 self.get_logger().info(f"failure {fid} already handled; ignored (duplicate delivery)")
                 return
             if (not waited and self.awaiting_state is None and self.active_failure is None and self._active
@@ -596,10 +607,7 @@ class PlannerNode(LifecycleNode):
                 # the failure can come in ahead of the states published before it (a stalled
                 # executor, a state burst at rate 0: the queue holds up to 10): wait for them
                 # rather than refuse a plan that the next callbacks could have given
-                timer = threading.Timer(STALE_STATE_WAIT_S, self._awaiting_state_timeout, args=(fid,))
-                timer.daemon = True
-                self.awaiting_state = (msg, timer)
-                timer.start()
+                self.awaiting_state = (msg, _start_timer(STALE_STATE_WAIT_S, self._awaiting_state_timeout, fid))
                 self.get_logger().warning(f"failure {fid} at t={t_fail:.2f} s: the newest state is more than "
                                           f"max_state_age_s={self.p['max_state_age_s']} s older; waiting up to "
                                           f"{STALE_STATE_WAIT_S} s for the states queued before it")
@@ -675,10 +683,6 @@ class PlannerNode(LifecycleNode):
                                        f"; {s} after them ({why})" for s, why in rec["waiting"].items()))
             if rec["waiting"]:
                 self._release_deferred(fid)
-                if rec["waiting"]:  # its own thread: released on time even while the executor is busy
-                    rec["timer"] = threading.Timer(PRIORITY_RELEASE_S, self._release_timer, args=(fid,))
-                    rec["timer"].daemon = True
-                    rec["timer"].start()
 
     def _submit_failure(self, fid: int, s: str, st: dict) -> None:
         """Send failure fid's plan request from state st to site s's worker (answered FAILED at
@@ -726,12 +730,12 @@ class PlannerNode(LifecycleNode):
                     site_name=self.sites[s].name, weights=self.p["weights"]))
         if not rec["waiting"]:
             self._cancel_release_timer(rec)
-        elif (since >= PRIORITY_RELEASE_S and "timer" not in rec
-              and not any(ok for ok, _c in rec["answered"].values())):
-            # still nothing feasible: the next deferred site a period later, whatever answers
-            rec["timer"] = threading.Timer(PRIORITY_RELEASE_S, self._release_timer, args=(fid,))
-            rec["timer"].daemon = True
-            rec["timer"].start()
+        elif "timer" not in rec:
+            # nothing feasible in (else none would wait): the next release PRIORITY_RELEASE_S after
+            # the failure, then a period later, whatever answers; on its own thread, on time even
+            # while the executor is busy
+            delay = PRIORITY_RELEASE_S - since if since < PRIORITY_RELEASE_S else PRIORITY_RELEASE_S
+            rec["timer"] = _start_timer(delay, self._release_timer, fid)
 
     @guarded
     def _release_timer(self, fid: int) -> None:

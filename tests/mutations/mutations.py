@@ -457,8 +457,8 @@ MUTATIONS = [
         "name": "deferred-release-not-re-armed",
         "what": "after the first release a second after the failure, the other deferred sites wait for an answer however long it takes",
         "file": "tal_planner/ros/planner_node.py",
-        "old": "        elif (since >= PRIORITY_RELEASE_S and \"timer\" not in rec\n",
-        "new": "        elif (False and since >= PRIORITY_RELEASE_S and \"timer\" not in rec\n",
+        "old": "        elif \"timer\" not in rec:\n",
+        "new": "        elif \"timer\" not in rec and since < PRIORITY_RELEASE_S:\n",
         "tests": ["tests/test_faults.py", "-k", "one_core_at_a_time"],
     },
     {
