@@ -312,7 +312,6 @@ def test_a_vanished_phase_never_lasts_less_than_zero():
     assert asc.duration == 0.0 and asc.tf == asc.t0 == oms.t0 and np.all(np.diff(asc.t) >= 0)
 
 
-
 def test_a_stop_asked_as_a_solve_ends_skips_the_acceptance(planner, plan50, monkeypatch):
     """A failure that comes while a readiness solve converges stops it there: the acceptance's
     integration (~0.1 s on two busy cores) is not run first for a plan nobody will use."""
