@@ -55,12 +55,16 @@ def test_hard_limits_add_rows_and_soft_adds_none():
 
 def test_100pct_senegal_pulls_more_than_3g_soft_and_at_most_3g_hard():
     """The thesis's soft J3 lets 100 % -> Senegal pull ~4 g; with hard limits the earth model's
-    plan stays within 3 g (and the limits on q and heating), and the thesis model's case, which
+    plan (75 %: from 100 % the earth model's honest phase 2 leaves Senegal out of reach, long)
+    stays within 3 g (and the limits on q and heating), and the thesis model's case, which
     cannot, is infeasible with the limits named in its reason."""
     site = get_site("senegal")
     soft = AbortPlanner(veh=THESIS, warm_table=None).plan(thesis_state(100, THESIS), site)
     assert soft.status == "solved" and _peaks(soft.solution, THESIS)[0] > 3.5
-    hard = AbortPlanner(veh=EARTH, warm_table=None).plan(thesis_state(100, EARTH), site)
+    earth = AbortPlanner(veh=EARTH, warm_table=None)
+    late = earth.plan(thesis_state(100, EARTH), site)
+    assert late.status == "infeasible" and " long of the site" in late.reason, late.reason
+    hard = earth.plan(thesis_state(75, EARTH), site)
     assert hard.status == "solved", hard.reason
     n, q, qdot = _peaks(hard.solution, EARTH)
     assert n <= 3.0 + 1e-6 and q <= 16.37e3 and qdot <= 2.83e6, (n, q, qdot)

@@ -61,7 +61,7 @@ def test_50pct_senegal_is_solved_flyable_and_meets_the_constraints(planner, plan
     m_end = oms.state("m")[-1]
     assert veh.orbiter_inert_mass - 1 <= m_end <= veh.orbiter_inert_mass + 0.2 * veh.oms_load + 1
     if oms.duration > 1.0:
-        assert (oms.state("r") - veh.Re).min() >= veh.oms_phase_h_min - 1.0
+        assert (oms.state("r") - veh.Re).min() >= veh.phase2_h_min - 1.0
     # mass drop at separation: tank + ME propellant left
     assert oms.state("m")[0] == pytest.approx(dyn.separation_mass(dict(zip(asc.states, asc.x[-1])), veh), abs=1.0)
     # entry flies gamma <= 0 and the rate-limited bank stays inside its bounds

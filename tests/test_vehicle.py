@@ -7,6 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from tal_planner.vehicle import dynamics as dyn
 from tal_planner.vehicle import (MassBudget, aero_ascent, aero_entry, environment as env,
                                  load_vehicle, loads, propulsion)
 
@@ -211,3 +212,21 @@ def test_mass_budget_relations(veh):
     # phase-1 duration bound covers the 0 % load at the throttle floor
     m1_0 = real.split_abort_mass(676000.0)[0]
     assert m1_0 / (0.67 * propulsion.me_mass_flow_max(veh)) < veh.bounds["duration_ascent"].hi
+
+
+def test_earth_phase2_floor_is_where_the_omitted_air_is_negligible():
+    """Phase 2 has no air in the planning models, so the `earth` floor must sit where the
+    orbiter's lift and drag are negligible: <= 1.6 % g at the top entry speed of the plans
+    (7.4 km/s), the inert mass and the highest entry alpha (the most air any coast attitude
+    feels). At the thesis's 60 km (kept for the study) it is 2 g: the artefact the floor removes."""
+    earth = load_vehicle(model="earth")
+    assert load_vehicle().phase2_h_min == load_vehicle().oms_phase_h_min == 60e3  # the thesis model: Eq. 4.1
+
+    def omitted_g(h):
+        x = dict(r=earth.Re + h, theta=0.0, phi=0.0, v=7400.0, gamma=0.0, chi=0.0,
+                 m=earth.orbiter_inert_mass, alpha=earth.bounds["alpha_entry"].hi, sigma=0.0)
+        a = dyn.entry_aero(x, earth)
+        return math.hypot(float(a["L"]), float(a["D"])) / earth.g0
+
+    assert omitted_g(earth.phase2_h_min) <= 0.016
+    assert omitted_g(earth.oms_phase_h_min) > 1.0

@@ -158,7 +158,7 @@ def build_abort_problem(veh: VehicleConfig | None = None, reach: bool = False, l
         state_bounds={**kin, "m": budget.entry_mass_bounds()},
         control_bounds=actuators.control_bounds(veh, "oms", plan=True),
         scales=sc,
-        path=[PathConstraint("h_min", lambda n: n.x["r"] - veh.Re, lo=veh.oms_phase_h_min,
+        path=[PathConstraint("h_min", lambda n: n.x["r"] - veh.Re, lo=veh.phase2_h_min,
                              only_if_active=True, scale=1e4)],
         duration_bounds=tuple(b["duration_oms"]),
         control_smoothing=SMOOTHING["oms"],

@@ -159,7 +159,7 @@ def _oms_and_entry(veh, asc, site, bank, start, oms_down=False):
     m_sep = float(dyn.separation_mass(dict(zip(dyn.ASCENT_STATES, xa)), veh))
     oms_left = m_sep - veh.orbiter_inert_mass
     t2 = float(_clamp((oms_left - 0.12 * veh.oms_load) / mdot2, 1.0, b["duration_oms"].hi))
-    if xa[0] - veh.Re < veh.oms_phase_h_min:  # below the phase-2 floor already: (almost) no phase 2
+    if xa[0] - veh.Re < veh.phase2_h_min:  # below the phase-2 floor already: (almost) no phase 2
         t2 = 1.0
 
     def oms_law(t, x):
@@ -168,7 +168,7 @@ def _oms_and_entry(veh, asc, site, bank, start, oms_down=False):
         return np.array([T2, zeta, psi])
 
     ta = asc.t[-1]
-    floor = {"h_min": lambda t, x: x[0] - veh.Re - veh.oms_phase_h_min}  # Eq. 4.1 floor ends the burn
+    floor = {"h_min": lambda t, x: x[0] - veh.Re - veh.phase2_h_min}  # Eq. 4.1 floor ends the burn
     oms = integrate_phase(veh, "oms", np.concatenate([xa[:6], [m_sep]]), ta, ta + t2, oms_law,
                           events=floor, rtol=1e-6, atol=1e-8, max_step=10.0)
     xo, tb = oms.final, oms.t[-1]

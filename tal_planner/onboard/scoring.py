@@ -325,7 +325,7 @@ def path_excess(veh, arcs: list[Arc], phases: dict) -> dict[str, float]:
         out["separation.q_Pa"] = float(q[-1] - veh.sep_q_max)
         out["separation.gamma_rad"] = float(veh.sep_gamma_min - A.x[-1, 4])
     if "oms" in by and phases["oms"].duration > VANISHED_S:
-        out["oms.h_min_m"] = float((veh.Re + veh.oms_phase_h_min - by["oms"].x[:, 0]).max())
+        out["oms.h_min_m"] = float((veh.Re + veh.phase2_h_min - by["oms"].x[:, 0]).max())
     E = by["entry"]
     g_max = max(b["gamma_entry_max"].hi, float(E.x[0, 4]))  # a re-plan may start slightly climbing
     out["entry.gamma_max_rad"] = float((E.x[:, 4] - g_max).max())

@@ -104,6 +104,7 @@ class VehicleConfig:
     taem_gamma: float
     taem_box_half_width: float
     oms_phase_h_min: float
+    oms_phase_h_min_earth: float
     sep_gamma_min: float
     # scaling
     scale_mass: float
@@ -126,6 +127,12 @@ class VehicleConfig:
         """Rotation rate of the planning model's Earth [rad/s]: omega_earth in "earth", exactly 0.0
         in "thesis" (so the thesis equations are built without the rotation terms at all)."""
         return self.omega_earth if self.model == "earth" else 0.0
+
+    @property
+    def phase2_h_min(self) -> float:
+        """Altitude floor of phase 2 [m]: Eq. 4.1's oms_phase_h_min in "thesis", the higher
+        oms_phase_h_min_earth in "earth" (phase 2 has no air; vehicle.toml says why)."""
+        return self.oms_phase_h_min_earth if self.model == "earth" else self.oms_phase_h_min
 
     def data_digest(self) -> str:
         """Digest of the model name and every value of the vehicle data (the warm-start table is
