@@ -203,10 +203,15 @@ def test_split_bag_files_together_equal_the_unsplit_bag(tmp_path, layout, split)
     ref = tmp_path / "ref.mcap"
     write_bag(ref, msgs, types={T.ABORT_READINESS: "tal_msgs/msg/SiteReachability"})
     out = tmp_path / ("split" if layout == "dir" else "split.mcap")
+    refused = []  # a write the writer cannot take is a message lost: said, not a crash
     with SplitBagWriter(out, **split) as w:
         w.add_topic(T.ABORT_READINESS, "tal_msgs/msg/SiteReachability")  # silent
         for topic, m, ts in msgs:
-            w.write(topic, m, ts)
+            try:
+                w.write(topic, m, ts)
+            except KeyError as exc:
+                refused.append((topic, ts, repr(exc)))
+    assert not refused, f"{len(refused)} messages refused after a file split, first {refused[0]}"
     files = w.paths
     assert len(files) >= 3, files
     stem = "split"
