@@ -62,9 +62,12 @@ PROVISIONAL_POLL_S, PROVISIONAL_WAIT_S = 0.1, 2.0
 PROVISIONAL_HANDOVER_M, PROVISIONAL_HANDOVER_MPS = 5.0e3, 30.0
 
 __all__ = ["Dispersion", "Plant", "InProcessPlanner", "ClosedLoop", "FlightOptions", "FlightResult", "fly_flight",
-           "oms_replan_state", "WORLDS"]
+           "oms_replan_state", "WORLDS", "NO_SITE_REACHABLE"]
 
 WORLDS = ("model", "truth")
+# the failure plan's answer when every site's plan is infeasible (a verdict on each): no TAL exists
+# from this state, which is the truth, unlike a solver's failure or a timeout
+NO_SITE_REACHABLE = "no TAL site reachable: every site's plan infeasible"
 
 
 @dataclass
@@ -218,6 +221,7 @@ class InProcessPlanner(PlannerPort):
         self._res = None
         self._prov = None                # the provisional plan of the last failure request
         self.outcomes: list = []
+        self.failure_statuses: dict[str, str] = {}  # site id -> the failure plan's status
         self.readiness_used: dict = {}   # site id -> t_r of the readiness plan warm-starting the failure plan
         self.readiness_unreachable: set = set()  # sites that readiness plan was infeasible for
         self.readiness_verdict: dict = {}  # site id -> (t_r, reachable) of the readiness plan used
@@ -328,6 +332,7 @@ class InProcessPlanner(PlannerPort):
             o = self.planner.plan(state, s, self.weights, warm=warm, spline_score=False)
             answers[s.id], outs[s.id] = (time.perf_counter() - ws, o.feasible), o
             self.outcomes.append(o)
+        self.failure_statuses = {sid: o.status for sid, o in outs.items()}
         # the planner node solves the sites side by side, one worker each, and the decision
         # node decides by decision_rule: latency is the time of that decision (at most the
         # slowest site's), not the sum this process spends on the sites one after another
@@ -354,6 +359,8 @@ class InProcessPlanner(PlannerPort):
             w = time.perf_counter() - t_dec
         if best is not None:
             self.warm = best.solution
+        elif kind == "abort" and t_dec is not None and set(self.failure_statuses.values()) == {"infeasible"}:
+            why = NO_SITE_REACHABLE  # a verdict on every site, not a solver's failure or a timeout
         self.cpu_s += time.process_time() - c0 - (self.readiness_cpu_s - r0)
         self._res = {"phases": dict(best.solution.phases) if best else None,
                      "site_id": best.site.id if best else site_id, "wall_s": time.perf_counter() - w,

@@ -351,6 +351,29 @@ def test_failure_decision_does_not_wait_for_a_site_readiness_found_unreachable(s
     assert port.waited_for == ({"senegal", "spain"} if slow else {"senegal"})
 
 
+@pytest.mark.parametrize("spain_status,reachable_none", [("infeasible", True), ("failed", False)])
+def test_no_plan_says_no_site_is_reachable_only_when_every_site_is_infeasible(spain_status, reachable_none):
+    """Every site's failure plan infeasible: the answer is NO_SITE_REACHABLE (no TAL exists, the
+    Monte Carlo's cause "no TAL site reachable"); one solver failure among them: "no plan"."""
+    from types import SimpleNamespace
+    from sim_vehicle.closed_loop import NO_SITE_REACHABLE, InProcessPlanner
+    from tal_planner.offline.montecarlo import miss_cause
+    pl = _TimedPlanner(ready={"senegal": True, "spain": True}, ok={"senegal": False, "spain": False},
+                       delay={"senegal": 0.0, "spain": 0.0}, cost={"senegal": 3.0, "spain": 2.0})
+    plan = pl.plan
+
+    def plan_with_status(state, site, *a, **kw):
+        o = plan(state, site, *a, **kw)
+        return SimpleNamespace(**dict(vars(o), status=spain_status)) if site.id == "spain" and not o.feasible else o
+    pl.plan = plan_with_status
+    port = InProcessPlanner(planner=pl, readiness_period_s=20.0, nominal=_NominalStub())
+    port.request("abort", {"t0": 100.0}, 100.0)
+    r = port.result()
+    assert r["phases"] is None and (r["reason"] == NO_SITE_REACHABLE) == reachable_none, r["reason"]
+    rep = {"inside": False, "no_plan": True, "miss": "no abort plan: " + r["reason"]}
+    assert miss_cause(rep) == ("no TAL site reachable" if reachable_none else "no plan")
+
+
 class _SlowProofPlanner:
     """Stand-in whose every solve runs until its should_stop says stop (an endless proof)."""
 

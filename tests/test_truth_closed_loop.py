@@ -1,7 +1,8 @@
 """The truth world in the closed loop (sim_vehicle/closed_loop.py, world="truth").
 
 Cross-check of the two worlds through the whole loop: with every dispersion off, no J2, no
-winds, the planner's sphere and exponential atmosphere (`TruthConfig.planner_equivalent`), a
+winds, the planner's sphere and atmosphere (`TruthConfig.planner_equivalent`: the thesis's
+exponential; US76 for the earth model, from the truth's own table), a
 closed-loop flight (failure at 200 s, the failure plan to Senegal, bridge, ascent and OMS phases
 on the plan, the glide under guidance to h_TAEM) flown in the truth world crosses h_TAEM at
 the same state as the same flight in the planner's own model ("model" world): in the thesis
@@ -9,8 +10,8 @@ model with omega = 0, and in the earth model with the truth's Earth rotating at 
 is the same one in both worlds (a port that answers with it), so what is compared is the plant,
 the state conversions, the navigator's reading and the judge.
 
-Tolerance: 0.01 s, 5 m, 0.01 m/s, 0.001 deg at the crossing (measured: thesis 0.08 ms, 0.09 m,
-2.5e-5 m/s, 2.6e-6 deg; earth 4 us, 0.02 m, 1.9 mm/s, 1.2e-4 deg). The model world integrates the glide to rtol 1e-7 and the
+Tolerance: 0.01 s, 5 m (earth: 3 km, TOL_POS_EARTH_M says why), 0.01 m/s, 0.001 deg at the
+crossing. The model world integrates the glide to rtol 1e-7 and the
 guidance re-computes its commands from each world's state every cycle, so the two flights
 drift apart by the planner plant's tolerance amplified by the loop, not by round-off.
 
@@ -27,11 +28,17 @@ import pytest
 
 from sim_vehicle.closed_loop import ClosedLoop, Dispersion, PlannerPort
 from sim_vehicle.truth import OMEGA_EARTH, Dispersions, TruthConfig
+from sim_vehicle.truth.atmosphere import AtmosphereChoice
 from tal_planner.onboard.guidance import GuidanceConfig
 from tal_planner.vehicle.config import load_vehicle
 
 T_FAIL = 200.0
 TOL = {"t_s": 0.01, "pos_m": 5.0, "v_mps": 0.01, "gamma_deg": 0.001}
+# the earth model's air is US76 in both worlds, from two tables (the planner's pyatmos B-spline,
+# the truth's ambiance below 81 km) that differ by up to 1.1e-4; over the 1400 s from the
+# failure to TAEM that moves the crossing along the track (measured 1.7 km, 0.02 box
+# half-widths) while its time, speed and angle still agree to the thesis tolerances
+TOL_POS_EARTH_M = 3000.0
 
 
 class _Fixed(PlannerPort):
@@ -66,7 +73,9 @@ def _plan(model):
 def _fly(veh, phases, world, omega):
     kw = {}
     if world == "truth":
-        kw = dict(truth_dispersions=Dispersions.nominal(), truth_config=TruthConfig.planner_equivalent(omega=omega))
+        air = AtmosphereChoice("us76") if veh.model == "earth" else None  # the earth model's air is US76
+        kw = dict(truth_dispersions=Dispersions.nominal(),
+                  truth_config=TruthConfig.planner_equivalent(omega=omega, atmosphere=air))
     loop = ClosedLoop(veh, _Fixed(phases), Dispersion(), latency="held", replan_period_s=0.0,
                       gcfg=GuidanceConfig(), world=world, **kw)
     res = loop.run(T_FAIL)
@@ -94,7 +103,7 @@ def test_truth_and_model_worlds_land_at_the_same_taem_state(model, omega):
     veh = load_vehicle(model=model)
     assert veh.omega == omega  # the truth's Earth turns as the planner's does
     d = _compare(model, omega)
-    for k, tol in TOL.items():
+    for k, tol in dict(TOL, **({"pos_m": TOL_POS_EARTH_M} if model == "earth" else {})).items():
         assert d[k] <= tol, (model, d)
 
 

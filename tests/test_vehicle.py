@@ -230,3 +230,28 @@ def test_earth_phase2_floor_is_where_the_omitted_air_is_negligible():
 
     assert omitted_g(earth.phase2_h_min) <= 0.016
     assert omitted_g(earth.oms_phase_h_min) > 1.0
+
+
+# U.S. Standard Atmosphere 1976 (NOAA-S/T 76-1562), Table I: density [kg/m^3] at geometric altitude
+US76_PUBLISHED = [(0.0, 1.2250), (10e3, 4.1351e-1), (20e3, 8.8910e-2), (30e3, 1.8410e-2), (50e3, 1.0269e-3),
+                  (70e3, 8.2829e-5), (86e3, 6.958e-6), (100e3, 5.604e-7), (150e3, 2.076e-9), (300e3, 1.916e-11)]
+
+
+@pytest.mark.parametrize("h,rho", US76_PUBLISHED)
+def test_earth_model_air_is_the_published_us76_and_the_thesis_air_the_exponential(h, rho):
+    earth, thesis = load_vehicle(model="earth"), load_vehicle()
+    assert env.air_density(h, earth) == pytest.approx(rho, rel=5e-3)
+    assert env.air_density(h, thesis) == pytest.approx(1.225 * math.exp(-h / 7000.0), rel=1e-12)
+    assert float(dyn.entry_aero(dict(r=earth.Re + h, v=7000.0, m=1e5, alpha=0.7), earth)["rho"]) == \
+        pytest.approx(rho, rel=5e-3)  # what the equations fly
+
+
+def test_us76_beyond_its_table_keeps_falling_with_height():
+    """Outside its grid a casadi B-spline reads 0 (rho = 1 kg/m^3 at 320 km): the density
+    continues the end segments' exponentials instead, smooth enough for an integrator."""
+    lo, hi, _ = env.US76_GRID_M
+    r = [env.density_us76(h) for h in (lo - 20e3, lo - 1e3, lo, hi, hi + 20e3, hi + 700e3)]
+    assert r[0] > r[1] > r[2] > r[3] > r[4] > r[5] > 0.0 and r[4] < 2e-11
+    x = ca.SX.sym("h")
+    d = ca.Function("d", [x], [ca.jacobian(ca.log(env.density_us76(x)), x)])
+    assert float(d(hi + 1.0)) == pytest.approx(float(d(hi - 1.0)), rel=0.05)  # no kink at the end

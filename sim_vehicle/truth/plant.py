@@ -42,13 +42,15 @@ class TruthConfig:
         return cls(**kw)
 
     @classmethod
-    def planner_equivalent(cls, vd=None, omega: float = 0.0, **kw) -> "TruthConfig":
-        """The planner's world: sphere Re, point-mass mu, no J2, exponential atmosphere with a
-        constant speed of sound, no air in the OMS phase; thrust steered on the inertial
-        velocity (thesis) for omega = 0, on the Earth-relative one otherwise."""
+    def planner_equivalent(cls, vd=None, omega: float = 0.0, atmosphere: AtmosphereChoice | None = None,
+                           **kw) -> "TruthConfig":
+        """The planner's world: sphere Re, point-mass mu, no J2, the thesis model's exponential
+        atmosphere with a constant speed of sound (or `atmosphere`: the earth model's is US76), no
+        air in the OMS phase; thrust steered on the inertial velocity (thesis) for omega = 0, on
+        the Earth-relative one otherwise."""
         vd = vd or vehicle_data.load()
         return cls(earth=E.EarthModel.planner_sphere(vd.Re, vd.mu, omega),
-                   atmosphere=AtmosphereChoice("exponential", vd.rho0, vd.H, vd.a_sound),
+                   atmosphere=atmosphere or AtmosphereChoice("exponential", vd.rho0, vd.H, vd.a_sound),
                    thrust_frame="inertial" if omega == 0.0 else "earth", oms_aero=False, **kw)
 
     def with_(self, **kw) -> "TruthConfig":

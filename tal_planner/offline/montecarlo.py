@@ -99,13 +99,15 @@ def sample_flight(seed: int, i: int, world: str = "model", model: str = "thesis"
 
 
 def miss_cause(rep: dict) -> str:
-    """One cause per flight: inside, no plan, not reached, box, dv, dgamma (first that applies)."""
+    """One cause per flight: inside, no TAL site reachable (every site's failure plan infeasible),
+    no plan (any other reason), not reached, box, dv, dgamma (first that applies)."""
     if rep.get("error"):
         return "error"
     if rep.get("inside"):
         return "inside"
     if rep.get("no_plan"):
-        return "no plan"
+        from sim_vehicle.closed_loop import NO_SITE_REACHABLE  # (sim_vehicle loads casadi: not at CLI start)
+        return "no TAL site reachable" if NO_SITE_REACHABLE in rep.get("miss", "") else "no plan"
     if not rep.get("reached", True):
         return "h_TAEM not reached"
     if not rep.get("inside_box", True):
@@ -307,7 +309,12 @@ def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) 
     cd = np.array([r["centre_dist_half_widths"] for r in rows if np.isfinite(r["centre_dist_half_widths"])])
     worlds = sorted({r["world"] for r in rows}) or ["?"]
     models = sorted({r["model"] for r in rows}) or ["?"]
+    # the product's claim when it offers a TAL: flights whose every site was a verdict of
+    # infeasibility (no TAL exists from that state) are not TAL flights
+    n_tal = n - causes.get("no TAL site reachable", 0)
+    tal90, tal95 = clopper_pearson_lower(k, n_tal, 0.90), clopper_pearson_lower(k, n_tal, 0.95)
     summary = {"n": n, "inside": k, "lower90": lo90, "lower95": lo95, "causes": causes,
+               "n_tal": n_tal, "tal_lower90": tal90, "tal_lower95": tal95,
                "ci": wilson(k, n),
                "cpu_median_s": float(np.median(cpu)) if cpu.size else math.nan,
                "cpu_p95_s": float(np.percentile(cpu, 95)) if cpu.size else math.nan,
@@ -316,7 +323,9 @@ def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) 
     lines = [f"inside {k}/{n} ({100.0 * k / max(n, 1):.1f} %); one-sided lower confidence bounds (Clopper-Pearson): "
              f"{100 * lo90:.2f} % (90 %), {100 * lo95:.2f} % (95 %)",
              "misses by cause: " + (", ".join(f"{c} {v}" for c, v in sorted(causes.items(), key=lambda t: -t[1]))
-                                    or "none"), "",
+                                    or "none"),
+             f"given a TAL plan (flights with no TAL site reachable left out): inside {k}/{n_tal}; lower bounds "
+             f"{100 * tal90:.2f} % (90 %), {100 * tal95:.2f} % (95 %)", "",
              "# Monte Carlo of the closed loop (tal-montecarlo)", "",
              f"Command: `{run['command']}`  ", f"Code: {run['code_version']}, {run['executor']}, started "
              f"{run['started']}, wall {run['wall_time_s']:.0f} s this run ({run['resumed']} flight(s) resumed).  ",
@@ -360,6 +369,13 @@ def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) 
                       f"{cd.max():.3f} |",
                       f"| box margin [half-widths] | {np.median(mg):.3f} | {np.percentile(mg, 5):.3f} (5th) | "
                       f"{mg.min():.3f} |", ""]
+        edges = [0.0, 100.0, 200.0, 300.0, 350.0, 370.0, 380.0, 390.0]
+        lines += ["| failure time [s] | flights | inside | no TAL site reachable |", "|---|---|---|---|"]
+        for lo, hi in zip(edges, edges[1:]):
+            sl = [r for r in rows if lo <= float(r["t_fail"]) < hi]
+            lines.append(f"| {lo:.0f}-{hi:.0f} | {len(sl)} | {sum(r['inside'] for r in sl)} | "
+                         f"{sum(r['cause'] == 'no TAL site reachable' for r in sl)} |")
+        lines.append("")
         by_site: dict = {}
         for r in rows:
             by_site.setdefault(r["site_id"] or "(none)", []).append(r["inside"])

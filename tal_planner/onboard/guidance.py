@@ -8,11 +8,12 @@ guidance cycle it
    aerodynamics and the guidance's atmosphere at the navigated state), low-pass filtered.
    The products absorb entry CL/CD errors and density errors alike (the entry dynamics only see
    rho*CL and rho*CD). The guidance's atmosphere (`GuidanceConfig.atmosphere`) is the planner's
-   exponential one ("planner") or the U.S. Standard Atmosphere 1976 ("us76", pyatmos's
-   COESA 1976 tabulated once): a vehicle carries the standard atmosphere, and the ratio of the
-   real air to the exponential changes by 20-50 % between 24 and 70 km, which a constant
-   factor cannot follow into the prediction of the final dive. The factors relative to the
-   planner's model (`kl`, `kd`) are kept too: entry re-plans are planned with them;
+   ("planner": the thesis model's exponential, the earth model's US76) or the U.S. Standard
+   Atmosphere 1976 ("us76", pyatmos's COESA 1976 tabulated once): a vehicle carries the standard
+   atmosphere, and the ratio of the real air to the exponential changes by 20-50 % between 24
+   and 70 km, which a constant factor cannot follow into the prediction of the final dive. The
+   factors relative to the planner's model (`kl`, `kd`) are kept too: entry re-plans are
+   planned with them;
 2. *predicts* the rest of the glide to the h_TAEM crossing with its own small model (`predict`:
    fixed-step RK4 in numpy, vectorised over candidate corrections, rate-limited alpha and bank
    like the vehicle's autopilot) flying the plan's attitude schedule *indexed on specific
@@ -78,34 +79,25 @@ _US76_GRID = (-1000.0, 150e3, 250.0)  # m: the glide's altitudes (entry interfac
 
 
 def _us76_ln_rho():
-    """(h grid [m], ln rho [kg/m^3]) of the U.S. Standard Atmosphere 1976 (pyatmos coesa76),
-    computed once per process."""
-    global _US76
-    if _US76 is None:
-        import os
-        import warnings
-        # pyatmos's package import downloads Earth-orientation files for its other models
-        # unless told not to; the standard atmosphere needs none
-        os.environ.setdefault("ENABLE_IERS_LOAD", "false")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            from pyatmos import coesa76
-            lo, hi, st = _US76_GRID
-            h = np.arange(lo, hi + 0.5 * st, st)
-            _US76 = (h, np.log(np.asarray(coesa76(h / 1e3).rho, float)))
-    return _US76
+    """(h grid [m], ln rho [kg/m^3]) of the U.S. Standard Atmosphere 1976 on the guidance's grid
+    (vehicle.environment's table: one source of the standard for planner and guidance)."""
+    from tal_planner.vehicle.environment import us76_ln_rho_table
+    return us76_ln_rho_table(_US76_GRID)
 
 
-_US76 = None
+def _us76(veh, cfg) -> bool:
+    """US76 air: asked for, or the planner's own air (the earth planning model flies US76)."""
+    return (cfg is not None and cfg.atmosphere == "us76") or getattr(veh, "model", None) == "earth"
 
 
 def density(veh, h, cfg: GuidanceConfig | None = None):
-    """The guidance's air density [kg/m^3] at altitude(s) h [m] (numpy)."""
+    """The guidance's air density [kg/m^3] at altitude(s) h [m] (numpy); cfg None: the
+    planner's air (exponential in the thesis model, US76 in the earth model)."""
     if _symbolic(h):  # tracing the compiled predictor (guidance_compiled)
-        if cfg is not None and cfg.atmosphere == "us76":
+        if _us76(veh, cfg):
             return _gc().density_us76(h, *_us76_ln_rho())
         return veh.rho0 * np.exp(-h / veh.H)
-    if cfg is not None and cfg.atmosphere == "us76":
+    if _us76(veh, cfg):
         hg, lr = _us76_ln_rho()
         return np.exp(np.interp(h, hg, lr))
     return veh.rho0 * np.exp(-np.asarray(h, float) / veh.H)

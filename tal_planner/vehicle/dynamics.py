@@ -77,7 +77,7 @@ def ascent_mass(x: Mapping, veh):
 def ascent_aero(x: Mapping, veh) -> dict:
     """Phase-1 aerodynamics: h, rho, Mach, CL, CD and lift/drag accelerations L, D [m/s^2]."""
     h = env.altitude(x["r"], veh.Re)
-    rho = env.density(h, veh.rho0, veh.H)
+    rho = env.air_density(h, veh)
     M = aero_ascent.mach(x["v"], veh.a_sound)
     CL, CD = aero_ascent.coefficients(x["alpha"], M, veh)
     L, D = loads.lift_drag(rho, x["v"], CL, CD, veh.S, ascent_mass(x, veh))
@@ -151,7 +151,7 @@ def oms_rates(x: Mapping, u: Mapping, veh) -> dict:
 def entry_aero(x: Mapping, veh, cl_scale=1.0, cd_scale=1.0) -> dict:
     """Entry aerodynamics: h, rho, CL, CD and lift/drag accelerations L, D [m/s^2] (Eq. 3.4)."""
     h = env.altitude(x["r"], veh.Re)
-    rho = env.density(h, veh.rho0, veh.H)
+    rho = env.air_density(h, veh)
     CL, CD = aero_entry.coefficients(x["alpha"], veh, cl_scale, cd_scale)
     L, D = loads.lift_drag(rho, x["v"], CL, CD, veh.S, x["m"])
     return dict(h=h, rho=rho, CL=CL, CD=CD, L=L, D=D)
