@@ -15,6 +15,7 @@ from rosbags.highlevel import AnyReader  # noqa: E402
 
 import tal_msgs_py as T  # noqa: E402
 from tal_msgs.msg import AbortPlan, EngineFailure, ReplanRequest, VehicleState  # noqa: E402
+from tal_planner.onboard.decision_rule import DEFAULT_GRACE_S  # noqa: E402
 from tal_planner.ros import convert as C  # noqa: E402
 from tal_planner.ros.demo.system import System, record_topics  # noqa: E402
 from tal_planner.ros.probe import TopicProbe  # noqa: E402
@@ -417,7 +418,10 @@ def test_killed_worker_failed_at_once_decision_by_deadline_and_site_back(system)
                  t_failed, d.decision_latency_s, d.summary)
         assert t_failed < 3.0  # issue 10: <= 1 s; generous for a loaded host
         assert wait_for(lambda: planner.pool.alive("senegal"), 180), "senegal's worker not restarted"
-        system.decision.set_parameters([Parameter("deadline_s", value=150.0)])
+        # the site back: the decision waits for senegal's plan (a restarted worker's first solve
+        # on a loaded host can take longer than the 2 s grace after spain's; CI, stop 35)
+        assert all(r.successful for r in system.decision.set_parameters(
+            [Parameter("deadline_s", value=150.0), Parameter("decision_grace_s", value=150.0)]))
         reactivate(system)
         probe.publish_state(thesis_state(50))
         assert state_delivered(system, T50)
@@ -427,7 +431,8 @@ def test_killed_worker_failed_at_once_decision_by_deadline_and_site_back(system)
         sen = probe.get(T.ABORT_CANDIDATES, lambda m: m.failure_id == 31 and m.site_id == "senegal")
         assert sen and sen[0].status == AbortPlan.SOLVED, sen
     finally:
-        system.decision.set_parameters([Parameter("deadline_s", value=150.0)])
+        system.decision.set_parameters([Parameter("deadline_s", value=150.0),
+                                        Parameter("decision_grace_s", value=DEFAULT_GRACE_S)])
 
 
 class _ReplayPort:
