@@ -123,14 +123,18 @@ class Plant:
         u0 = np.zeros(len(dyn.OMS_CONTROLS))
         return integrate_phase(self.veh, "oms", x, t0, t1, lambda t, _x: u0, rtol=self.rtol, atol=self.rtol)
 
-    def fly_plan_phase(self, ps: PhaseSolution, x, t0, t1) -> Arc:
+    def fly_plan_phase(self, ps: PhaseSolution, x, t0, t1, e_cutoff: float | None = None) -> Arc:
         """Phase `ps` (ascent or oms) flown with the plan's controls (held at the phase's ends
         outside it) from x over [t0, t1]. The ascent stops where the main-engine propellant runs
-        out (Arc.event = "depletion": the engines cut off, the tank goes)."""
+        out (Arc.event = "depletion": the engines cut off, the tank goes) or, given e_cutoff,
+        where the specific energy v^2/2 - mu/r reaches it (Arc.event = "cutoff")."""
         if t1 <= t0 + 1e-9:
             return Arc(ps.name, np.array([t0]), np.asarray(x, float)[None, :], ps.u[:1].copy())
         lo, hi = ps.t0, ps.tf
         ev = {"depletion": lambda t, xx: xx[6]} if ps.name == "ascent" else None
+        if ev is not None and e_cutoff is not None:
+            mu = self.veh.mu
+            ev["cutoff"] = lambda t, xx: e_cutoff - (0.5 * xx[3] * xx[3] - mu / xx[0])
         return integrate_phase(self.veh, ps.name, x, t0, t1,
                                lambda t, _x: ps.interpolate(min(max(t, lo), hi))[1][0],
                                events=ev, rtol=self.rtol, atol=self.rtol)
@@ -431,6 +435,13 @@ class FlightOptions:
       which plans from its state stream; it answers from warm readiness plans in ~1 s).
     bridge_cutoff: the bridge stops the main engines at the nominal ascent's cut-off energy
       (False: only at depletion).
+    meco_on_energy: the main engines of a plan's ascent cut off where the vehicle reaches the
+      plan's cut-off energy (v^2/2 - mu/r at the plan's ascent end), as burn-to-target guidance
+      does, not at the plan's cut-off time: a plan adopted late (its clock shifted while the
+      vehicle burned on) or a thrust dispersion would otherwise change the cut-off energy, and
+      near orbital speed a few seconds of two-engine burn are hundreds of km of range. The burn
+      goes on past the plan's time, attitude held, for at most meco_extend_max_s; the OMS phase
+      and the glide start from the actual cut-off (False: cut-off at the plan's time).
     late_entry_replan_s: after a plan adopted late and not caught up in the ascent, the first
       entry re-plan this far into the glide instead of one period (None: off, the default;
       through the nodes it was not shown to help and entry re-plans were refused under load).
@@ -462,6 +473,8 @@ class FlightOptions:
     catchup_min_left_s: float = 30.0
     plan_lead_s: float = 0.0
     bridge_cutoff: bool = True
+    meco_on_energy: bool = True
+    meco_extend_max_s: float = 10.0
     late_entry_replan_s: float | None = None
     oms_replan_min_left_s: float = 30.0
     replan_aero: bool = True
@@ -517,6 +530,7 @@ class ClosedLoop:
             nominal = _nom(veh.model)
         self.nominal = nominal
         self.bridge_cutoff = o.bridge_cutoff
+        self.meco_on_energy, self.meco_extend_max_s = o.meco_on_energy, o.meco_extend_max_s
         self.late_entry_replan_s = o.late_entry_replan_s
         self.oms_replan_min_left_s = float(o.oms_replan_min_left_s)
         self.replan_aero = bool(o.replan_aero)
@@ -826,13 +840,15 @@ class ClosedLoop:
             return (self.catchup_s > 0 and t - r["t_state"] > self.catchup_s and catchups < self.catchup_max
                     and asc.tf - t > self.catchup_min_left_s)
         catch_up = stale(rec) and not on_clock
-        while t < asc.tf - 1e-9:
+        e_meco = self._meco_energy(asc)
+        while t < asc.tf + (self.meco_extend_max_s if e_meco is not None else 0.0) - 1e-9:
             if self.should_stop():
                 return self._result({"inside": False, "stopped": True, "miss": "stopped"})
             got = self._poll(t)
             if got is not None and got.get("phases") is not None:
                 ph = self._adopt(got, t)
                 site_id, asc = got["site_id"], ph["ascent"]
+                e_meco = self._meco_energy(asc)
                 catch_up = stale(got)
                 self._plan_lag = t - got["t_state"]
                 continue
@@ -845,18 +861,30 @@ class ClosedLoop:
                 asks.pop(0)
                 self._ask("abort", t, x, site_id)
                 continue
-            t1 = min(t + self.ascent_step_s, asc.tf)
+            if e_meco is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= e_meco:
+                break  # already at the plan's cut-off energy (a plan adopted late): MECO now
+            t_end = asc.tf if e_meco is None else asc.tf + self.meco_extend_max_s
+            t1 = min(t + self.ascent_step_s, t_end)
             nxt = self._next_stop(t, asks[0] if asks and self.pending is None else None,
                                   self.pending["t_ready"] if self.pending and self.pending["t_ready"] else None)
             if nxt is not None:
                 t1 = min(t1, nxt)
-            arc = self.plant.fly_plan_phase(asc, x, t, t1)
+            arc = self.plant.fly_plan_phase(asc, x, t, t1, e_cutoff=e_meco)
+            ended = arc.event in ("depletion", "cutoff") or float(arc.t[-1]) >= t_end - 1e-9
             # the separation instant is the orbiter's (emitted by _fly_oms_entry), not the stack's
-            self._emit(arc, skip_last=arc.event == "depletion" or float(arc.t[-1]) >= asc.tf - 1e-9)
+            self._emit(arc, skip_last=ended)
             x, t = arc.final, float(arc.t[-1])
             if arc.event == "depletion":  # the propellant ran out before the plan's cut-off
                 x = self._separate(x, t)
                 break
+            if arc.event == "cutoff":  # the plan's cut-off energy reached: MECO now
+                break
+        if e_meco is not None and abs(t - asc.tf) > 1e-9 and len(x) == len(dyn.ASCENT_STATES):
+            # MECO on energy away from the plan's cut-off time: the OMS burn and the glide start
+            # from the actual cut-off, as planned relative to it
+            if abs(t - asc.tf) > 0.01:
+                self.events.append({"what": "MECO on energy", "t_s": float(t), "dt_s": float(t - asc.tf)})
+            ph = dict(ph, oms=_shift(ph["oms"], t - asc.tf), entry=_shift(ph["entry"], t - asc.tf))
         if self.pending is not None:  # an ascent re-plan still out at tank separation: too late
             self.pending.update(reason="arrived after tank separation")
             self.pending = None
@@ -864,6 +892,16 @@ class ClosedLoop:
             xa = dict(zip(dyn.ASCENT_STATES, x))
             x = np.concatenate([x[:6], [float(dyn.separation_mass(xa, veh))]])
         return self._fly_oms_entry(ph, t, x, site_id)
+
+    def _meco_energy(self, asc: PhaseSolution) -> float | None:
+        """The plan's cut-off specific energy v^2/2 - mu/r [J/kg] at its ascent's end (None: MECO
+        at the plan's time, meco_on_energy off)."""
+        if not self.meco_on_energy:
+            return None
+        xf = asc.x[-1]
+        if not xf[0] > 0:  # no state to aim at (a stand-in plan): the plan's time
+            return None
+        return float(0.5 * xf[3] * xf[3] - self.veh.mu / xf[0])
 
     def _fly_oms_entry(self, ph, t, x2, site_id) -> FlightResult:
         """The plan's OMS phase from the orbiter state x2 (OMS_STATES) at t, then the glide.

@@ -191,9 +191,11 @@ class TruthPlant:
         res = self.world.fly("oms", z0, t0, t1, u0)
         return self._arc("oms", res, self._flown("oms", 3, lambda t, z: u0))
 
-    def fly_plan_phase(self, ps, x, t0, t1) -> Arc:
+    def fly_plan_phase(self, ps, x, t0, t1, e_cutoff: float | None = None) -> Arc:
         """Phase ps (ascent or oms) flown with the plan's controls (held at the phase's ends
-        outside it) from x over [t0, t1]; the ascent stops at depletion (event "depletion")."""
+        outside it) from x over [t0, t1]; the ascent stops at depletion (event "depletion") or,
+        given e_cutoff, where the navigated (planner-frame) specific energy reaches it (event
+        "cutoff")."""
         phase = ps.name
         nu = len(ps.controls)
         if t1 <= t0 + 1e-9:
@@ -208,6 +210,8 @@ class TruthPlant:
             return ps.interpolate(np.clip(tt, lo, hi))[1].T
         breaks = sorted({b for seg in ps.segment_bounds() for b in seg} | {lo, hi})
         ev = {"depletion": lambda t, z: z[6]} if phase == "ascent" else None
+        if ev is not None and e_cutoff is not None:
+            ev["cutoff"] = self._planner_energy_event(e_cutoff)
         res = self.world.fly(phase, z0, t0, t1, controls, events=ev, breaks=breaks)
         return self._arc(phase, res, self._flown(phase, nu, lambda t, z: controls(np.array([t]))[:, 0]))
 

@@ -591,3 +591,56 @@ def test_entry_replans_only_when_needed_on_an_undispersed_glide(veh):
         assert loop.glide(plan.t0, plan.x[0], plan, "senegal").report["inside"]
         asks[when] = sum(1 for k, _ in port.requests if k == "entry")
     assert asks["always"] >= 6 and asks["needed"] <= 1, asks
+
+
+def _energy(veh, x):
+    return 0.5 * x[3] * x[3] - veh.mu / x[0]
+
+
+@pytest.mark.parametrize("case", ["late", "past", "short", "unreachable", "off"])
+def test_main_engines_cut_off_at_the_plans_cut_off_energy(veh, case, monkeypatch):
+    """meco_on_energy: the main engines of a plan cut off where the vehicle reaches the plan's
+    cut-off energy v^2/2 - mu/r, not at the plan's (shifted) cut-off time, and the OMS phase
+    starts from the actual cut-off. The plan here is a real 40 s two-engine trajectory from the
+    50 % failure state. late: adopted 6 s late (clock shifted 6 s while the bridge burned on),
+    cut off at the plan's energy before the shifted time; past: adopted after the bridge already
+    passed the plan's cut-off energy, cut off at once; short: the plan's cut-off energy raised
+    by 10 m/s of speed, the burn goes on past the plan's time until it is reached; unreachable:
+    raised by 1 km/s, the burn stops meco_extend_max_s past the plan's time; off: the plan's
+    (shifted) time, 6 s of extra burn (measured before the rule, truth Monte Carlo seed 5:
+    Banjul plans adopted 6 s late at 368 s ended 10 and 23 half-widths long)."""
+    from tal_planner.ocp.solution import PhaseSolution
+    t0 = thesis_state(50)["t0"]
+    x0 = np.array([nominal().state_at(t0)[k] for k in dyn.ASCENT_STATES])
+    _, plan = _provisional_and_its_flight(veh, t0, x0)
+    asc = plan["ascent"]
+    if case in ("short", "unreachable"):
+        X = asc.x.copy()
+        X[-1, 3] += 10.0 if case == "short" else 1000.0
+        asc = plan["ascent"] = PhaseSolution.from_arrays("ascent", asc.t, X, asc.u, dyn.ASCENT_STATES,
+                                                         dyn.ASCENT_CONTROLS, asc.seg_start)
+    e_plan = _energy(veh, asc.x[-1])
+    wall = {"past": 60.0}.get(case, 6.0 if case in ("late", "off") else 0.0)
+    got = {}
+
+    def at_separation(self, ph, t, x, site):
+        got.update(t=t, x=np.array(x), oms_t0=ph["oms"].t0, entry_t0=ph["entry"].t0)
+        return self._result({"stub": True})
+    monkeypatch.setattr(ClosedLoop, "_fly_oms_entry", at_separation)
+    loop = ClosedLoop(veh, _Canned(plan, wall), latency="measured", nominal=nominal(), ascent_step_s=5.0,
+                      replan_period_s=0.0, catchup_s=0.0, meco_on_energy=case != "off")
+    loop.run(t0)
+    tf_shifted = asc.tf + wall  # the plan's cut-off time on the shifted clock
+    e_cut = _energy(veh, got["x"])
+    if case == "off":
+        assert got["t"] == pytest.approx(tf_shifted) and e_cut - e_plan > 0.15e6  # 6 s of two-engine burn: 0.27 MJ/kg
+    elif case == "late":
+        assert got["t"] < tf_shifted - 1.0 and e_cut == pytest.approx(e_plan, rel=1e-6)
+    elif case == "past":
+        assert got["t"] == pytest.approx(t0 + wall) and e_cut > e_plan
+    elif case == "short":
+        assert asc.tf < got["t"] < asc.tf + 5.0 and e_cut == pytest.approx(e_plan, rel=1e-6)
+    else:
+        assert got["t"] == pytest.approx(asc.tf + loop.meco_extend_max_s) and e_cut < e_plan
+    # the OMS phase and the glide start from the actual cut-off
+    assert got["oms_t0"] == pytest.approx(got["t"]) and got["entry_t0"] == pytest.approx(got["t"])
