@@ -497,7 +497,9 @@ def test_failure_75pct_reaches_taem_and_time_does_not_stop_for_planning(system):
     r = sim.report
     assert r["inside"], r
     plans = [p for p in sim.flight.plans if p["adopted"]]
-    assert plans and all(p["t_adopted"] - p["t_request"] >= 0.9 * p["wall_s"] - 0.5 for p in plans), plans
+    short = [(p["kind"], p["t_request"], p["t_adopted"], p["wall_s"]) for p in plans
+             if not p["t_adopted"] - p["t_request"] >= 0.9 * p["wall_s"] - 0.5]
+    assert plans and not short, f"adopted sooner in sim time than their wall latency (kind, t_request, t_adopted, wall_s): {short}"
     assert plans[0]["t_adopted"] > plans[0]["t_request"]
     ts = [m.t_s for m in sim._published_states] if hasattr(sim, "_published_states") else None
     assert ts is not None and all(b >= a for a, b in zip(ts, ts[1:])), "sim time went backwards"
