@@ -62,7 +62,7 @@ PROVISIONAL_POLL_S, PROVISIONAL_WAIT_S = 0.1, 2.0
 PROVISIONAL_HANDOVER_M, PROVISIONAL_HANDOVER_MPS = 5.0e3, 30.0
 
 __all__ = ["Dispersion", "Plant", "InProcessPlanner", "ClosedLoop", "FlightOptions", "FlightResult", "fly_flight",
-           "oms_replan_state", "WORLDS", "NO_SITE_REACHABLE"]
+           "oms_replan_state", "osculating_apsides", "WORLDS", "NO_SITE_REACHABLE"]
 
 WORLDS = ("model", "truth")
 # the failure plan's answer when every site's plan is infeasible (a verdict on each): no TAL exists
@@ -714,6 +714,8 @@ class ClosedLoop:
         if rec is None or rec.get("phases") is None:
             rep = {"inside": False, "inside_box": False, "no_plan": True, "reached": False,
                    "miss": "no abort plan: " + (rec or {}).get("reason", "no answer")}
+            if (rec or {}).get("reason") == NO_SITE_REACHABLE:
+                rep["press_to_meco"] = self._press_to_meco(t, x, law)
             return self._result(rep)
         try:
             return self._fly_abort(rec, t, x, first=True)
@@ -797,6 +799,7 @@ class ClosedLoop:
         if why == "depletion":
             x[6] = 0.0
         self.events.append({"what": why, "t_s": float(t)})
+        self.x_cut = x.copy()  # the stack at cut-off
         xa = dict(zip(dyn.ASCENT_STATES, x))
         return np.concatenate([x[:6], [float(dyn.separation_mass(xa, self.veh))]])
 
@@ -892,6 +895,30 @@ class ClosedLoop:
             xa = dict(zip(dyn.ASCENT_STATES, x))
             x = np.concatenate([x[:6], [float(dyn.separation_mass(xa, veh))]])
         return self._fly_oms_entry(ph, t, x, site_id)
+
+    def _press_to_meco(self, t, x, law, max_s: float = 600.0) -> dict:
+        """No TAL site reachable (every site's plan a verdict of infeasibility): the two engines
+        press on along the bridge to the nominal ascent's cut-off energy, where the nominal
+        mission (or an abort to orbit) takes over; that is not this planner's. Whether the
+        energy was reached before the propellant ran out, and the cut-off state."""
+        t_end = t + max_s
+        while len(x) == len(dyn.ASCENT_STATES) and t < t_end:
+            arc = self.plant.fly_ascent_law(x, t, t_end, law, self.e_cutoff)
+            arc.phase = "ascent"
+            self._emit(arc)
+            x, t = arc.final, float(arc.t[-1])
+            if arc.event in ("depletion", "cutoff"):
+                x = self._separate(x, t, arc.event)
+        cut = next((e for e in reversed(self.events) if e["what"] in ("depletion", "cutoff")), None)
+        x = self.x_cut if cut is not None else x
+        e = 0.5 * x[3] * x[3] - self.veh.mu / x[0]
+        apo, peri = osculating_apsides(x, self.veh)
+        return {"meco": cut["what"] if cut else "none", "t_s": float(cut["t_s"] if cut else t),
+                "reached": bool(cut is not None and cut["what"] == "cutoff"),
+                "energy_short_mj_per_kg": (max(0.0, (self.e_cutoff - e) / 1e6) if self.e_cutoff is not None
+                                           else math.nan),
+                "h_m": float(x[0] - self.veh.Re), "v_mps": float(x[3]), "gamma_deg": math.degrees(x[4]),
+                "apogee_m": apo, "perigee_m": peri}
 
     def _meco_energy(self, asc: PhaseSolution) -> float | None:
         """The plan's cut-off specific energy v^2/2 - mu/r [J/kg] at its ascent's end (None: MECO
@@ -1053,6 +1080,22 @@ class ClosedLoop:
         if self.world == "truth":
             disp["truth"] = self.plant.disp.summary()
         return FlightResult(rep, self.arcs, self.plans, getattr(self, "_guid_log", []), disp, self.events)
+
+
+def osculating_apsides(x, veh) -> tuple[float, float]:
+    """Apogee and perigee altitudes [m] above the sphere of radius Re of the osculating Kepler
+    orbit of the planner state x (r, theta, phi, v, gamma, chi first; v Earth-relative, chi from
+    east: the Earth's rotation omega r cos(phi) is added to the east component)."""
+    r, _, phi, v, gamma, chi = (float(a) for a in x[:6])
+    ve = v * math.cos(gamma) * math.cos(chi) + veh.omega * r * math.cos(phi)
+    vn = v * math.cos(gamma) * math.sin(chi)
+    vu = v * math.sin(gamma)
+    energy = 0.5 * (ve * ve + vn * vn + vu * vu) - veh.mu / r
+    h_ang = r * math.hypot(ve, vn)                      # specific angular momentum
+    p = h_ang * h_ang / veh.mu                          # semi-latus rectum
+    ecc = math.sqrt(max(0.0, 1.0 + 2.0 * energy * p / veh.mu))
+    apo = p / (1.0 - ecc) - veh.Re if ecc < 1.0 else math.inf
+    return apo, p / (1.0 + ecc) - veh.Re
 
 
 def oms_replan_state(st: dict, veh) -> dict:

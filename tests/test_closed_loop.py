@@ -644,3 +644,65 @@ def test_main_engines_cut_off_at_the_plans_cut_off_energy(veh, case, monkeypatch
         assert got["t"] == pytest.approx(asc.tf + loop.meco_extend_max_s) and e_cut < e_plan
     # the OMS phase and the glide start from the actual cut-off
     assert got["oms_t0"] == pytest.approx(got["t"]) and got["entry_t0"] == pytest.approx(got["t"])
+
+
+@pytest.mark.parametrize("peri_km, apo_km, phi_deg", [(200.0, 200.0, 0.0), (200.0, 1000.0, 28.5), (150.0, math.inf, 10.0)])
+def test_osculating_apsides_of_known_orbits(veh, peri_km, apo_km, phi_deg):
+    """Apsides from the vis-viva equation, the state put at perigee with the Earth's rotation
+    taken out of the east component (the planner's v is Earth-relative): a circular orbit, a
+    200 x 1000 km ellipse, an escape (apogee inf)."""
+    from sim_vehicle.closed_loop import osculating_apsides
+    rp = veh.Re + peri_km * 1e3
+    vp = (math.sqrt(veh.mu / rp) if apo_km == peri_km else
+          math.sqrt(2.0 * veh.mu / rp) * 1.01 if math.isinf(apo_km) else
+          math.sqrt(veh.mu * (2.0 / rp - 2.0 / (rp + veh.Re + apo_km * 1e3))))
+    phi = math.radians(phi_deg)
+    x = [rp, 0.3, phi, vp - veh.omega * rp * math.cos(phi), 0.0, 0.0]  # due east, at perigee
+    apo, peri = osculating_apsides(x, veh)
+    assert peri == pytest.approx(peri_km * 1e3, abs=1.0)
+    assert apo == pytest.approx(apo_km * 1e3, abs=1.0) if math.isfinite(apo_km) else math.isinf(apo)
+
+
+class _NoSite(PlannerPort):
+    """Answers every request 'no plan' with `reason` after 2 s of wall."""
+
+    def __init__(self, reason):
+        self.reason, self.res = reason, None
+
+    def request(self, kind, state, t, site_id=None):
+        self.res = {"phases": None, "site_id": None, "wall_s": 2.0, "reason": self.reason}
+
+    def result(self, block=False):
+        r, self.res = self.res, None
+        return r
+
+
+@pytest.mark.parametrize("t_fail, reached", [(100.0, False), (370.0, True), (385.0, True)])
+def test_with_no_tal_site_the_two_engines_press_to_the_nominal_cut_off(veh, t_fail, reached):
+    """Every site infeasible (NO_SITE_REACHABLE): the bridge flies on to the nominal cut-off energy
+    or to depletion and the report says which, with the cut-off state and its osculating apsides
+    (a failure at 100 s runs dry short of it; late failures reach it). Another no-plan reason
+    (a solver failure, a timeout) is no verdict on TAL, and no press is reported."""
+    from sim_vehicle.closed_loop import NO_SITE_REACHABLE, osculating_apsides
+    seen = []
+    loop = ClosedLoop(veh, _NoSite(NO_SITE_REACHABLE), latency="measured", nominal=nominal(), ascent_step_s=5.0,
+                      replan_period_s=0.0, on_state=lambda t, x, ph, arc: seen.append((t, ph, np.array(x))))
+    res = loop.run(t_fail)
+    rep = res.report
+    press = rep["press_to_meco"]
+    x_cut = [a for a in res.arcs if a.x.shape[1] == len(dyn.ASCENT_STATES)][-1].x[-1]  # the stack at cut-off
+    assert seen[-1][0] >= press["t_s"] - 1e-6  # flown (and published) at least to the cut-off
+    assert press["reached"] == reached and press["meco"] == ("cutoff" if reached else "depletion")
+    e_cut = _energy(veh, x_cut)
+    if reached:
+        assert e_cut == pytest.approx(loop.e_cutoff, rel=1e-7) and press["energy_short_mj_per_kg"] < 1e-6
+    else:
+        assert x_cut[6] == pytest.approx(0.0, abs=1.0)  # the tank ran dry
+        assert press["energy_short_mj_per_kg"] == pytest.approx((loop.e_cutoff - e_cut) / 1e6, rel=1e-6)
+        assert press["energy_short_mj_per_kg"] > 1.0
+    apo, peri = osculating_apsides(x_cut, veh)
+    assert (press["apogee_m"], press["perigee_m"]) == pytest.approx((apo, peri), rel=1e-9)
+    assert press["h_m"] == pytest.approx(x_cut[0] - veh.Re, abs=1.0)
+    other = ClosedLoop(veh, _NoSite("no answer within the time-out"), latency="measured", nominal=nominal(),
+                       ascent_step_s=5.0, replan_period_s=0.0).run(t_fail).report
+    assert "press_to_meco" not in other and other["no_plan"]

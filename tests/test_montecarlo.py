@@ -143,3 +143,32 @@ def test_cli_refuses_a_bad_ascent_replan_period(capsys):
     with pytest.raises(SystemExit) as e:
         MC.main(["--ascent-replan-period", "5", "--n", "1"])
     assert e.value.code == 2 and "--ascent-replan-period" in capsys.readouterr().err
+
+
+def test_report_says_what_the_no_tal_flights_press_to(tmp_path):
+    """Flights with no TAL site reachable carry the press to the nominal cut-off
+    (closed_loop._press_to_meco): results.csv says reached or not and the cut-off apsides, the
+    report counts them and gives the apsides' range, never as a success."""
+    from sim_vehicle.closed_loop import NO_SITE_REACHABLE
+    recs = []
+    for i, press in enumerate([None, {"reached": True, "apogee_m": 120e3, "perigee_m": -250e3},
+                               {"reached": True, "apogee_m": 95e3, "perigee_m": -310e3},
+                               {"reached": False, "apogee_m": 60e3, "perigee_m": -2000e3}]):
+        spec = MC.sample_flight(7, i, "truth", "earth")
+        rep = ({"site_id": "banjul", "inside": True, "inside_box": True, "reached": True, "lon_err_half_widths": 0.1,
+                "lat_err_half_widths": 0.1, "v_err_mps": 1.0, "gamma_err_deg": 0.1, "box_margin_half_widths": 0.9}
+               if press is None else
+               {"inside": False, "no_plan": True, "miss": "no abort plan: " + NO_SITE_REACHABLE,
+                "press_to_meco": dict(press, meco="cutoff" if press["reached"] else "depletion")})
+        recs.append({"spec": spec, "report": rep, "status": "inside" if press is None else "miss",
+                     "cause": MC.miss_cause(rep), "wall_s": 1.0, "cpu_s": 1.0, "plan_cpu_s": 0.5, "readiness_cpu_s": 0.0})
+    run = {"command": "test", "code_version": "x", "executor": "local", "started": "now", "wall_time_s": 1.0,
+           "resumed": 0, "sites": ["banjul"]}
+    s = MC.write_outputs(tmp_path, recs, run, figures=False)
+    rows = _rows(tmp_path)
+    assert [r["press_to_meco"] for r in rows] == ["", "True", "True", "False"]
+    assert [r["press_apogee_km"] for r in rows][1:] == ["120.0", "95.0", "60.0"]
+    rep = (tmp_path / "report.md").read_text()
+    assert "no TAL site reachable: 3 flight(s); pressed on two engines to the nominal cut-off energy: 2 reached it" in rep
+    assert "apogee 95-120 km, perigee -310--250 km" in rep
+    assert s["inside"] == 1 and s["n_tal"] == 1  # the press is no success

@@ -238,13 +238,22 @@ def clopper_pearson_lower(k: int, n: int, confidence: float) -> float:
 CSV_FIELDS = ["key", "i", "seed", "world", "model", "t_fail", "engine", "site_id", "inside", "cause", "taem_use",
               "centre_dist_half_widths", "v_err_mps", "gamma_err_deg", "lon_err_half_widths", "lat_err_half_widths",
               "box_margin_half_widths", "replans", "replans_adopted", "kl_est", "kd_est", "cpu_s", "plan_cpu_s",
-              "readiness_cpu_s", "wall_s", "miss"]
+              "readiness_cpu_s", "wall_s", "miss", "press_to_meco", "press_apogee_km", "press_perigee_km"]
 
 
 def _centre_dist(rep):
     if "lon_err_half_widths" not in rep:
         return math.nan
     return math.hypot(rep["lon_err_half_widths"], rep["lat_err_half_widths"])
+
+
+def _press_columns(press: dict | None) -> dict:
+    """A no-TAL flight's press to the nominal cut-off (closed_loop.ClosedLoop._press_to_meco):
+    reached or not, and the cut-off's osculating apsides [km]; empty for the other flights."""
+    if not press:
+        return {"press_to_meco": "", "press_apogee_km": "", "press_perigee_km": ""}
+    return {"press_to_meco": bool(press["reached"]), "press_apogee_km": press["apogee_m"] / 1e3,
+            "press_perigee_km": press["perigee_m"] / 1e3}
 
 
 def _rows(recs):
@@ -259,11 +268,30 @@ def _rows(recs):
                "inside": bool(rep.get("inside")), "cause": r["cause"],
                "taem_use": r.get("taem_use", taem_use(rep)), "centre_dist_half_widths": _centre_dist(rep),
                "cpu_s": r.get("cpu_s", math.nan), "plan_cpu_s": r.get("plan_cpu_s", math.nan),
-               "readiness_cpu_s": r.get("readiness_cpu_s", math.nan), "wall_s": r["wall_s"]}
+               "readiness_cpu_s": r.get("readiness_cpu_s", math.nan), "wall_s": r["wall_s"],
+               **_press_columns(rep.get("press_to_meco"))}
         disp = r.get("dispersions") or {k: s[k] for k in ("cl_scale", "cd_scale", "rho_scale") if k in s}
         row.update({f"d_{k}": v for k, v in disp.items() if k != "seed" and isinstance(v, (int, float))})
         rows.append(row)
     return rows
+
+
+def _press_lines(rows) -> list[str]:
+    """What the two engines do in the flights with no TAL site reachable (pressed on to the
+    nominal cut-off energy: reached, and the apsides of the cut-off orbit). Not a success count:
+    whether the orbiter makes orbit from there (OMS burns, an abort to orbit) is not modelled."""
+    pr = [r for r in rows if r.get("press_to_meco", "") != ""]
+    if not pr:
+        return []
+    ok = [r for r in pr if r["press_to_meco"]]
+    line = (f"no TAL site reachable: {len(pr)} flight(s); pressed on two engines to the nominal cut-off energy: "
+            f"{len(ok)} reached it")
+    if ok:
+        apo = np.array([float(r["press_apogee_km"]) for r in ok])
+        peri = np.array([float(r["press_perigee_km"]) for r in ok])
+        line += (f" (cut-off apogee {apo.min():.0f}-{apo.max():.0f} km, perigee {peri.min():.0f}-{peri.max():.0f} km; "
+                 "whether the orbiter then makes orbit is not modelled)")
+    return [line]
 
 
 def _fmt(v, nd=3):
@@ -325,7 +353,7 @@ def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) 
              "misses by cause: " + (", ".join(f"{c} {v}" for c, v in sorted(causes.items(), key=lambda t: -t[1]))
                                     or "none"),
              f"given a TAL plan (flights with no TAL site reachable left out): inside {k}/{n_tal}; lower bounds "
-             f"{100 * tal90:.2f} % (90 %), {100 * tal95:.2f} % (95 %)", "",
+             f"{100 * tal90:.2f} % (90 %), {100 * tal95:.2f} % (95 %)", *_press_lines(rows), "",
              "# Monte Carlo of the closed loop (tal-montecarlo)", "",
              f"Command: `{run['command']}`  ", f"Code: {run['code_version']}, {run['executor']}, started "
              f"{run['started']}, wall {run['wall_time_s']:.0f} s this run ({run['resumed']} flight(s) resumed).  ",
