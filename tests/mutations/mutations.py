@@ -237,7 +237,7 @@ MUTATIONS = [
     {
         "name": "port-waits-for-closed-windows",
         "what": "the in-process port (Monte Carlo) waits for a site whose TAL window does not hold the failure",
-        "file": "sim_vehicle/closed_loop.py",
+        "file": "sim_vehicle/planner_port.py",
         "old": "        self.window_closed_for = {s.id for s in self.sites if self.window_closed(s, t)}\n",
         "new": "        self.window_closed_for = set()\n",
         "tests": ["tests/test_capability.py", "-k", "whole_flight"],
