@@ -647,11 +647,13 @@ def test_main_engines_cut_off_at_the_plans_cut_off_energy(veh, case, monkeypatch
 
 
 @pytest.mark.parametrize("peri_km, apo_km, phi_deg", [(200.0, 200.0, 0.0), (200.0, 1000.0, 28.5), (150.0, math.inf, 10.0)])
-def test_osculating_apsides_of_known_orbits(veh, peri_km, apo_km, phi_deg):
+def test_osculating_apsides_of_known_orbits(peri_km, apo_km, phi_deg):
     """Apsides from the vis-viva equation, the state put at perigee with the Earth's rotation
-    taken out of the east component (the planner's v is Earth-relative): a circular orbit, a
+    taken out of the east component (the earth model's v is Earth-relative): a circular orbit, a
     200 x 1000 km ellipse, an escape (apogee inf)."""
     from sim_vehicle.closed_loop import osculating_apsides
+    veh = load_vehicle(model="earth")
+    assert veh.omega > 7e-5  # the rotating Earth
     rp = veh.Re + peri_km * 1e3
     vp = (math.sqrt(veh.mu / rp) if apo_km == peri_km else
           math.sqrt(2.0 * veh.mu / rp) * 1.01 if math.isinf(apo_km) else

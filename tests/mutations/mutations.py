@@ -755,3 +755,47 @@ MUTATIONS += [
         "tests": ["tests/test_integration.py", "-k", "examples_integrate"],
     },
 ]
+
+# issue 28: main-engine cut-off on the plan's energy, and the press with no TAL site reachable
+MUTATIONS += [
+    {
+        "name": "meco-rest-of-plan-not-shifted",
+        "what": "after a cut-off on energy away from the plan's time the OMS phase and glide keep the plan's clock",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": 'ph = dict(ph, oms=_shift(ph["oms"], t - asc.tf), entry=_shift(ph["entry"], t - asc.tf))',
+        "new": "pass",
+        "tests": ["tests/test_closed_loop.py", "-k", "cut_off_at"],
+    },
+    {
+        "name": "meco-past-energy-burns-on",
+        "what": "a plan adopted after the vehicle passed its cut-off energy is burned to its time (and beyond)",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": "                break  # already at the plan's cut-off energy",
+        "new": "                pass  # already at the plan's cut-off energy",
+        "tests": ["tests/test_closed_loop.py", "-k", "cut_off_at"],
+    },
+    {
+        "name": "meco-energy-sign",
+        "what": "the plan's cut-off energy with +mu/r: the event never fires, the burn runs to its extension",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": "return float(0.5 * xf[3] * xf[3] - self.veh.mu / xf[0])",
+        "new": "return float(0.5 * xf[3] * xf[3] + self.veh.mu / xf[0])",
+        "tests": ["tests/test_closed_loop.py", "-k", "cut_off_at"],
+    },
+    {
+        "name": "apsides-no-earth-rotation",
+        "what": "the osculating orbit of an Earth-relative state without the Earth's rotation",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": "ve = v * math.cos(gamma) * math.cos(chi) + veh.omega * r * math.cos(phi)",
+        "new": "ve = v * math.cos(gamma) * math.cos(chi)",
+        "tests": ["tests/test_closed_loop.py", "-k", "apsides"],
+    },
+    {
+        "name": "press-reports-state-after-coast",
+        "what": "the press reports the state where the answer came, not the cut-off's",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": "        x = self.x_cut if cut is not None else x\n",
+        "new": "",
+        "tests": ["tests/test_closed_loop.py", "-k", "press"],
+    },
+]
