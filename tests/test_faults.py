@@ -714,9 +714,9 @@ def test_planner_failure_waits_for_the_states_queued_before_it(planner, monkeypa
     5.5 s of states behind behind a stalled callback, and refused the failure as stale): with the
     newest state older than max_state_age_s it waits (STALE_STATE_WAIT_S) for them and plans from
     the first fresh one; an abort-phase state (no ascent state is coming) ends the wait at once."""
-    from tal_planner.ros import planner_node as PN
+    from tal_planner.ros import planner_failures as PF
     STALE_STATE_WAIT_S = 1.0  # (long enough for this test to hand in the queued state by hand)
-    monkeypatch.setattr(PN, "STALE_STATE_WAIT_S", STALE_STATE_WAIT_S)
+    monkeypatch.setattr(PF, "STALE_STATE_WAIT_S", STALE_STATE_WAIT_S)
     new_flight(planner)
     planner._on_state(state_msg(t=T50 - 6.0))
     planner._on_failure(failure_msg(482, T50))
@@ -902,7 +902,7 @@ def test_deferred_sites_released_one_core_at_a_time_cheapest_first(ctx, monkeypa
     deferred sites are released onto the free cores (2 here, one taken), cheapest by verdict
     first, then one more each PRIORITY_RELEASE_S while nothing feasible is in (all five used to
     go at once, beside the one site the decision waited for)."""
-    import tal_planner.ros.planner_node as PN
+    import tal_planner.ros.planner_failures as PN
     from tal_planner.onboard.decision_rule import PRIORITY_RELEASE_S
     monkeypatch.setattr(PN, "CORES", 2)
     sites = ["dakar", "banjul", "moron", "istres"]

@@ -229,7 +229,7 @@ MUTATIONS = [
     {
         "name": "bisection-survives-the-failure",
         "what": "a bisection solve out at the failure is not dropped: its late verdict still joins the capability",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_background.py",
         "old": "        self.readiness_submitted.clear()\n        self.boundary_pending.clear()\n",
         "new": "        self.readiness_submitted.clear()\n",
         "tests": ["tests/test_faults.py", "-k", "bisection"],
@@ -277,7 +277,7 @@ MUTATIONS = [
     {
         "name": "reach-survives-the-failure",
         "what": "a reach-margin solve out at the failure is not dropped: its late margins still join the capability",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_background.py",
         "old": "        self.reach_pending.clear()\n        self.reach_partial.clear()\n",
         "new": "",
         "tests": ["tests/test_faults.py", "-k", "reach_margins"],
@@ -285,7 +285,7 @@ MUTATIONS = [
     {
         "name": "reach-margins-for-unreachable-sites",
         "what": "reach margins are measured for a site that is not reachable now (no plan to start from)",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_background.py",
         "old": "            if now is None or not now.reachable:\n                self.reach_partial.pop(s, None)  # lost: what was measured no longer holds\n                continue\n",
         "new": "",
         "tests": ["tests/test_faults.py", "-k", "reach_margins"],
@@ -309,7 +309,7 @@ MUTATIONS = [
     {
         "name": "failure-plans-all-at-once",
         "what": "a site that cannot win by its readiness verdict is planned at once, taking a core from the sites that can",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_failures.py",
         "old": "            later = plan_later(self.readiness_verdicts, t_fail) if self.p.get(\"failure_priority\", True) else {}\n",
         "new": "            later = {}\n",
         "tests": ["tests/test_faults.py", "-k", "cannot_win_is_planned"],
@@ -413,7 +413,7 @@ MUTATIONS = [
     {
         "name": "table-verdict-repeated-every-state",
         "what": "the planner node republishes the table's verdict at every state after an entry time, not once",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_background.py",
         "old": "            if v is not None and v[0] > self.readiness_verdicts.get(s, (-math.inf,))[0] + 1e-9:\n",
         "new": "            if v is not None:\n",
         "tests": ["tests/test_faults.py", "-k", "verdicts_from_the_table"],
@@ -429,7 +429,7 @@ MUTATIONS = [
     {
         "name": "reach-directions-imported-in-the-state-callback",
         "what": "the planner node's reach-margin bookkeeping imports tal_planner.onboard.reach (the NLP code) at the first nominal state",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_background.py",
         "old": "        period_r = float(self.p.get(\"reach_period_s\", 0.0) or 0.0)\n        t_now, period = st[\"t0\"], self.p[\"readiness_period_s\"]\n",
         "new": "        from tal_planner.onboard.reach import DIRECTIONS  # noqa: F811\n        period_r = float(self.p.get(\"reach_period_s\", 0.0) or 0.0)\n        t_now, period = st[\"t0\"], self.p[\"readiness_period_s\"]\n",
         "tests": ["tests/test_faults.py", "-k", "callbacks_import_nothing"],
@@ -437,7 +437,7 @@ MUTATIONS = [
     {
         "name": "stale-failure-refused-without-waiting",
         "what": "a failure whose newest state is too old is refused at once, though the states published before it are still queued",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_failures.py",
         "old": "            stale = (not waited and self.awaiting_state is None and self.active_failure is None and self._active\n",
         "new": "            stale = (False and not waited and self.awaiting_state is None and self.active_failure is None and self._active\n",
         "tests": ["tests/test_faults.py", "-k", "waits_for_the_states_queued"],
@@ -445,7 +445,7 @@ MUTATIONS = [
     {
         "name": "deferred-sites-readiness-runs-on",
         "what": "at a failure, a site whose plan is deferred (it cannot win) keeps solving its readiness plan",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_failures.py",
         "old": "                    self.pool.stop_background(s)  # (its readiness solve is of no use now)\n",
         "new": "",
         "tests": ["tests/test_faults.py", "-k", "deferred_sites_readiness"],
@@ -461,7 +461,7 @@ MUTATIONS = [
     {
         "name": "deferred-release-not-re-armed",
         "what": "after the first release a second after the failure, the other deferred sites wait for an answer however long it takes",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_failures.py",
         "old": "        elif \"timer\" not in rec:\n",
         "new": "        elif \"timer\" not in rec and since < PRIORITY_RELEASE_S:\n",
         "tests": ["tests/test_faults.py", "-k", "one_core_at_a_time"],
@@ -477,7 +477,7 @@ MUTATIONS = [
     {
         "name": "outpriced-deferred-site-left-unanswered",
         "what": "a deferred site outpriced by a feasible plan in is answered only at the decision: the decision node waits for it to its grace",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_failures.py",
         "old": "        if math.isfinite(best):\n            # a feasible plan is in and outprices",
         "new": "        if False:\n            # a feasible plan is in and outprices",
         "tests": ["tests/test_faults.py", "-k", "cannot_win and outpriced"],
@@ -535,7 +535,7 @@ MUTATIONS += [
     {
         "name": "stale-state-waits-a-second",
         "what": "a failure with no state or a stale one waits 1 s for queued states: 'no feasible site' 1 s late",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_failures.py",
         "old": "STALE_STATE_WAIT_S = 0.05\n",
         "new": "STALE_STATE_WAIT_S = 1.0\n",
         "tests": ["tests/test_faults.py", "-k", "every_site_failed_at_once"],
@@ -543,7 +543,7 @@ MUTATIONS += [
     {
         "name": "queued-states-not-drained",
         "what": "a failure ahead of the states queued before it waits for the executor instead of taking them",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_failures.py",
         "old": "                self._drain_states()\n                stale = self._stale_at_failure(t_fail)\n",
         "new": "                pass\n",
         "tests": ["tests/test_faults.py", "-k", "queued_behind_a_failure"],
@@ -575,7 +575,7 @@ MUTATIONS += [
     {
         "name": "replan-for-another-failure-unanswered",
         "what": "a re-plan request for a failure that is not the active one is deferred to its state and never answered",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_replans.py",
         "old": "            why = self._replan_refusal(fid, t_req)\n",
         "new": "            why = \"\"\n",
         "tests": ["tests/test_faults.py", "-k", "replan_request_that_cannot and (other_failure or no_abort)"],
@@ -583,7 +583,7 @@ MUTATIONS += [
     {
         "name": "superseded-replan-unanswered",
         "what": "a deferred re-plan request replaced by a newer one is dropped without an answer",
-        "file": "tal_planner/ros/planner_node.py",
+        "file": "tal_planner/ros/planner_replans.py",
         "old": "                    self._refuse_replan(*self.pending_replan, f\"superseded by the request for t={t_req:.2f} s\")\n",
         "new": "                    pass\n",
         "tests": ["tests/test_faults.py", "-k", "replan_request_that_cannot and superseded"],
