@@ -125,7 +125,7 @@ MUTATIONS = [
     {
         "name": "split-topics-not-re-registered",
         "what": "a split bag's next file starts without the topics (its messages are lost)",
-        "file": "tal_planner/ros/recorder.py",
+        "file": "tal_planner/ros/mcap_bag.py",
         "old": "        for args in self._registered:\n            self._cur.add_topic(*args)",
         "new": "        pass",
         "tests": ["tests/test_recording.py", "-k", "split"],
@@ -405,7 +405,7 @@ MUTATIONS = [
     {
         "name": "decision-keeps-the-last-verdict-not-the-newest",
         "what": "the decision node keeps the readiness verdict received last, even when it is older than the one it had",
-        "file": "tal_planner/ros/decision_node.py",
+        "file": "tal_planner/ros/decision_context.py",
         "old": "if (ok or why.startswith(\"infeasible\")) and t >= self.readiness_verdicts.get(str(sid), (-math.inf,))[0]:",
         "new": "if ok or why.startswith(\"infeasible\"):",
         "tests": ["tests/test_faults.py", "-k", "newest_readiness_verdict"],
@@ -599,7 +599,7 @@ MUTATIONS += [
     {
         "name": "planner-transition-ignored",
         "what": "the decision node ignores the planner's transition events: a deactivated planner's failure waits for the deadline",
-        "file": "tal_planner/ros/decision_node.py",
+        "file": "tal_planner/ros/decision_context.py",
         "old": "            elif msg.start_state.id == PRIMARY_STATE_ACTIVE:\n",
         "new": "            elif False:\n",
         "tests": ["tests/test_faults.py", "-k", "deactivated_during and transition_event"],
