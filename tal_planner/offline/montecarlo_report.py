@@ -152,41 +152,64 @@ def sensitivity(rows) -> list[dict]:
 
 
 def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) -> dict:
+    """results.csv, report.md and (figures) the figures of a run's flight records; returns the
+    summary (K/N inside, the bounds, causes, CPU, sensitivity)."""
     rows = _rows(recs)
     fields = CSV_FIELDS + sorted({k for r in rows for k in r if k.startswith("d_")})
     with open(out / "results.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
+    summary = summarize(rows)
+    lines = _head_lines(rows, summary, run) + _cpu_lines(rows)
+    summary["sensitivity"] = sensitivity(rows) if len(rows) >= 3 else []
+    if rows:
+        lines += _crossing_lines(rows) + _table_lines(rows) + _miss_lines(rows) + _sensitivity_lines(summary["sensitivity"])
+    if figures and rows:
+        lines += _figures(out, recs, rows, summary["sensitivity"]), ""
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    return summary
+
+
+def _arr(rows, key, f=float) -> np.ndarray:
+    """The finite values of a numeric column."""
+    return np.array([v for v in (f(r[key]) for r in rows if r[key] != "") if np.isfinite(v)])
+
+
+def summarize(rows) -> dict:
+    """K/N inside with the one-sided 90 %/95 % Clopper-Pearson lower bounds, over all flights and
+    over those given a TAL plan, misses by cause, the Wilson interval, CPU per flight and the
+    median distance from the box centre."""
     n, k = len(rows), sum(r["inside"] for r in rows)
-    lo90, lo95 = clopper_pearson_lower(k, n, 0.90), clopper_pearson_lower(k, n, 0.95)
     causes: dict[str, int] = {}
     for r in rows:
         if not r["inside"]:
             causes[r["cause"]] = causes.get(r["cause"], 0) + 1
-    cpu = np.array([float(r["cpu_s"]) for r in rows if np.isfinite(float(r["cpu_s"]))])
-    plan = np.array([float(r["plan_cpu_s"]) for r in rows if np.isfinite(float(r["plan_cpu_s"]))])
-    ready = np.array([float(r["readiness_cpu_s"]) for r in rows if np.isfinite(float(r["readiness_cpu_s"]))])
-    cd = np.array([r["centre_dist_half_widths"] for r in rows if np.isfinite(r["centre_dist_half_widths"])])
-    worlds = sorted({r["world"] for r in rows}) or ["?"]
-    models = sorted({r["model"] for r in rows}) or ["?"]
+    cpu, cd = _arr(rows, "cpu_s"), _arr(rows, "centre_dist_half_widths")
     # the product's claim when it offers a TAL: flights whose every site was a verdict of
     # infeasibility (no TAL exists from that state) are not TAL flights
     n_tal = n - causes.get("no TAL site reachable", 0)
-    tal90, tal95 = clopper_pearson_lower(k, n_tal, 0.90), clopper_pearson_lower(k, n_tal, 0.95)
-    summary = {"n": n, "inside": k, "lower90": lo90, "lower95": lo95, "causes": causes,
-               "n_tal": n_tal, "tal_lower90": tal90, "tal_lower95": tal95,
-               "ci": wilson(k, n),
-               "cpu_median_s": float(np.median(cpu)) if cpu.size else math.nan,
-               "cpu_p95_s": float(np.percentile(cpu, 95)) if cpu.size else math.nan,
-               "cpu_max_s": float(cpu.max()) if cpu.size else math.nan,
-               "centre_dist_median": float(np.median(cd)) if cd.size else math.nan}
+    return {"n": n, "inside": k, "lower90": clopper_pearson_lower(k, n, 0.90),
+            "lower95": clopper_pearson_lower(k, n, 0.95), "causes": causes,
+            "n_tal": n_tal, "tal_lower90": clopper_pearson_lower(k, n_tal, 0.90),
+            "tal_lower95": clopper_pearson_lower(k, n_tal, 0.95), "ci": wilson(k, n),
+            "cpu_median_s": float(np.median(cpu)) if cpu.size else math.nan,
+            "cpu_p95_s": float(np.percentile(cpu, 95)) if cpu.size else math.nan,
+            "cpu_max_s": float(cpu.max()) if cpu.size else math.nan,
+            "centre_dist_median": float(np.median(cd)) if cd.size else math.nan}
+
+
+def _head_lines(rows, s: dict, run: dict) -> list[str]:
+    """The first lines (K/N and the bounds, causes, given a TAL plan, the press) and the run."""
+    n, k, causes, n_tal = s["n"], s["inside"], s["causes"], s["n_tal"]
+    worlds = sorted({r["world"] for r in rows}) or ["?"]
+    models = sorted({r["model"] for r in rows}) or ["?"]
     lines = [f"inside {k}/{n} ({100.0 * k / max(n, 1):.1f} %); one-sided lower confidence bounds (Clopper-Pearson): "
-             f"{100 * lo90:.2f} % (90 %), {100 * lo95:.2f} % (95 %)",
+             f"{100 * s['lower90']:.2f} % (90 %), {100 * s['lower95']:.2f} % (95 %)",
              "misses by cause: " + (", ".join(f"{c} {v}" for c, v in sorted(causes.items(), key=lambda t: -t[1]))
                                     or "none"),
              f"given a TAL plan (flights with no TAL site reachable left out): inside {k}/{n_tal}; lower bounds "
-             f"{100 * tal90:.2f} % (90 %), {100 * tal95:.2f} % (95 %)", *_press_lines(rows), "",
+             f"{100 * s['tal_lower90']:.2f} % (90 %), {100 * s['tal_lower95']:.2f} % (95 %)", *_press_lines(rows), "",
              "# Monte Carlo of the closed loop (tal-montecarlo)", "",
              f"Command: `{run['command']}`  ", f"Code: {run['code_version']}, {run['executor']}, started "
              f"{run['started']}, wall {run['wall_time_s']:.0f} s this run ({run['resumed']} flight(s) resumed).  ",
@@ -203,6 +226,13 @@ def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) 
                   "density scale U(0.85, 1.15), navigation error on the planner's state 100 m / 1 m/s (1 sigma per axis). "
                   "TAEM judged where the glide crosses h_TAEM: inside = lon/lat within the box, |dv| <= 15 m/s, "
                   "|dgamma| <= 1 deg.", ""]
+    return lines
+
+
+def _cpu_lines(rows) -> list[str]:
+    """CPU per flight, planning included, with its parts."""
+    cpu, plan, ready = _arr(rows, "cpu_s"), _arr(rows, "plan_cpu_s"), _arr(rows, "readiness_cpu_s")
+    lines: list[str] = []
     if cpu.size:
         lines += ["## CPU per flight (process CPU, planning included)", "",
                   "| | median | 95th pct | max |", "|---|---|---|---|",
@@ -218,52 +248,68 @@ def write_outputs(out: Path, recs: list[dict], run: dict, figures: bool = True) 
             lines.append(f"| of it: the rest (plant, guidance, set-up) [s] | {np.median(rest):.2f} | "
                          f"{np.percentile(rest, 95):.2f} | {rest.max():.2f} |")
         lines.append("")
-    if rows:
-        dv = np.array([abs(float(r["v_err_mps"])) for r in rows if r["v_err_mps"] != ""])
-        dg = np.array([abs(float(r["gamma_err_deg"])) for r in rows if r["gamma_err_deg"] != ""])
-        mg = np.array([float(r["box_margin_half_widths"]) for r in rows if r["box_margin_half_widths"] != ""])
-        if dv.size:
-            lines += ["## At the crossing", "", "| quantity | median | 95th pct | worst |", "|---|---|---|---|",
-                      f"| abs dv [m/s] | {np.median(dv):.2f} | {np.percentile(dv, 95):.2f} | {dv.max():.2f} |",
-                      f"| abs dgamma [deg] | {np.median(dg):.3f} | {np.percentile(dg, 95):.3f} | {dg.max():.3f} |",
-                      f"| distance from the box centre [half-widths] | {np.median(cd):.3f} | {np.percentile(cd, 95):.3f} | "
-                      f"{cd.max():.3f} |",
-                      f"| box margin [half-widths] | {np.median(mg):.3f} | {np.percentile(mg, 5):.3f} (5th) | "
-                      f"{mg.min():.3f} |", ""]
-        edges = [0.0, 100.0, 200.0, 300.0, 350.0, 370.0, 380.0, 390.0]
-        lines += ["| failure time [s] | flights | inside | no TAL site reachable |", "|---|---|---|---|"]
-        for lo, hi in zip(edges, edges[1:]):
-            sl = [r for r in rows if lo <= float(r["t_fail"]) < hi]
-            lines.append(f"| {lo:.0f}-{hi:.0f} | {len(sl)} | {sum(r['inside'] for r in sl)} | "
-                         f"{sum(r['cause'] == 'no TAL site reachable' for r in sl)} |")
-        lines.append("")
-        by_site: dict = {}
-        for r in rows:
-            by_site.setdefault(r["site_id"] or "(none)", []).append(r["inside"])
-        lines += ["| site chosen | flights | inside |", "|---|---|---|"]
-        lines += [f"| {sid} | {len(v)} | {sum(v)} |" for sid, v in sorted(by_site.items())]
-        lines.append("")
-        bad = [r for r in rows if not r["inside"]]
-        if bad:
-            lines += ["## Misses", "", "| flight | t_fail [s] | site | cause | taem_use | detail |", "|---|---|---|---|---|---|"]
-            lines += [f"| {r['key']} | {r['t_fail']:.1f} | {r['site_id']} | {r['cause']} | {_fmt(r['taem_use'], 2)} | "
-                      f"{str(r['miss']).replace('|', chr(92) + '|')} |" for r in bad]
-            lines.append("")
-        sens = sensitivity(rows) if n >= 3 else []
-        summary["sensitivity"] = sens
-        if sens:
-            lines += ["## Sensitivity per dispersion", "",
-                      "Spearman rank correlation of each input with taem_use (the largest of |lon|, |lat| in half-widths, "
-                      "|dv|/15 m/s, |dgamma|/1 deg; > 1 = miss) over all flights, and where each miss's input lies among "
-                      "all flights (percentile; misses sharing an input cluster near 0 or 100).", "",
-                      "| input | Spearman rho | p-value | misses' percentiles |", "|---|---|---|---|"]
-            lines += [f"| {d['input']} | {d['spearman']:+.3f} | {d['p_value']:.3g} | "
-                      f"{', '.join(f'{p:.0f}' for p in d['miss_percentiles']) or '-'} |" for d in sens]
-            lines.append("")
-    if figures and rows:
-        lines += _figures(out, recs, rows, summary.get("sensitivity", [])), ""
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    return summary
+    return lines
+
+
+def _crossing_lines(rows) -> list[str]:
+    """|dv|, |dgamma|, the distance from the box centre and the box margin at the crossings."""
+    cd = _arr(rows, "centre_dist_half_widths")
+    dv = np.array([abs(float(r["v_err_mps"])) for r in rows if r["v_err_mps"] != ""])
+    dg = np.array([abs(float(r["gamma_err_deg"])) for r in rows if r["gamma_err_deg"] != ""])
+    mg = np.array([float(r["box_margin_half_widths"]) for r in rows if r["box_margin_half_widths"] != ""])
+    if not dv.size:
+        return []
+    return ["## At the crossing", "", "| quantity | median | 95th pct | worst |", "|---|---|---|---|",
+            f"| abs dv [m/s] | {np.median(dv):.2f} | {np.percentile(dv, 95):.2f} | {dv.max():.2f} |",
+          f"| abs dgamma [deg] | {np.median(dg):.3f} | {np.percentile(dg, 95):.3f} | {dg.max():.3f} |",
+          f"| distance from the box centre [half-widths] | {np.median(cd):.3f} | {np.percentile(cd, 95):.3f} | "
+          f"{cd.max():.3f} |",
+          f"| box margin [half-widths] | {np.median(mg):.3f} | {np.percentile(mg, 5):.3f} (5th) | "
+          f"{mg.min():.3f} |", ""]
+
+
+def _table_lines(rows) -> list[str]:
+    """Flights, inside and no-TAL refusals by failure time (finer at the end of the TAL windows),
+    and by the site chosen."""
+    edges = [0.0, 100.0, 200.0, 300.0, 340.0, 360.0, 365.0, 370.0, 375.0, 380.0, 390.0]
+    lines = ["| failure time [s] | flights | inside | no TAL site reachable |", "|---|---|---|---|"]
+    for lo, hi in zip(edges, edges[1:]):
+        sl = [r for r in rows if lo <= float(r["t_fail"]) < hi]
+        lines.append(f"| {lo:.0f}-{hi:.0f} | {len(sl)} | {sum(r['inside'] for r in sl)} | "
+                     f"{sum(r['cause'] == 'no TAL site reachable' for r in sl)} |")
+    lines.append("")
+    by_site: dict = {}
+    for r in rows:
+        by_site.setdefault(r["site_id"] or "(none)", []).append(r["inside"])
+    lines += ["| site chosen | flights | inside |", "|---|---|---|"]
+    lines += [f"| {sid} | {len(v)} | {sum(v)} |" for sid, v in sorted(by_site.items())]
+    lines.append("")
+    return lines
+
+
+def _miss_lines(rows) -> list[str]:
+    """One table row per miss."""
+    bad = [r for r in rows if not r["inside"]]
+    if not bad:
+        return []
+    return (["## Misses", "", "| flight | t_fail [s] | site | cause | taem_use | detail |", "|---|---|---|---|---|---|"]
+            + [f"| {r['key']} | {r['t_fail']:.1f} | {r['site_id']} | {r['cause']} | {_fmt(r['taem_use'], 2)} | "
+               f"{str(r['miss']).replace('|', chr(92) + '|')} |" for r in bad] + [""])
+
+
+def _sensitivity_lines(sens: list[dict]) -> list[str]:
+    """The sensitivity table (`sensitivity`)."""
+    if not sens:
+        return []
+    lines = ["## Sensitivity per dispersion", "",
+              "Spearman rank correlation of each input with taem_use (the largest of |lon|, |lat| in half-widths, "
+              "|dv|/15 m/s, |dgamma|/1 deg; > 1 = miss) over all flights, and where each miss's input lies among "
+              "all flights (percentile; misses sharing an input cluster near 0 or 100).", "",
+              "| input | Spearman rho | p-value | misses' percentiles |", "|---|---|---|---|"]
+    lines += [f"| {d['input']} | {d['spearman']:+.3f} | {d['p_value']:.3g} | "
+              f"{', '.join(f'{p:.0f}' for p in d['miss_percentiles']) or '-'} |" for d in sens]
+    lines.append("")
+    return lines
 
 
 def _figures(out: Path, recs, rows, sens) -> str:
