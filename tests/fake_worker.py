@@ -12,12 +12,12 @@ next IPOPT iteration."""
 import os
 import time
 
-from tal_planner.ros.site_workers import CANCELLED_BEFORE_START, _watch_parent, cancelled_before_start
+from tal_planner.ros.site_worker_process import CANCELLED_BEFORE_START, cancelled_before_start, watch_parent
 
 
 def fake_worker_main(site_id, req_conn, res_conn, veh_path, planner_kwargs, preempt, parent_pid):
     from tal_planner.ros.convert import failed_result
-    _watch_parent(parent_pid)
+    watch_parent(parent_pid)
     time.sleep(float((planner_kwargs or {}).get("build_s", 0.0)))
     # planner_kwargs "table_loaded": {site: True} says this site's planner loaded the warm-start table
     table = bool((planner_kwargs or {}).get("table_loaded", {}).get(site_id))

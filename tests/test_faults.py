@@ -1071,7 +1071,7 @@ def test_a_failure_plan_cancelled_while_queued_is_not_solved(planner):
     """The decision can come while a site's failure request still waits in its pipe (released
     late, its worker finishing a re-plan): the cancel then holds for it when it starts, and it is
     answered at once instead of solved (it used to clear the cancel and run its whole solve)."""
-    from tal_planner.ros.site_workers import CANCELLED_BEFORE_START
+    from tal_planner.ros.site_worker_process import CANCELLED_BEFORE_START
     new_flight(planner)
     pool = planner.pool
     pool.submit("spain", "replan", dict(S50, sleep_s=1.0), failure_id=478)
@@ -1856,7 +1856,7 @@ def test_provisional_plan_at_the_failure_instant(decision, case, plan_t0, plan_s
 
 
 def test_the_bisection_prediction_is_pre_emptible_and_matches_one_integration():
-    """A boundary solve's predicted state (`site_workers._predict`): in 5 s steps with the stop
+    """A boundary solve's predicted state (`site_worker_process.predict_state`): in 5 s steps with the stop
     flag checked between them, so a failure never waits for the 0.4-0.6 s integration of a
     prediction 350 s ahead (measured at 0 % with one integration: failure -> decision 1.17 s
     against 0.18 s without the bisection); the steps agree with one integration to < 1 m and
@@ -1864,7 +1864,7 @@ def test_the_bisection_prediction_is_pre_emptible_and_matches_one_integration():
     from tal_planner.onboard.planner import PlanInterrupted
     from tal_planner.onboard.propagate import propagate_three_engine
     from tal_planner.onboard.propagate import nominal
-    from tal_planner.ros.site_workers import _predict
+    from tal_planner.ros.site_worker_process import predict_state as _predict
     base = dict(nominal().state_at(thesis_state(0)["t0"]))
     mem, calls = {}, []
     got = _predict(mem, base, 120.0, lambda: calls.append(1) and False)

@@ -14,7 +14,7 @@ import time
 import tal_msgs_py as T
 from tal_planner.onboard.capability import DIRECTIONS
 from tal_planner.ros import convert as C
-from tal_planner.ros.site_workers import YIELDING
+from tal_planner.ros.site_worker_process import YIELDING
 
 __all__ = ["BackgroundSolves", "STALE_REACH_PERIODS"]
 

@@ -46,7 +46,7 @@ class PlannerNode(BackgroundSolves, FailureHandling, Replans, Diagnostics, Lifec
     results. Its parts, each a module: background solves on the nominal ascent
     (`planner_background`), engine failures (`planner_failures`), in-flight re-plans
     (`planner_replans`), /diagnostics (`planner_diagnostics`)."""
-    #: worker process entry point (None: site_workers._worker_main; tests put a stand-in here)
+    #: worker process entry point (None: site_worker_process.worker_main; tests put a stand-in here)
     worker_target = None
     #: arguments for the stand-in (its planner_kwargs)
     worker_kwargs: dict | None = None

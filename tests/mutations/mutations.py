@@ -301,7 +301,7 @@ MUTATIONS = [
     {
         "name": "bisection-holds-up-readiness",
         "what": "a readiness solve falling due waits for the bisection solve ahead of it (a late-edge solve left readiness 25 s old)",
-        "file": "tal_planner/ros/site_workers.py",
+        "file": "tal_planner/ros/site_worker_process.py",
         "old": "YIELDING = (\"boundary\", \"reach\")",
         "new": "YIELDING = (\"reach\",)",
         "tests": ["tests/test_faults.py", "-k", "pre_empts_the_bisection"],
@@ -341,7 +341,7 @@ MUTATIONS = [
     {
         "name": "cancel-lost-while-queued",
         "what": "a failure plan cancelled while its request waited in the pipe clears the cancel and is solved in full",
-        "file": "tal_planner/ros/site_workers.py",
+        "file": "tal_planner/ros/site_worker_process.py",
         "old": "    if preempt is None or kind != \"failure\" or preempt.value != CANCEL:\n        return False\n",
         "new": "    return False\n",
         "tests": ["tests/test_faults.py", "-k", "cancelled_while_queued"],
@@ -349,7 +349,7 @@ MUTATIONS = [
     {
         "name": "replan-warm-from-the-table",
         "what": "an in-flight re-plan starts from the warm-start table's nominal-ascent entry when it is nearer in time than the plan flown",
-        "file": "tal_planner/ros/site_workers.py",
+        "file": "tal_planner/ros/site_worker_process.py",
         "old": "spline_score=False, in_flight=kind == \"replan\" and warm is memory.get(\"plan\"))",
         "new": "spline_score=False, in_flight=False)",
         "tests": ["tests/test_ros_nodes.py", "-k", "solved_replan_is_published"],
