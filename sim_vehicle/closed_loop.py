@@ -128,6 +128,10 @@ class FlightOptions:
       which plans from its state stream; it answers from warm readiness plans in ~1 s).
     bridge_cutoff: the bridge stops the main engines at the nominal ascent's cut-off energy
       (False: only at depletion).
+    bridge_cutoff_readiness: the bridge's cut-off energy is at most the highest cut-off energy
+      of the fresh feasible readiness plans (`PlannerPort.readiness_cutoff`; the in-process
+      port's emulated readiness; none known: the nominal cut-off), so a late failure plan does
+      not find the vehicle burnt past every site's reach.
     meco_on_energy: the main engines of a plan's ascent cut off where the vehicle reaches the
       plan's cut-off energy (v^2/2 - mu/r at the plan's ascent end), as burn-to-target guidance
       does, not at the plan's cut-off time: a plan adopted late (its clock shifted while the
@@ -166,6 +170,7 @@ class FlightOptions:
     catchup_min_left_s: float = 30.0
     plan_lead_s: float = 0.0
     bridge_cutoff: bool = True
+    bridge_cutoff_readiness: bool = True
     meco_on_energy: bool = True
     meco_extend_max_s: float = 10.0
     late_entry_replan_s: float | None = None
@@ -224,6 +229,7 @@ class ClosedLoop:
         self.nominal = nominal
         self.bridge_cutoff = o.bridge_cutoff
         self.meco_on_energy, self.meco_extend_max_s = o.meco_on_energy, o.meco_extend_max_s
+        self.bridge_cutoff_readiness = o.bridge_cutoff_readiness
         self.late_entry_replan_s = o.late_entry_replan_s
         self.oms_replan_min_left_s = float(o.oms_replan_min_left_s)
         self.replan_aero = bool(o.replan_aero)
@@ -346,12 +352,14 @@ class ClosedLoop:
         self._t_emitted = -math.inf
         self._state(t, x, "failure", None)
         law = self._bridge_law(float(x[4]))
-        self.e_cutoff = None
+        self.e_cutoff = self.e_cutoff_nominal = None
         if self.bridge_cutoff:
             # the bridge never burns past the nominal ascent's cut-off energy (beyond it the vehicle
             # heads for orbit, and no plan from the failure state expected that energy)
             xf = self.nominal.state_at(float(self.nominal.law.t_nodes[-1]))
-            self.e_cutoff = 0.5 * xf["v"] ** 2 - self.veh.mu / xf["r"]
+            self.e_cutoff = self.e_cutoff_nominal = 0.5 * xf["v"] ** 2 - self.veh.mu / xf["r"]
+            if self.bridge_cutoff_readiness:
+                self._readiness_cap(t, x)
         if self.world == "truth":  # the prediction is the vehicle's, from what it navigates
             x_plan, t_plan = self._predicted_state(t, self._navigated("ascent", t, x), law)
             self._ask("abort", t, x_plan, t_state=t_plan, navigated=True)
@@ -388,6 +396,9 @@ class ClosedLoop:
                     arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)))
                     ended = arc.event == "depletion" or float(arc.t[-1]) >= pa.tf - 1e-9
                     ev = "depletion" if arc.event == "depletion" else "provisional plan cut-off" if ended else None
+                elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now
+                    x = self._separate(x, t, "cutoff")
+                    continue
                 else:
                     arc = self.plant.fly_ascent_law(x, t, t1, law, self.e_cutoff)
                     ev = arc.event if arc.event in ("depletion", "cutoff") else None
@@ -415,6 +426,24 @@ class ClosedLoop:
         except RuntimeError as exc:  # an integration the plant cannot continue: a lost flight
             return self._result({"inside": False, "inside_box": False, "reached": False,
                                  "miss": f"flight failed: {exc}", "error": str(exc)})
+
+    def _past_cutoff(self, x) -> bool:
+        """Is the mated state x at or past the bridge's cut-off energy (an energy event from
+        there would never fire)?"""
+        return self.e_cutoff is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= self.e_cutoff
+
+    def _readiness_cap(self, t: float, x) -> None:
+        """The bridge's cut-off energy lowered to the highest cut-off energy of the fresh feasible
+        readiness plans (`PlannerPort.readiness_cutoff`), as pre-computed cut-off targets are
+        flown at once after a failure: late in the TAL windows the abort's cut-off is below the
+        nominal one, and a failure plan slower than the plan lead (measured: 13-31 s at 367-368
+        s) otherwise finds the bridge burnt past what any site can take."""
+        # (the true state: the freshness test is a distance within 150 km, far above navigation error)
+        e_r = self.planner.readiness_cutoff(_ascent_state_dict(t, x), t)
+        if e_r is not None and e_r < self.e_cutoff:
+            self.events.append({"what": "bridge cut-off from readiness", "t_s": float(t),
+                                "below_nominal_mj_per_kg": float((self.e_cutoff - e_r) / 1e6)})
+            self.e_cutoff = float(e_r)
 
     def _take_provisional(self, got: dict, t: float, x) -> dict:
         """Fly the provisional plan from now: its phases with the clock shifted to start at t (it
@@ -474,7 +503,7 @@ class ClosedLoop:
         """(x, None) to plan from the failure state, or (x_pred, t_pred): the state the vehicle's
         nominal model predicts plan_lead_s ahead on the bridge, at most up to 1 s before the
         main-engine propellant runs out (the planner needs a mated state)."""
-        if self.plan_lead_s <= 0:
+        if self.plan_lead_s <= 0 or self._past_cutoff(x):  # (past it: the bridge cuts off at once)
             return x, None
         pred = Plant(self.veh, Dispersion(), rtol=self.plant.rtol)
         arc = pred.fly_ascent_law(x, t, t + self.plan_lead_s, law, self.e_cutoff)
@@ -595,7 +624,11 @@ class ClosedLoop:
         mission (or an abort to orbit) takes over; that is not this planner's. Whether the
         energy was reached before the propellant ran out, and the cut-off state."""
         t_end = t + max_s
+        self.e_cutoff = self.e_cutoff_nominal  # (not a readiness plan's: no TAL site is reachable)
         while len(x) == len(dyn.ASCENT_STATES) and t < t_end:
+            if self._past_cutoff(x):
+                x = self._separate(x, t, "cutoff")
+                break
             arc = self.plant.fly_ascent_law(x, t, t_end, law, self.e_cutoff)
             arc.phase = "ascent"
             self._emit(arc)
@@ -606,10 +639,11 @@ class ClosedLoop:
         x = self.x_cut if cut is not None else x
         e = 0.5 * x[3] * x[3] - self.veh.mu / x[0]
         apo, peri = osculating_apsides(x, self.veh)
+        short = (self.e_cutoff_nominal - e) / 1e6 if self.e_cutoff_nominal is not None else math.nan
         return {"meco": cut["what"] if cut else "none", "t_s": float(cut["t_s"] if cut else t),
-                "reached": bool(cut is not None and cut["what"] == "cutoff"),
-                "energy_short_mj_per_kg": (max(0.0, (self.e_cutoff - e) / 1e6) if self.e_cutoff is not None
-                                           else math.nan),
+                # (a bridge cut at a readiness plan's energy while the plans were computed is short of it)
+                "reached": bool(cut is not None and cut["what"] == "cutoff" and short <= 1e-6),
+                "energy_short_mj_per_kg": max(0.0, short) if math.isfinite(short) else math.nan,
                 "h_m": float(x[0] - self.veh.Re), "v_mps": float(x[3]), "gamma_deg": math.degrees(x[4]),
                 "apogee_m": apo, "perigee_m": peri}
 

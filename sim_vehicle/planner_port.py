@@ -35,6 +35,12 @@ class PlannerPort:
         while there is none (a port without one: always)."""
         return None
 
+    def readiness_cutoff(self, state: dict, t: float) -> float | None:
+        """The cut-off energy [J/kg] the fresh readiness plans ask of the two engines for a failure
+        at t in `state` (the bridge stops there, `ClosedLoop.bridge_cutoff_readiness`); None:
+        not known (a port without readiness: the nominal cut-off)."""
+        return None
+
 
 # planner -> {(site, t_r, weights): (warm start, feasible?)}: per planner object, not per id()
 # (an id is reused once its object is gone)
@@ -124,11 +130,11 @@ class InProcessPlanner(PlannerPort):
             self.readiness_unreachable.add(site.id)
         return warm
 
-    def _provisional_plan(self, state: dict, t: float, ready: dict):
-        """The decision node's provisional plan for a failure at t in `state` (ascent state dict):
-        the cheapest feasible readiness plan (`ready`: site id -> `_readiness` tuple or None)
-        fresh by `decision_rule.fresh_plans` (within PROVISIONAL_MAX_AGE_S / _DISTANCE_M), as
-        {phases, site_id, t_state, age_s, distance_m, cost}; None if no plan is fresh."""
+    def _fresh_readiness(self, state: dict, t: float, ready: dict):
+        """([(cost, site id, age, distance)] cheapest first, {site id: plan}) of the feasible
+        readiness plans (`ready`: site id -> `_readiness` tuple or None) fresh for a failure at t
+        in `state` (ascent state dict) by `decision_rule.fresh_plans` (within
+        PROVISIONAL_MAX_AGE_S / _DISTANCE_M): the decision node's provisional-plan rule."""
         from tal_planner.onboard.decision_rule import PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M, fresh_plans
         plans, sols = {}, {}
         for sid, r in ready.items():
@@ -136,11 +142,30 @@ class InProcessPlanner(PlannerPort):
                 t_r, sols[sid], _ok, cost = r
                 plans[sid] = (cost, dict(self.nominal.state_at(t_r), t=t_r))
         ok, _why = fresh_plans(plans, t, state, PROVISIONAL_MAX_AGE_S, PROVISIONAL_MAX_DISTANCE_M)
+        return ok, sols
+
+    def _provisional_plan(self, state: dict, t: float, ready: dict):
+        """The decision node's provisional plan for a failure at t in `state` (ascent state dict):
+        the cheapest fresh feasible readiness plan (`_fresh_readiness`), as {phases, site_id,
+        t_state, age_s, distance_m, cost}; None if no plan is fresh."""
+        ok, sols = self._fresh_readiness(state, t, ready)
         if not ok:
             return None
         cost, sid, age, dist = ok[0]
         return {"phases": dict(sols[sid].phases), "site_id": sid, "t_state": t - age, "age_s": age,
                 "distance_m": dist, "cost": cost}
+
+    def readiness_cutoff(self, state: dict, t: float) -> float | None:
+        """The highest main-engine cut-off energy v^2/2 - mu/r [J/kg] among the fresh feasible
+        readiness plans for a failure at t in `state` (`_fresh_readiness`), the most any site
+        that readiness found reachable asks of the two engines; None without one (readiness
+        off, none fresh or feasible)."""
+        if self.readiness_period_s <= 0:
+            return None
+        ok, sols = self._fresh_readiness(state, t, {s.id: self._readiness(s, t) for s in self.sites})
+        mu = self.planner.veh.mu
+        es = [0.5 * xf[3] * xf[3] - mu / xf[0] for xf in (sols[sid].phases["ascent"].x[-1] for _c, sid, _a, _d in ok)]
+        return max(es) if es else None
 
     def provisional(self):
         """The provisional plan of the last failure request (once; None if there is none)."""

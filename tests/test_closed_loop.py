@@ -708,3 +708,95 @@ def test_with_no_tal_site_the_two_engines_press_to_the_nominal_cut_off(veh, t_fa
     other = ClosedLoop(veh, _NoSite("no answer within the time-out"), latency="measured", nominal=nominal(),
                        ascent_step_s=5.0, replan_period_s=0.0).run(t_fail).report
     assert "press_to_meco" not in other and other["no_plan"]
+
+
+class _CapPort(_NoSite):
+    """No plan (a solver failure, not a verdict), and a readiness cut-off energy `cap`
+    (None: none known)."""
+
+    def __init__(self, cap):
+        super().__init__("no answer within the time-out")
+        self.cap, self.asked = cap, []
+
+    def readiness_cutoff(self, state, t):
+        self.asked.append((dict(state), t))
+        return self.cap
+
+
+@pytest.mark.parametrize("case", ["between", "below", "above", "off", "unknown"])
+def test_the_bridge_cuts_off_at_the_readiness_plans_energy(veh, case):
+    """bridge_cutoff_readiness: the bridge stops at the fresh readiness plans' cut-off energy when
+    it is below the nominal one (between: at that energy, before the nominal cut-off; below the
+    vehicle's energy at the failure: at once, where an energy event would never fire); above the
+    nominal, option off or none known: at the nominal cut-off energy. Measured before it (truth
+    Monte Carlo seed 6 at c4da194): failures at 367.6 and 368.0 s to Banjul whose plans took 22
+    and 31 s found the bridge 3.2 MJ/kg past Banjul's readiness cut-off energy: 9.5 and 8.5
+    half-widths out."""
+    t0 = 340.0
+    x0 = np.array([nominal().state_at(t0)[k] for k in dyn.ASCENT_STATES])
+    e0 = _energy(veh, x0)
+    ref = ClosedLoop(veh, _CapPort(None), latency=60.0, nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0)
+    ref.run(t0)
+    e_nom = ref.e_cutoff
+    t_nom = next(e["t_s"] for e in ref.events if e["what"] == "cutoff")
+    cap = {"between": 0.5 * (e0 + e_nom), "below": e0 - 1e5, "above": e_nom + 1e5}.get(case)
+    port = _CapPort(cap if case != "off" else 0.5 * (e0 + e_nom))
+    seen = []
+    loop = ClosedLoop(veh, port, latency=60.0, nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0,
+                      bridge_cutoff_readiness=case != "off",
+                      on_state=lambda t, x, ph, arc: seen.append((t, np.array(x))))
+    res = loop.run(t0)
+    cuts = [e for e in res.events if e["what"] == "cutoff"]
+    assert cuts, res.events  # (not depletion)
+    cut = cuts[0]
+    capped = any(e["what"] == "bridge cut-off from readiness" for e in res.events)
+    if case == "between":
+        assert capped and t0 < cut["t_s"] < t_nom - 1.0
+        x_cut = [a for a in res.arcs if a.x.shape[1] == len(dyn.ASCENT_STATES)][-1].x[-1]  # the stack at cut-off
+        assert _energy(veh, x_cut) == pytest.approx(cap, rel=1e-7)
+    elif case == "below":
+        assert capped and cut["t_s"] == pytest.approx(t0)
+        assert res.plans[0]["t_state"] == pytest.approx(t0)  # (no plan lead past the cut-off)
+    else:
+        assert not capped and cut["t_s"] == pytest.approx(t_nom, abs=1e-3)
+    assert len(port.asked) == (0 if case == "off" else 1) and all(t == t0 for _, t in port.asked)
+
+
+def test_in_process_readiness_cutoff_is_the_highest_of_the_fresh_feasible_plans():
+    """InProcessPlanner.readiness_cutoff: the highest ascent cut-off energy v^2/2 - mu/r among the
+    readiness plans fresh by the provisional-plan rule (decision_rule.fresh_plans: at most 15 s
+    old, within 150 km) and feasible; an infeasible one (its elastic solution) never counts;
+    none fresh: None."""
+    from types import SimpleNamespace
+    from sim_vehicle.closed_loop import InProcessPlanner
+    from tal_planner.ocp.solution import PhaseSolution
+    from tal_planner.vehicle.sites import get_site
+    mu = 3.986e14
+    speed = {"senegal": 7000.0, "spain": 7100.0, "dakar": 7300.0}  # dakar: infeasible
+
+    class Readiness:
+        veh = SimpleNamespace(mu=mu)
+
+        def plan(self, state, site, weights, warm=None, spline_score=False):
+            x = np.zeros((2, 9))
+            x[:, 0], x[:, 3] = 6.5e6, speed[site.id]
+            sol = SimpleNamespace(phases={"ascent": PhaseSolution.from_arrays(
+                "ascent", [state["t0"], state["t0"] + 10.0], x, np.zeros((2, 5)), dyn.ASCENT_STATES,
+                dyn.ASCENT_CONTROLS, [0])})
+            ok = site.id != "dakar"
+            return SimpleNamespace(site=site, feasible=ok, status="solved" if ok else "infeasible", cost=1.0,
+                                   solution=sol if ok else None, elastic=sol, reason="")
+
+    class Nominal:
+        t = np.array([0.0, 400.0])
+
+        def state_at(self, t):
+            return {"t0": t, "r": 6.5e6, "theta": 0.1, "phi": 0.2, "v": 7000.0}
+
+    port = InProcessPlanner(sites=("senegal", "spain", "dakar"), planner=Readiness(), readiness_period_s=10.0,
+                            nominal=Nominal())
+    state = {"t0": 125.0, "r": 6.5e6, "theta": 0.1, "phi": 0.2}
+    assert port.readiness_cutoff(state, 125.0) == pytest.approx(0.5 * 7100.0 ** 2 - mu / 6.5e6)
+    far = dict(state, theta=0.2)  # ~650 km away: not fresh
+    assert port.readiness_cutoff(far, 125.0) is None
+    assert get_site("dakar").id == "dakar"

@@ -798,4 +798,20 @@ MUTATIONS += [
         "new": "",
         "tests": ["tests/test_closed_loop.py", "-k", "press"],
     },
+    {
+        "name": "bridge-past-cap-burns-on",
+        "what": "a bridge already past its (readiness) cut-off energy at the failure burns on: the event never fires",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": "                elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now\n",
+        "new": "                elif False:\n",
+        "tests": ["tests/test_closed_loop.py", "-k", "readiness_plans_energy"],
+    },
+    {
+        "name": "readiness-cutoff-lowest",
+        "what": "the bridge is capped at the lowest fresh readiness cut-off energy, not the highest (a farther site starves)",
+        "file": "sim_vehicle/planner_port.py",
+        "old": "        return max(es) if es else None",
+        "new": "        return min(es) if es else None",
+        "tests": ["tests/test_closed_loop.py", "-k", "readiness_cutoff"],
+    },
 ]
