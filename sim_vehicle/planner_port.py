@@ -162,7 +162,15 @@ class InProcessPlanner(PlannerPort):
         off, none fresh or feasible)."""
         if self.readiness_period_s <= 0:
             return None
-        ok, sols = self._fresh_readiness(state, t, {s.id: self._readiness(s, t) for s in self.sites})
+        ready = {s.id: self._readiness(s, t) for s in self.sites}
+        # only the sites whose window surely holds the failure (no later than its last reachable
+        # verdict): in the band of a closing edge, or past it, the engines press on, since a cut-off
+        # there would give up the press to the nominal cut-off if no site proves reachable
+        # (measured at 8583027: a failure at 380.2 s cut off at once, 1.16 MJ/kg short, no TAL)
+        for s in self.sites:
+            self.readiness_warm(s, t, ready[s.id])  # (its verdict moves the capability, as in the node)
+        sure = {s.id for s in self.sites if (c := self._capability(s)) is not None and c.surely_open(float(t))}
+        ok, sols = self._fresh_readiness(state, t, {sid: r for sid, r in ready.items() if sid in sure})
         mu = self.planner.veh.mu
         es = [0.5 * xf[3] * xf[3] - mu / xf[0] for xf in (sols[sid].phases["ascent"].x[-1] for _c, sid, _a, _d in ok)]
         return max(es) if es else None
@@ -172,21 +180,26 @@ class InProcessPlanner(PlannerPort):
         p, self._prov = self._prov, None
         return p
 
-    def window_closed(self, site, t_fail: float) -> bool:
-        """Does the site's TAL window, as the planner node's abort capability has it (predicted
-        from the planner's warm-start table, moved by the readiness verdict used), not hold a
-        failure at t_fail? (False without a table: nothing predicted.)"""
+    def _capability(self, site):
+        """The site's abort capability as the planner node has it: predicted from the planner's
+        warm-start table, moved by the readiness verdict used (None without a table)."""
         from tal_planner.onboard.capability import SiteCapability, table_verdicts
         table = getattr(self.planner, "table", None)
         if table is None:
-            return False
+            return None
         pred = _PREDICTED.get(table)
         if pred is None:
             pred = _PREDICTED[table] = table_verdicts(table)
         c = SiteCapability(site.id, pred.get(site.id, []))
         if site.id in self.readiness_verdict:
             c.observe(*self.readiness_verdict[site.id])
-        return c.closed_for(float(t_fail))
+        return c
+
+    def window_closed(self, site, t_fail: float) -> bool:
+        """Does the site's TAL window (`_capability`) not hold a failure at t_fail? (False without
+        a table: nothing predicted.)"""
+        c = self._capability(site)
+        return c is not None and c.closed_for(float(t_fail))
 
     def _plan_request(self, kind, state, t, site_id, get_site, stop):
         """(plan or None if none feasible, decision time [s] of a failure plan else None) of one

@@ -210,3 +210,15 @@ def test_a_whole_flight_after_spain_closed_decides_without_waiting_for_spain():
     assert first["wall_s"] < sum(a.get("time_s", 0.0) for a in spain.attempts)  # not waited for
     assert first["wall_s"] == pytest.approx(sum(a.get("time_s", 0.0) for a in senegal.attempts), abs=0.5)
     assert res.report["inside"], res.report
+
+
+def test_surely_open_is_between_the_edges_brackets():
+    """SiteCapability.surely_open: inside a window no later than its last reachable verdict and no
+    earlier than its first (closed_for is the complement of the window widened by its edges'
+    uncertainty; in between, neither holds)."""
+    from tal_planner.onboard.capability import Point, SiteCapability
+    c = SiteCapability("x", [Point(100.0, False), Point(120.0, True), Point(140.0, True), Point(150.0, False)])
+    assert [c.surely_open(t) for t in (105.0, 120.0, 130.0, 140.0, 145.0, 160.0)] == [False, True, True, True,
+                                                                                      False, False]
+    assert [c.closed_for(t) for t in (105.0, 145.0, 160.0)] == [False, False, True]
+    assert not SiteCapability("y", []).surely_open(100.0)  # nothing known: nothing sure

@@ -765,8 +765,10 @@ def test_the_bridge_cuts_off_at_the_readiness_plans_energy(veh, case):
 def test_in_process_readiness_cutoff_is_the_highest_of_the_fresh_feasible_plans():
     """InProcessPlanner.readiness_cutoff: the highest ascent cut-off energy v^2/2 - mu/r among the
     readiness plans fresh by the provisional-plan rule (decision_rule.fresh_plans: at most 15 s
-    old, within 150 km) and feasible; an infeasible one (its elastic solution) never counts;
-    none fresh: None."""
+    old, within 150 km) and feasible, of the sites whose window surely holds the failure (the
+    table's verdicts: no later than the last reachable one); an infeasible one (its elastic
+    solution) never counts, nor a site in its closing edge's band (Spain here: reachable at 120 s,
+    not at 130 s, the failure at 125 s), nor any without a table; none fresh: None."""
     from types import SimpleNamespace
     from sim_vehicle.closed_loop import InProcessPlanner
     from tal_planner.ocp.solution import PhaseSolution
@@ -774,8 +776,18 @@ def test_in_process_readiness_cutoff_is_the_highest_of_the_fresh_feasible_plans(
     mu = 3.986e14
     speed = {"senegal": 7000.0, "spain": 7100.0, "dakar": 7300.0}  # dakar: infeasible
 
+    solved, infeasible = 0, 1  # (warm_table.STATUS codes)
+
+    class Table:  # (weak-referenceable, as the port's cache needs)
+        def __init__(self, sites):
+            self.sites = sites
+
     class Readiness:
         veh = SimpleNamespace(mu=mu)
+        table = Table({
+            "senegal": SimpleNamespace(t=[100.0, 120.0, 140.0], status=[solved, solved, solved]),
+            "spain": SimpleNamespace(t=[100.0, 120.0, 130.0], status=[solved, solved, infeasible]),
+            "dakar": SimpleNamespace(t=[100.0, 120.0, 140.0], status=[solved, solved, solved])})
 
         def plan(self, state, site, weights, warm=None, spline_score=False):
             x = np.zeros((2, 9))
@@ -796,7 +808,10 @@ def test_in_process_readiness_cutoff_is_the_highest_of_the_fresh_feasible_plans(
     port = InProcessPlanner(sites=("senegal", "spain", "dakar"), planner=Readiness(), readiness_period_s=10.0,
                             nominal=Nominal())
     state = {"t0": 125.0, "r": 6.5e6, "theta": 0.1, "phi": 0.2}
-    assert port.readiness_cutoff(state, 125.0) == pytest.approx(0.5 * 7100.0 ** 2 - mu / 6.5e6)
+    assert port.readiness_cutoff(state, 125.0) == pytest.approx(0.5 * 7000.0 ** 2 - mu / 6.5e6)  # senegal's
+    assert port.readiness_cutoff(dict(state, t0=118.0), 118.0) == pytest.approx(0.5 * 7100.0 ** 2 - mu / 6.5e6)
     far = dict(state, theta=0.2)  # ~650 km away: not fresh
     assert port.readiness_cutoff(far, 125.0) is None
+    Readiness.table = None  # nothing known of the windows: no cap
+    assert port.readiness_cutoff(state, 125.0) is None
     assert get_site("dakar").id == "dakar"

@@ -168,6 +168,13 @@ class SiteCapability:
                 return w
         return None
 
+    def surely_open(self, t: float) -> bool:
+        """True when a failure at t is inside a window between its edges' brackets: no later than
+        the window's last reachable verdict and no earlier than its first (what is known
+        reachable, not merely not known closed)."""
+        return any(w["open_s"] + w["open_unc_s"] <= t <= w["close_s"] - w["close_unc_s"]
+                   for w in windows(self.points()))
+
     def closed_for(self, t: float) -> bool:
         """True when a failure at t is outside every window by more than the edges' uncertainty
         (the decision need not wait for this site)."""
