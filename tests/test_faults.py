@@ -1373,7 +1373,10 @@ def _fail_and_wait_idle(planner, fid, busy_site):
     send_state(planner, sleep_s=0.0)
     w = time.monotonic()
     planner._on_failure(failure_msg(fid))
-    assert wait_for(lambda: len(results(planner, fid)) == 2, 5), planner.results[-3:]
+    # (the known sites' plans: the unknown site's FAILED answer comes first; counting all three
+    # passed only when a poll fell between the two plans)
+    assert wait_for(lambda: len([r for r in results(planner, fid) if r["site_id"] in SITES]) == 2, 5), \
+        planner.results[-3:]
     assert time.monotonic() - w < 2.0
     assert wait_for(lambda: not planner.pool.busy(busy_site), 5)
 

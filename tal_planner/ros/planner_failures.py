@@ -139,35 +139,7 @@ class FailureHandling:
             self.failures[fid] = rec
             self.get_logger().warning(f"ENGINE FAILURE id {fid}: engine {msg.engine} at t={t_fail:.2f} s"
                                       + (f" ({note})" if note else ""))
-            reason = ""
-            if self.active_failure is not None:
-                reason = (f"second engine failure (id {fid}) while the abort for failure {self.active_failure} "
-                          f"is in progress: a one-engine abort is outside the model; keeping failure "
-                          f"{self.active_failure}'s plan")
-            elif not (1 <= msg.engine <= 3) or not math.isfinite(t_fail):
-                reason = f"invalid engine failure event (engine {msg.engine}, t_failure_s {t_fail})"
-            # the vehicle flies on after the failure (time does not stop for planning): states of
-            # the abort published after t_fail leave the failure's own nominal state the one to use
-            lmsg, lst = self.latest_msg, self.latest_state
-            if (lmsg is not None and lmsg.flight_phase != 0 and lst is not None and lst["t0"] >= t_fail - 1e-6
-                    and self.latest_nominal is not None):
-                lmsg, lst = self.latest_nominal
-            if reason:
-                pass
-            elif lmsg is None:
-                reason = "no vehicle state received before the engine failure"
-            elif lst is None:
-                reason = f"latest vehicle state is invalid: {self.latest_invalid}"
-            elif t_fail - lst["t0"] > self.p["max_state_age_s"]:
-                reason = (f"latest vehicle state (t={lst['t0']:.2f} s) is older than "
-                          f"max_state_age_s={self.p['max_state_age_s']} s at the failure")
-            elif lmsg.flight_phase != 0:
-                reason = "engine failure outside the nominal ascent (flight phase " \
-                         f"{T.FLIGHT_PHASE_NAMES.get(lmsg.flight_phase)})"
-            elif lst["t0"] - t_fail > self.p["max_state_age_s"]:
-                reason = (f"engine failure at t={t_fail:.2f} s is {lst['t0'] - t_fail:.2f} s before "
-                          f"the latest vehicle state (t={lst['t0']:.2f} s): more than "
-                          f"max_state_age_s={self.p['max_state_age_s']} s")
+            reason, lst = self._failure_refusal(msg, fid, t_fail)
             st, note = None, ""
             if not reason:
                 try:
@@ -207,6 +179,41 @@ class FailureHandling:
                                        f"; {s} after them ({why})" for s, why in rec["waiting"].items()))
             if rec["waiting"]:
                 self._release_deferred(fid)
+
+    def _failure_refusal(self, msg, fid: int, t_fail: float) -> tuple[str, dict | None]:
+        """('' or why failure fid cannot be planned, the nominal state to plan it from): a second
+        failure during an abort, an invalid event, no state, an invalid or a too old one, a failure
+        outside the nominal ascent or too far before the latest state."""
+        reason = ""
+        if self.active_failure is not None:
+            reason = (f"second engine failure (id {fid}) while the abort for failure {self.active_failure} "
+                      f"is in progress: a one-engine abort is outside the model; keeping failure "
+                      f"{self.active_failure}'s plan")
+        elif not (1 <= msg.engine <= 3) or not math.isfinite(t_fail):
+            reason = f"invalid engine failure event (engine {msg.engine}, t_failure_s {t_fail})"
+        # the vehicle flies on after the failure (time does not stop for planning): states of
+        # the abort published after t_fail leave the failure's own nominal state the one to use
+        lmsg, lst = self.latest_msg, self.latest_state
+        if (lmsg is not None and lmsg.flight_phase != 0 and lst is not None and lst["t0"] >= t_fail - 1e-6
+                and self.latest_nominal is not None):
+            lmsg, lst = self.latest_nominal
+        if reason:
+            pass
+        elif lmsg is None:
+            reason = "no vehicle state received before the engine failure"
+        elif lst is None:
+            reason = f"latest vehicle state is invalid: {self.latest_invalid}"
+        elif t_fail - lst["t0"] > self.p["max_state_age_s"]:
+            reason = (f"latest vehicle state (t={lst['t0']:.2f} s) is older than "
+                      f"max_state_age_s={self.p['max_state_age_s']} s at the failure")
+        elif lmsg.flight_phase != 0:
+            reason = "engine failure outside the nominal ascent (flight phase " \
+                     f"{T.FLIGHT_PHASE_NAMES.get(lmsg.flight_phase)})"
+        elif lst["t0"] - t_fail > self.p["max_state_age_s"]:
+            reason = (f"engine failure at t={t_fail:.2f} s is {lst['t0'] - t_fail:.2f} s before "
+                      f"the latest vehicle state (t={lst['t0']:.2f} s): more than "
+                      f"max_state_age_s={self.p['max_state_age_s']} s")
+        return reason, lst
 
     def _submit_failure(self, fid: int, s: str, st: dict) -> None:
         """Send failure fid's plan request from state st to site s's worker (answered FAILED at
