@@ -438,8 +438,10 @@ class ClosedLoop:
         flown at once after a failure: late in the TAL windows the abort's cut-off is below the
         nominal one, and a failure plan slower than the plan lead (measured: 13-31 s at 367-368
         s) otherwise finds the bridge burnt past what any site can take."""
-        # (the true state: the freshness test is a distance within 150 km, far above navigation error)
-        e_r = self.planner.readiness_cutoff(_ascent_state_dict(t, x), t)
+        # (the true state: the freshness test is a distance within 150 km, far above navigation error;
+        # a port without readiness_cutoff, e.g. an integrator's own, knows none)
+        ask = getattr(self.planner, "readiness_cutoff", None)
+        e_r = ask(_ascent_state_dict(t, x), t) if ask is not None else None
         if e_r is not None and e_r < self.e_cutoff:
             self.events.append({"what": "bridge cut-off from readiness", "t_s": float(t),
                                 "below_nominal_mj_per_kg": float((self.e_cutoff - e_r) / 1e6)})

@@ -43,6 +43,7 @@ from rclpy.node import Node
 import tal_msgs_py as T
 from tal_planner.ros import convert as C
 from tal_planner.ros.params import Param, SIM_PARAMS, declare_all, values
+from sim_vehicle.planner_port import PlannerPort
 
 PHASE_CODES = {"ascent": 1, "oms": 2, "entry": 3, "taem": 4}  # VehicleState.flight_phase
 # no entry re-plan in the last this much of the planned glide (little control authority left,
@@ -473,7 +474,7 @@ class SimVehicleNode(Node):
         self._count(C.TAEM_REPORT)
 
 
-class _RosPlannerPort:
+class _RosPlannerPort(PlannerPort):
     """`closed_loop.PlannerPort` over ROS: the failure is the EngineFailure already published
     (the planner node plans from its own state stream), a re-plan is a request on
     /abort/replan_request after the current state; answers are the AbortPlan of our failure on

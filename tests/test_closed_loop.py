@@ -815,3 +815,23 @@ def test_in_process_readiness_cutoff_is_the_highest_of_the_fresh_feasible_plans(
     Readiness.table = None  # nothing known of the windows: no cap
     assert port.readiness_cutoff(state, 125.0) is None
     assert get_site("dakar").id == "dakar"
+
+
+def test_a_port_without_readiness_flies_with_the_nominal_cut_off(veh):
+    """A planner port is duck-typed (request, result; provisional and readiness_cutoff optional):
+    one without readiness_cutoff (an integrator's own, the ROS sim node's before) flies, the bridge
+    on the nominal cut-off (measured before: the sim node died, AttributeError)."""
+    class Bare:
+        def __init__(self):
+            self.res = None
+
+        def request(self, kind, state, t, site_id=None):
+            self.res = {"phases": None, "site_id": None, "wall_s": 60.0, "reason": "no answer"}
+
+        def result(self, block=False):
+            r, self.res = self.res, None
+            return r
+    loop = ClosedLoop(veh, Bare(), latency="measured", nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0)
+    rep = loop.run(340.0).report
+    assert rep["no_plan"] and not any(e["what"] == "bridge cut-off from readiness" for e in loop.events)
+    assert loop.e_cutoff == loop.e_cutoff_nominal

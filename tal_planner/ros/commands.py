@@ -21,25 +21,15 @@ from pathlib import Path
 
 # --------------------------------------------------------------------------- recorder
 
-def record_main(args=None) -> int:
-    """``tal-record``: record topics into an MCAP bag (rosbag2 layout) until SIGINT/SIGTERM (or
-    ``--max-duration``); the bag is finished (summary, index, metadata) before the exit (0)."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from tal_planner.ros.demo.system import record_topics
-    from tal_planner.ros.recorder import DEFAULT_EXCLUDE, BagRecorder
-    from tal_planner.ros.runner import Spinner, StopFlag, init_rclpy
-
-    from rclpy.utilities import remove_ros_args
-    # the options are parsed before rclpy.init: --help (and a bad option) answer without starting ROS
-    argv = remove_ros_args(args=list(sys.argv if args is None else args))
+def _record_parser(exclude_default) -> argparse.ArgumentParser:
+    """tal-record's argument parser (the behaviour: `record_main`)."""
     ap = argparse.ArgumentParser(
         prog="tal-record", description="Record ROS 2 topics into an MCAP bag (rosbag2 layout) until "
         "SIGINT/SIGTERM. Log times are the node's clock: sim time (/clock) with "
         "--ros-args -p use_sim_time:=true, else wall time.")
     ap.add_argument("topics", nargs="*", help="topics to record (type from tal_msgs_py or discovery)")
     ap.add_argument("-a", "--all", action="store_true", help="record every discovered topic "
-                    f"(except {', '.join(DEFAULT_EXCLUDE)} and hidden ones)")
+                    f"(except {', '.join(exclude_default)} and hidden ones)")
     ap.add_argument("--tal", action="store_true", help="record the TAL topics (the set tal-demo records)")
     ap.add_argument("-o", "--output", default=None,
                     help="bag path: NAME.mcap (one file) or a directory (rosbag2 layout); "
@@ -53,6 +43,22 @@ def record_main(args=None) -> int:
                     help="split: a new numbered file once a file holds SIZE (bytes, or 50M, 1G, 64KiB)")
     ap.epilog = ("Topic names are resolved in the recorder's namespace (--ros-args -r __ns:=/vehicle2 records "
                  "/vehicle2/vehicle/state for vehicle/state); the bag holds the resolved names.")
+    return ap
+
+
+def record_main(args=None) -> int:
+    """``tal-record``: record topics into an MCAP bag (rosbag2 layout) until SIGINT/SIGTERM (or
+    ``--max-duration``); the bag is finished (summary, index, metadata) before the exit (0)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from tal_planner.ros.demo.system import record_topics
+    from tal_planner.ros.recorder import DEFAULT_EXCLUDE, BagRecorder
+    from tal_planner.ros.runner import Spinner, StopFlag, init_rclpy
+
+    from rclpy.utilities import remove_ros_args
+    # the options are parsed before rclpy.init: --help (and a bad option) answer without starting ROS
+    argv = remove_ros_args(args=list(sys.argv if args is None else args))
+    ap = _record_parser(DEFAULT_EXCLUDE)
     a = ap.parse_args(argv[1:])
     if not (a.topics or a.all or a.tal):
         ap.error("give topics, -a/--all or --tal")

@@ -314,18 +314,9 @@ class BagReplayer:
         self._clock_pub = None
 
 
-def main(argv=None) -> int:
-    """`tal-replay BAG [--rate R | --fast] [--topics a,b] [--wait-for-subscribers [N]]
-    [--start S] [--end S] [--inject-failure T[:ENGINE]] [--bag-namespace NS] [--ros-args ...]`: republish a recorded bag (on sim time: /clock from the recording) into
-    the live ROS graph, e.g. to drive a planner node from a recorded ascent. Exit 2 on a bad
-    argument or a missing bag; 0 when played (or stopped by SIGINT/SIGTERM)."""
+def _parser():
+    """tal-replay's argument parser (its options: `main`)."""
     import argparse
-    import sys
-
-    from tal_planner.ros.runner import StopFlag, init_rclpy
-
-    argv = list(sys.argv if argv is None else ["tal-replay", *argv])
-    from rclpy.utilities import remove_ros_args
     ap = argparse.ArgumentParser(prog="tal-replay", description=main.__doc__.split("\n")[0])
     ap.add_argument("bag", help="MCAP file or rosbag2 directory")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
@@ -346,24 +337,25 @@ def main(argv=None) -> int:
     ap.add_argument("--failure-id", type=int, default=1, help="failure_id of the injected failure (default 1)")
     ap.add_argument("--wait-timeout", type=float, default=60.0,
                     help="with --wait-for-subscribers: play anyway after this many wall seconds (default 60)")
-    args = ap.parse_args(remove_ros_args(args=argv)[1:])
+    return ap
+
+
+def _checked(args) -> tuple:
+    """(the failure to inject or None, '' or why the arguments are refused): the bag exists and is
+    MCAP, the rate, the injected failure, the time range, the subscriber count."""
     if not bag_files(args.bag):
-        sys.stderr.write(f"tal-replay: error: no MCAP bag at {args.bag!r}\n")
-        return 2
+        return None, f"no MCAP bag at {args.bag!r}"
     from tal_planner.ros.bag_recover import MAGIC
     for f in bag_files(args.bag):
         try:
             with open(f, "rb") as fh:
                 ok = fh.read(len(MAGIC)) == MAGIC
         except OSError as exc:
-            sys.stderr.write(f"tal-replay: error: cannot read {f}: {exc}\n")
-            return 2
+            return None, f"cannot read {f}: {exc}"
         if not ok:
-            sys.stderr.write(f"tal-replay: error: {f} is not an MCAP file\n")
-            return 2
+            return None, f"{f} is not an MCAP file"
     if not args.fast and not (args.rate > 0 and math.isfinite(args.rate)):
-        sys.stderr.write(f"tal-replay: error: --rate must be a positive number, got {args.rate}\n")
-        return 2
+        return None, f"--rate must be a positive number, got {args.rate}"
     inject = None
     if args.inject_failure:
         try:
@@ -372,14 +364,30 @@ def main(argv=None) -> int:
         except ValueError:
             inject = None
         if inject is None or not math.isfinite(inject[0]) or not 1 <= inject[1] <= 3 or inject[2] < 1:
-            sys.stderr.write(f"tal-replay: error: --inject-failure T[:ENGINE] (engine 1..3, --failure-id >= 1), "
-                             f"got {args.inject_failure!r}\n")
-            return 2
+            return None, (f"--inject-failure T[:ENGINE] (engine 1..3, --failure-id >= 1), "
+                          f"got {args.inject_failure!r}")
     if args.start is not None and args.end is not None and args.end < args.start:
-        sys.stderr.write("tal-replay: error: --end before --start\n")
-        return 2
+        return None, "--end before --start"
     if args.wait_for_subscribers < 0:
-        sys.stderr.write("tal-replay: error: --wait-for-subscribers must be >= 0\n")
+        return None, "--wait-for-subscribers must be >= 0"
+    return inject, ""
+
+
+def main(argv=None) -> int:
+    """`tal-replay BAG [--rate R | --fast] [--topics a,b] [--wait-for-subscribers [N]]
+    [--start S] [--end S] [--inject-failure T[:ENGINE]] [--bag-namespace NS] [--ros-args ...]`: republish a recorded bag (on sim time: /clock from the recording) into
+    the live ROS graph, e.g. to drive a planner node from a recorded ascent. Exit 2 on a bad
+    argument or a missing bag; 0 when played (or stopped by SIGINT/SIGTERM)."""
+    import sys
+
+    from tal_planner.ros.runner import StopFlag, init_rclpy
+
+    argv = list(sys.argv if argv is None else ["tal-replay", *argv])
+    from rclpy.utilities import remove_ros_args
+    args = _parser().parse_args(remove_ros_args(args=argv)[1:])
+    inject, why = _checked(args)
+    if why:
+        sys.stderr.write(f"tal-replay: error: {why}\n")
         return 2
     import rclpy
     stop = StopFlag().install()
