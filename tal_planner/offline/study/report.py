@@ -148,6 +148,26 @@ def _thesis_best(ref, p, s):
 def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbations, runs, figs) -> str:
     ref = thesis_reference()
     L = []
+    for part in (_header_lines(recs, pcts, sites, weights, perturbations, runs),
+                 _best_site_lines(an, pcts, ref),
+                 _best_weights_lines(an, pcts, sites, ref),
+                 _infeasible_lines(recs, ref),
+                 _geometry_lines(an, pcts, sites, ref),
+                 _cost_table_lines(an, pcts, sites, ref),
+                 _robustness_lines(perts, an, pcts, sites, ref),
+                 _integration_lines(an, pcts, sites)):
+        L += part
+    L += _entry_loads(recs, pcts, sites)
+    if figs:
+        L += ["## Figures", ""] + [f"* `{f}`" for f in figs] + [""]
+
+    L.append(DIFFERENCES)
+    return "\n".join(L) + "\n"
+
+
+def _header_lines(recs, pcts, sites, weights, perturbations, runs) -> list[str]:
+    """The report's title and the runs: machine, revisions, wall and solve times, the cases."""
+    L = []
     last = max(runs, key=lambda r: r.get("solves", 0)) if runs else {}  # the run that did the solving
     solved_times = [r["solve_time_s"] for r in recs.values() if not r.get("not_solved") and r["solve_time_s"] > 0]
     med = statistics.median(solved_times) if solved_times else float("nan")
@@ -171,8 +191,12 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
           "* costs are Eq. 7.1 (seven terms, summed), integration with the plan's own LGL interpolant "
           "(DOP853, rtol = atol = 1e-10) unless marked \"spline\" (cubic spline through the nodal controls, "
           "the thesis's choice); thesis figures from `tal_planner/data/thesis_reference.json`.", ""]
+    return L
 
-    # best site
+
+def _best_site_lines(an, pcts, ref) -> list[str]:
+    """Best site per failure point, ours and the thesis's."""
+    L = []
     L += ["## Best site per failure point", "",
           "| failure point | ours: best site | our best cost (k) | thesis: best site | thesis best cost (k) |",
           "|---|---|---|---|---|"]
@@ -185,8 +209,12 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
                  f"{tbest['site'] if tbest else '—'} | {_f(tbest['cost']) if tbest else '—'} "
                  f"{_k(tbest['k']) if tbest else ''} |")
     L.append("")
+    return L
 
-    # best weights
+
+def _best_weights_lines(an, pcts, sites, ref) -> list[str]:
+    """Best weights per case (thesis Tables 7.1-7.8 summary) and their tally."""
+    L = []
     L += ["## Best weights per case (thesis Tables 7.1–7.8 summary)", "",
           "| case | status | ours: best k | our best cost | our (1,1,1) cost | thesis best k | thesis best cost | thesis (1,1,1) cost |",
           "|---|---|---|---|---|---|---|---|"]
@@ -208,8 +236,12 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
               ", ".join(f"{k} × {n}" for k, n in sorted(cnt.items(), key=lambda kv: -kv[1])) +
               " (thesis: (1, 1, 3) best overall)."]
     L.append("")
+    return L
 
-    # infeasible / failed
+
+def _infeasible_lines(recs, ref) -> list[str]:
+    """The infeasible and failed cases, and the thesis's."""
+    L = []
     L += ["## Infeasible and failed cases", ""]
     bad = [r for r in recs.values() if r["status"] != "solved" and not r.get("not_solved")]
     if not bad:
@@ -224,8 +256,12 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
                   "constraints do not depend on k, so the (1,1,1) verdict holds for every k."]
     L += ["", "Thesis: " + "; ".join(f"{r['pct']} % {r['site']}: {r['finding']}" for r in ref["best_weights"]
                                      if r["finding"].startswith("infeasible")), ""]
+    return L
 
-    # geometry
+
+def _geometry_lines(an, pcts, sites, ref) -> list[str]:
+    """Inclination and downrange needed / reached (thesis Table 7.9)."""
+    L = []
     L += ["## Geometry (thesis Table 7.9)", "",
           "Inclination of the plane through the Earth's centre, the failure point and the site; downrange "
           "(great circle, failure point → site) needed versus reached by the (1,1,1) plan (solved) or by the "
@@ -243,8 +279,12 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
             L.append(f"| {p} % | {s} | {_f(b0.get('inclination_deg'), 4)} | {_f(inc.get(p, {}).get(s), 4)} | "
                      f"{_f(b0.get('downrange_needed_km'), 0)} | {_f(b0.get('downrange_reached_km'), 0)} | {b0['status']} |")
     L.append("")
+    return L
 
-    # full cost tables
+
+def _cost_table_lines(an, pcts, sites, ref) -> list[str]:
+    """The cost terms per case, ours vs the thesis (Tables 7.1-7.8)."""
+    L = []
     L += ["## Cost tables, ours vs thesis (Tables 7.1–7.8)", "",
           "Terms 1–7 ours; \"spline\" is our total with the thesis's integration method (cubic spline "
           "through the nodal controls).", "",
@@ -261,8 +301,12 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
                          f"{_f(r.get('total_spline'))} | {_f(tr['cost']) if tr else '—'} | "
                          f"{'/'.join(_f(t, 2) for t in tr['terms'][4:]) if tr else '—'} |")
     L.append("")
+    return L
 
-    # robustness
+
+def _robustness_lines(perts, an, pcts, sites, ref) -> list[str]:
+    """Robustness to entry aerodynamics (Tables 7.10-7.25) and whether the best weights beat it."""
+    L = []
     tc = thesis_comparisons(ref)
     L += ["## Robustness to entry aerodynamics (thesis Tables 7.10–7.25)", "",
           "The (1,1,1) plan integrated with entry CL and CD both scaled by 1 + d; terms 1–4 are the plan's.", "",
@@ -297,8 +341,12 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
                f"**Thesis tables:** {sum(v['beats_strict'] for v in th)} of {len(th)} (strict), "
                f"{sum(v['beats_mean'] for v in th)} of {len(th)} (mean); the thesis states 7 of 8.")
     L += ["", verdict, ""]
+    return L
 
-    # integration methods
+
+def _integration_lines(an, pcts, sites) -> list[str]:
+    """The same plans scored with the plan interpolant and with a cubic spline."""
+    L = []
     L += ["## Integration method: plan interpolant vs cubic spline", "",
           "Same plans, scored twice. The collocation assumed the plan's own LGL interpolant per segment; a cubic "
           "spline through all nodes (the thesis's method) is a different control history between nodes and "
@@ -312,14 +360,7 @@ def render_report(out: Path, recs, perts, an, pcts, sites, weights, perturbation
                 L.append(f"| {p} % {s} | (1, 1, 1) | {_f(b0['total'])} | {_f(b0.get('total_spline'))} | "
                          f"{' / '.join(_f(t) for t in ts[4:])} |")
     L.append("")
-
-    L += _entry_loads(recs, pcts, sites)
-    if figs:
-        L += ["## Figures", ""] + [f"* `{f}`" for f in figs] + [""]
-
-    L.append(DIFFERENCES)
-    return "\n".join(L) + "\n"
-
+    return L
 
 def _entry_loads(recs, pcts, sites) -> list[str]:
     """Markdown: per solved k = (1, 1, 1) case, the entry's peak sensed acceleration (from Eq. 7.1
