@@ -140,6 +140,28 @@ def case_record(pct, site, k, out, state, warm_from, retried, veh) -> dict:
     return rec
 
 
+def _load_case(jpath: Path, ppath: Path) -> tuple[dict, object]:
+    """(record, its solution or None) of a case already on disk (a resumed run); a damaged blob
+    only costs the warm start."""
+    rec = json.loads(jpath.read_text())
+    sol = None
+    if rec["status"] == "solved" and ppath.exists():
+        try:
+            sol = load_blob(ppath.read_bytes())["solution"]
+        except Exception:  # noqa: BLE001
+            sol = None
+    return rec, sol
+
+
+def _not_resolved_record(pct, site_id: str, k) -> dict:
+    """The record of a weight combination of an infeasible case, not re-solved."""
+    return {"pct": pct, "site": site_id, "k": list(k), "status": "infeasible",
+            "reason": "not re-solved: the constraints do not depend on the weights; verdict of k=(1,1,1)",
+            "solve_time_s": 0.0, "iterations": 0, "warm_from": None, "retried": False,
+            "terms": None, "total": None, "terms_spline": None, "total_spline": None,
+            "not_solved": True}
+
+
 def run_task(task: dict, out_dir: str, perturbations=(-10, -5, 5, 10), max_solves: int | None = None) -> dict:
     """Solve all weights of one (pct, site) in this process, writing each case as it finishes.
 
@@ -162,16 +184,13 @@ def run_task(task: dict, out_dir: str, perturbations=(-10, -5, 5, 10), max_solve
         key = case_key(pct, site.id, k)
         jpath, ppath = cases / f"{key}.json", cases / f"{key}.pkl"
         if jpath.exists():
-            rec = json.loads(jpath.read_text())
+            rec, sol = _load_case(jpath, ppath)
             res["skipped"] += 1
             res["records"].append(rec)
             if k == (1.0, 1.0, 1.0):
                 base_status = rec["status"]
-            if rec["status"] == "solved" and ppath.exists():
-                try:
-                    solved[k] = load_blob(ppath.read_bytes())["solution"]
-                except Exception:  # a damaged blob only costs the warm start
-                    pass
+            if sol is not None:
+                solved[k] = sol
             continue
         if max_solves is not None and res["solves"] >= max_solves:
             break
@@ -180,11 +199,7 @@ def run_task(task: dict, out_dir: str, perturbations=(-10, -5, 5, 10), max_solve
         if base_status == "infeasible" and k != (1.0, 1.0, 1.0):
             # The hard problem's constraints do not depend on k: an infeasible case stays
             # infeasible for every weight. Record the verdict without re-solving.
-            rec = {"pct": pct, "site": site.id, "k": list(k), "status": "infeasible",
-                   "reason": "not re-solved: the constraints do not depend on the weights; verdict of k=(1,1,1)",
-                   "solve_time_s": 0.0, "iterations": 0, "warm_from": None, "retried": False,
-                   "terms": None, "total": None, "terms_spline": None, "total_spline": None,
-                   "not_solved": True}
+            rec = _not_resolved_record(pct, site.id, k)
             write_json(jpath, rec)
             res["records"].append(rec)
             continue
