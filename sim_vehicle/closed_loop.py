@@ -129,9 +129,10 @@ class FlightOptions:
     bridge_cutoff: the bridge stops the main engines at the nominal ascent's cut-off energy
       (False: only at depletion).
     bridge_cutoff_readiness: the bridge's cut-off energy is at most the highest cut-off energy
-      of the fresh feasible readiness plans (`PlannerPort.readiness_cutoff`; the in-process
-      port's emulated readiness; none known: the nominal cut-off), so a late failure plan does
-      not find the vehicle burnt past every site's reach.
+      of the fresh feasible readiness plans of the sites whose window surely holds the failure
+      (`PlannerPort.readiness_cutoff`: the in-process port's emulated readiness; the ROS sim
+      node's port knows none, and flies the provisional plan instead; none known: the nominal
+      cut-off), so a late failure plan does not find the vehicle burnt past every site's reach.
     meco_on_energy: the main engines of a plan's ascent cut off where the vehicle reaches the
       plan's cut-off energy (v^2/2 - mu/r at the plan's ascent end), as burn-to-target guidance
       does, not at the plan's cut-off time: a plan adopted late (its clock shifted while the
@@ -393,8 +394,10 @@ class ClosedLoop:
             if len(x) == len(dyn.ASCENT_STATES):
                 if prov is not None:  # the provisional plan's ascent, then its cut-off
                     pa = prov["ascent"]
-                    arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)))
-                    ended = arc.event == "depletion" or float(arc.t[-1]) >= pa.tf - 1e-9
+                    # (on its cut-off energy, as any plan: it was planned age_s before the failure
+                    # and its clock shifted, so a cut-off on its clock would over-burn)
+                    arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)), e_cutoff=self._meco_energy(pa))
+                    ended = arc.event in ("depletion", "cutoff") or float(arc.t[-1]) >= pa.tf - 1e-9
                     ev = "depletion" if arc.event == "depletion" else "provisional plan cut-off" if ended else None
                 elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now
                     x = self._separate(x, t, "cutoff")
@@ -568,13 +571,14 @@ class ClosedLoop:
                     and asc.tf - t > self.catchup_min_left_s)
         catch_up = stale(rec) and not on_clock
         e_meco = self._meco_energy(asc)
+        flown = rec  # the record of the plan being flown
         while t < asc.tf + (self.meco_extend_max_s if e_meco is not None else 0.0) - 1e-9:
             if self.should_stop():
                 return self._result({"inside": False, "stopped": True, "miss": "stopped"})
             got = self._poll(t)
             if got is not None and got.get("phases") is not None:
                 ph = self._adopt(got, t)
-                site_id, asc = got["site_id"], ph["ascent"]
+                site_id, asc, flown = got["site_id"], ph["ascent"], got
                 e_meco = self._meco_energy(asc)
                 catch_up = stale(got)
                 self._plan_lag = t - got["t_state"]
@@ -606,12 +610,14 @@ class ClosedLoop:
                 break
             if arc.event == "cutoff":  # the plan's cut-off energy reached: MECO now
                 break
-        if e_meco is not None and abs(t - asc.tf) > 1e-9 and len(x) == len(dyn.ASCENT_STATES):
+        late_dry = len(x) != len(dyn.ASCENT_STATES) and t > asc.tf + 1e-9  # (ran dry in the extension)
+        if e_meco is not None and abs(t - asc.tf) > 1e-9 and (len(x) == len(dyn.ASCENT_STATES) or late_dry):
             # MECO on energy away from the plan's cut-off time: the OMS burn and the glide start
             # from the actual cut-off, as planned relative to it
             if abs(t - asc.tf) > 0.01:
                 self.events.append({"what": "MECO on energy", "t_s": float(t), "dt_s": float(t - asc.tf)})
             ph = dict(ph, oms=_shift(ph["oms"], t - asc.tf), entry=_shift(ph["entry"], t - asc.tf))
+            flown["plan"] = ph  # (the record of the plan flown: its phases as flown)
         if self.pending is not None:  # an ascent re-plan still out at tank separation: too late
             self.pending.update(reason="arrived after tank separation")
             self.pending = None
@@ -637,7 +643,8 @@ class ClosedLoop:
             x, t = arc.final, float(arc.t[-1])
             if arc.event in ("depletion", "cutoff"):
                 x = self._separate(x, t, arc.event)
-        cut = next((e for e in reversed(self.events) if e["what"] in ("depletion", "cutoff")), None)
+        cut = next((e for e in reversed(self.events)
+                    if e["what"] in ("depletion", "cutoff", "provisional plan cut-off")), None)
         x = self.x_cut if cut is not None else x
         e = 0.5 * x[3] * x[3] - self.veh.mu / x[0]
         apo, peri = osculating_apsides(x, self.veh)

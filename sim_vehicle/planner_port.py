@@ -157,9 +157,10 @@ class InProcessPlanner(PlannerPort):
 
     def readiness_cutoff(self, state: dict, t: float) -> float | None:
         """The highest main-engine cut-off energy v^2/2 - mu/r [J/kg] among the fresh feasible
-        readiness plans for a failure at t in `state` (`_fresh_readiness`), the most any site
-        that readiness found reachable asks of the two engines; None without one (readiness
-        off, none fresh or feasible)."""
+        readiness plans for a failure at t in `state` (`_fresh_readiness`) of the sites whose TAL
+        window surely holds the failure (`SiteCapability.surely_open`), the most any of them asks
+        of the two engines; None without one (readiness off, no warm-start table to know the
+        windows by, none fresh, feasible and sure)."""
         if self.readiness_period_s <= 0:
             return None
         ready = {s.id: self._readiness(s, t) for s in self.sites}

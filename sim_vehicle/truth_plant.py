@@ -194,8 +194,8 @@ class TruthPlant:
     def fly_plan_phase(self, ps, x, t0, t1, e_cutoff: float | None = None) -> Arc:
         """Phase ps (ascent or oms) flown with the plan's controls (held at the phase's ends
         outside it) from x over [t0, t1]; the ascent stops at depletion (event "depletion") or,
-        given e_cutoff, where the navigated (planner-frame) specific energy reaches it (event
-        "cutoff")."""
+        given e_cutoff, where the specific energy of the true state in the planner's frame (no
+        navigation error: slightly optimistic) reaches it (event "cutoff")."""
         phase = ps.name
         nu = len(ps.controls)
         if t1 <= t0 + 1e-9:

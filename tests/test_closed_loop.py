@@ -743,7 +743,7 @@ def test_the_bridge_cuts_off_at_the_readiness_plans_energy(veh, case):
     port = _CapPort(cap if case != "off" else 0.5 * (e0 + e_nom))
     seen = []
     loop = ClosedLoop(veh, port, latency=60.0, nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0,
-                      bridge_cutoff_readiness=case != "off",
+                      bridge_cutoff_readiness=case != "off", plan_lead_s=10.0,
                       on_state=lambda t, x, ph, arc: seen.append((t, np.array(x))))
     res = loop.run(t0)
     cuts = [e for e in res.events if e["what"] == "cutoff"]
@@ -756,7 +756,7 @@ def test_the_bridge_cuts_off_at_the_readiness_plans_energy(veh, case):
         assert _energy(veh, x_cut) == pytest.approx(cap, rel=1e-7)
     elif case == "below":
         assert capped and cut["t_s"] == pytest.approx(t0)
-        assert res.plans[0]["t_state"] == pytest.approx(t0)  # (no plan lead past the cut-off)
+        assert res.plans[0]["t_state"] == pytest.approx(t0)  # (no 10 s plan lead past the cut-off)
     else:
         assert not capped and cut["t_s"] == pytest.approx(t_nom, abs=1e-3)
     assert len(port.asked) == (0 if case == "off" else 1) and all(t == t0 for _, t in port.asked)
@@ -810,6 +810,9 @@ def test_in_process_readiness_cutoff_is_the_highest_of_the_fresh_feasible_plans(
     state = {"t0": 125.0, "r": 6.5e6, "theta": 0.1, "phi": 0.2}
     assert port.readiness_cutoff(state, 125.0) == pytest.approx(0.5 * 7000.0 ** 2 - mu / 6.5e6)  # senegal's
     assert port.readiness_cutoff(dict(state, t0=118.0), 118.0) == pytest.approx(0.5 * 7100.0 ** 2 - mu / 6.5e6)
+    # at 121 s Dakar's window is sure again (its infeasible readiness verdict of 110 s is behind the
+    # table's reachable 120 s): only its infeasible readiness plan keeps its 7300 m/s out
+    assert port.readiness_cutoff(dict(state, t0=121.0), 121.0) == pytest.approx(0.5 * 7000.0 ** 2 - mu / 6.5e6)
     far = dict(state, theta=0.2)  # ~650 km away: not fresh
     assert port.readiness_cutoff(far, 125.0) is None
     Readiness.table = None  # nothing known of the windows: no cap

@@ -170,8 +170,9 @@ class SiteCapability:
 
     def surely_open(self, t: float) -> bool:
         """True when a failure at t is inside a window between its edges' brackets: no later than
-        the window's last reachable verdict and no earlier than its first (what is known
-        reachable, not merely not known closed)."""
+        the window's last reachable verdict before its closing edge and no earlier than its first
+        (what is known reachable, not merely not known closed). A window still reachable at the
+        last verdict runs to the end of the second stage (`windows`: nothing is known after it)."""
         return any(w["open_s"] + w["open_unc_s"] <= t <= w["close_s"] - w["close_unc_s"]
                    for w in windows(self.points()))
 

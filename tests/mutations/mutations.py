@@ -814,4 +814,20 @@ MUTATIONS += [
         "new": "        return min(es) if es else None",
         "tests": ["tests/test_closed_loop.py", "-k", "readiness_cutoff"],
     },
+    {
+        "name": "plan-lead-past-the-cut-off",
+        "what": "a vehicle already past the bridge's cut-off is asked a plan for a state 10 s ahead it never reaches",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": "        if self.plan_lead_s <= 0 or self._past_cutoff(x):",
+        "new": "        if self.plan_lead_s <= 0:",
+        "tests": ["tests/test_closed_loop.py", "-k", "readiness_plans_energy"],
+    },
+    {
+        "name": "readiness-cutoff-takes-infeasible",
+        "what": "an infeasible readiness plan's (elastic) cut-off energy counts for the bridge",
+        "file": "sim_vehicle/planner_port.py",
+        "old": "            if r is not None and r[2]:\n                t_r, sols[sid], _ok, cost = r",
+        "new": "            if r is not None:\n                t_r, sols[sid], _ok, cost = r",
+        "tests": ["tests/test_closed_loop.py", "-k", "readiness_cutoff"],
+    },
 ]
