@@ -396,7 +396,11 @@ class ClosedLoop:
                     pa = prov["ascent"]
                     # (on its cut-off energy, as any plan: it was planned age_s before the failure
                     # and its clock shifted, so a cut-off on its clock would over-burn)
-                    arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)), e_cutoff=self._meco_energy(pa))
+                    e_p = self._meco_energy(pa)
+                    if e_p is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= e_p:  # past it already
+                        x = self._separate(x, t, "provisional plan cut-off")
+                        continue
+                    arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)), e_cutoff=e_p)
                     ended = arc.event in ("depletion", "cutoff") or float(arc.t[-1]) >= pa.tf - 1e-9
                     ev = "depletion" if arc.event == "depletion" else "provisional plan cut-off" if ended else None
                 elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now

@@ -838,3 +838,30 @@ def test_a_port_without_readiness_flies_with_the_nominal_cut_off(veh):
     rep = loop.run(340.0).report
     assert rep["no_plan"] and not any(e["what"] == "bridge cut-off from readiness" for e in loop.events)
     assert loop.e_cutoff == loop.e_cutoff_nominal
+
+
+@pytest.mark.parametrize("lead_m_per_s", [0.0, 60.0])
+def test_the_provisional_plan_cuts_off_on_its_energy(veh, lead_m_per_s, monkeypatch):
+    """The provisional plan's ascent (a real 40 s two-engine trajectory here) is flown to its
+    cut-off energy, not to its clock's end: with the vehicle on it, at its energy (at about its
+    time); with the vehicle 60 m/s faster at the failure than the plan's start (it was planned
+    for a failure earlier on the ascent), before its time; no refined plan comes (60 s)."""
+    t0 = thesis_state(50)["t0"]
+    x0 = np.array([nominal().state_at(t0)[k] for k in dyn.ASCENT_STATES])
+    _, prov = _provisional_and_its_flight(veh, t0, x0)
+    pa = prov["ascent"]
+    e_plan = _energy(veh, pa.x[-1])
+    port = _WithProvisional(None, 60.0, prov, age=5.0)
+    loop = ClosedLoop(veh, port, latency="measured", nominal=nominal(), ascent_step_s=5.0, replan_period_s=0.0,
+                      fly_provisional=True, bridge_cutoff_readiness=False)
+    monkeypatch.setattr(ClosedLoop, "_fly_abort", lambda self, rec, t, x, first=False: self._result({"stub": True}))
+    x_fail = x0.copy()
+    x_fail[3] += lead_m_per_s
+    res = loop.run_from(t0, x_fail)
+    cut = [e for e in res.events if e["what"] == "provisional plan cut-off"]
+    assert cut, res.events
+    x_cut = [a for a in res.arcs if a.x.shape[1] == len(dyn.ASCENT_STATES)][-1].x[-1]
+    if lead_m_per_s == 0.0:
+        assert _energy(veh, x_cut) == pytest.approx(e_plan, rel=1e-6) and cut[0]["t_s"] == pytest.approx(pa.tf, abs=0.5)
+    else:
+        assert cut[0]["t_s"] < pa.tf - 3.0 and _energy(veh, x_cut) == pytest.approx(e_plan, rel=1e-6)

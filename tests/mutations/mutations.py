@@ -830,4 +830,12 @@ MUTATIONS += [
         "new": "            if r is not None:\n                t_r, sols[sid], _ok, cost = r",
         "tests": ["tests/test_closed_loop.py", "-k", "readiness_cutoff"],
     },
+    {
+        "name": "provisional-cuts-on-its-clock",
+        "what": "the provisional plan's ascent cut off on its shifted clock, not its energy: it over-burns",
+        "file": "sim_vehicle/closed_loop.py",
+        "old": "arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)), e_cutoff=e_p)",
+        "new": "arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)))",
+        "tests": ["tests/test_closed_loop.py", "-k", "cuts_off_on_its_energy"],
+    },
 ]
