@@ -87,3 +87,31 @@ def test_main_engine_depletion_is_an_event_of_the_truth_ascent():
     arc = plant2.fly_plan_phase(ps, x0, 100.0, 200.0)
     assert arc.event == "depletion"
     assert float(arc.t[-1]) - 100.0 == pytest.approx(m1 / mdot, abs=0.05)
+
+
+def test_the_truth_ascent_of_a_plan_cuts_off_at_an_energy():
+    """TruthPlant.fly_plan_phase(e_cutoff=...): the ascent stops ("cutoff") where the specific
+    energy v^2/2 - mu/r of the state in the planner's frame reaches e_cutoff, here the energy of
+    the same flight 20 s in (flown without it), before the propellant runs out."""
+    from sim_vehicle.truth_plant import TruthPlant
+    from tal_planner.ocp.lgl import lgl_nodes
+    from tal_planner.ocp.solution import PhaseSolution
+    from tal_planner.vehicle import dynamics as dyn
+    from tal_planner.vehicle.config import load_vehicle
+    veh = load_vehicle()
+    x0 = np.array([veh.Re + 110e3, math.radians(-70.0), math.radians(33.0), 6000.0, math.radians(1.0),
+                   math.radians(35.0), 30000.0, veh.oms_load, math.radians(2.0)])
+    n = 8
+    t = 100.0 + (np.asarray(lgl_nodes(n)) + 1.0) * 0.5 * 100.0
+    U = np.tile([veh.me_thrust_max, 0.0, 0.0, 0.0, 0.0], (n + 1, 1))
+    ps = PhaseSolution.from_arrays("ascent", t, np.zeros((n + 1, len(dyn.ASCENT_STATES))), U,
+                                   list(dyn.ASCENT_STATES), list(dyn.ASCENT_CONTROLS), [0])
+
+    def energy(x):
+        return 0.5 * x[3] ** 2 - veh.mu / x[0]
+    free = TruthPlant(veh, Dispersions.nominal(), model="thesis", config=TruthConfig.planner_equivalent())
+    e20 = energy(free.fly_plan_phase(ps, x0, 100.0, 120.0).final)
+    plant = TruthPlant(veh, Dispersions.nominal(), model="thesis", config=TruthConfig.planner_equivalent())
+    arc = plant.fly_plan_phase(ps, x0, 100.0, 200.0, e_cutoff=e20)
+    assert arc.event == "cutoff" and float(arc.t[-1]) == pytest.approx(120.0, abs=0.01)
+    assert energy(arc.final) == pytest.approx(e20, rel=1e-7)

@@ -838,4 +838,12 @@ MUTATIONS += [
         "new": "arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)))",
         "tests": ["tests/test_closed_loop.py", "-k", "cuts_off_on_its_energy"],
     },
+    {
+        "name": "truth-plan-cutoff-ignored",
+        "what": "the truth world flies a plan's ascent past the cut-off energy it was given",
+        "file": "sim_vehicle/truth_plant.py",
+        "old": '            ev["cutoff"] = self._planner_energy_event(e_cutoff)\n        res = self.world.fly(',
+        "new": '            pass\n        res = self.world.fly(',
+        "tests": ["tests/test_truth_propulsion.py", "-k", "cuts_off_at_an_energy"],
+    },
 ]
