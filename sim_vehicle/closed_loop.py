@@ -387,41 +387,7 @@ class ClosedLoop:
                 got = self.planner.provisional()
                 if got is not None:
                     prov = self._take_provisional(got, t, x)
-            t1 = t + self.ascent_step_s if self.pending["t_ready"] is None else max(self.pending["t_ready"], t + 1e-3)
-            t1 = min(t1, t + self.ascent_step_s)
-            if self.fly_provisional and prov is None and t - self.t_fail < PROVISIONAL_WAIT_S:
-                t1 = min(t1, t + PROVISIONAL_POLL_S)  # the provisional plan is due within milliseconds
-            if len(x) == len(dyn.ASCENT_STATES):
-                if prov is not None:  # the provisional plan's ascent, then its cut-off
-                    pa = prov["ascent"]
-                    # (on its cut-off energy, as any plan: it was planned age_s before the failure
-                    # and its clock shifted, so a cut-off on its clock would over-burn)
-                    e_p = self._meco_energy(pa)
-                    if e_p is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= e_p:  # past it already
-                        x = self._separate(x, t, "provisional plan cut-off")
-                        continue
-                    arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)), e_cutoff=e_p)
-                    ended = arc.event in ("depletion", "cutoff") or float(arc.t[-1]) >= pa.tf - 1e-9
-                    ev = "depletion" if arc.event == "depletion" else "provisional plan cut-off" if ended else None
-                elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now
-                    x = self._separate(x, t, "cutoff")
-                    continue
-                else:
-                    arc = self.plant.fly_ascent_law(x, t, t1, law, self.e_cutoff)
-                    ev = arc.event if arc.event in ("depletion", "cutoff") else None
-                arc.phase = "ascent"
-                self._emit(arc)
-                x, t = arc.final, float(arc.t[-1])
-                if ev is not None:  # tank dry, the nominal cut-off energy or the plan's cut-off: the tank goes
-                    x = self._separate(x, t, ev)
-            elif prov is not None and t < prov["oms"].tf - 1e-9:  # the provisional plan's OMS burn
-                arc = self.plant.fly_plan_phase(prov["oms"], x, t, min(t1, prov["oms"].tf))
-                self._emit(arc)
-                x, t = arc.final, float(arc.t[-1])
-            else:
-                arc = self.plant.fly_coast(x, t, t1)
-                self._emit(arc)
-                x, t = arc.final, float(arc.t[-1])
+            t, x = self._wait_step(t, x, law, prov)
         if rec is None or rec.get("phases") is None:
             rep = {"inside": False, "inside_box": False, "no_plan": True, "reached": False,
                    "miss": "no abort plan: " + (rec or {}).get("reason", "no answer")}
@@ -433,6 +399,47 @@ class ClosedLoop:
         except RuntimeError as exc:  # an integration the plant cannot continue: a lost flight
             return self._result({"inside": False, "inside_box": False, "reached": False,
                                  "miss": f"flight failed: {exc}", "error": str(exc)})
+
+    def _wait_step(self, t: float, x, law, prov):
+        """One step of the flight while the failure plan is computed: the provisional plan's
+        ascent to its cut-off energy and its OMS burn if one is flown, else the bridge to its
+        cut-off energy (or depletion), then the orbiter's coast. Returns (t, x)."""
+        t1 = t + self.ascent_step_s if self.pending["t_ready"] is None else max(self.pending["t_ready"], t + 1e-3)
+        t1 = min(t1, t + self.ascent_step_s)
+        if self.fly_provisional and prov is None and t - self.t_fail < PROVISIONAL_WAIT_S:
+            t1 = min(t1, t + PROVISIONAL_POLL_S)  # the provisional plan is due within milliseconds
+        if len(x) == len(dyn.ASCENT_STATES):
+            if prov is not None:  # the provisional plan's ascent, then its cut-off
+                pa = prov["ascent"]
+                # (on its cut-off energy, as any plan: it was planned age_s before the failure
+                # and its clock shifted, so a cut-off on its clock would over-burn)
+                e_p = self._meco_energy(pa)
+                if e_p is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= e_p:  # past it already
+                    x = self._separate(x, t, "provisional plan cut-off")
+                    return t, x
+                arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)), e_cutoff=e_p)
+                ended = arc.event in ("depletion", "cutoff") or float(arc.t[-1]) >= pa.tf - 1e-9
+                ev = "depletion" if arc.event == "depletion" else "provisional plan cut-off" if ended else None
+            elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now
+                x = self._separate(x, t, "cutoff")
+                return t, x
+            else:
+                arc = self.plant.fly_ascent_law(x, t, t1, law, self.e_cutoff)
+                ev = arc.event if arc.event in ("depletion", "cutoff") else None
+            arc.phase = "ascent"
+            self._emit(arc)
+            x, t = arc.final, float(arc.t[-1])
+            if ev is not None:  # tank dry, the nominal cut-off energy or the plan's cut-off: the tank goes
+                x = self._separate(x, t, ev)
+        elif prov is not None and t < prov["oms"].tf - 1e-9:  # the provisional plan's OMS burn
+            arc = self.plant.fly_plan_phase(prov["oms"], x, t, min(t1, prov["oms"].tf))
+            self._emit(arc)
+            x, t = arc.final, float(arc.t[-1])
+        else:
+            arc = self.plant.fly_coast(x, t, t1)
+            self._emit(arc)
+            x, t = arc.final, float(arc.t[-1])
+        return t, x
 
     def _past_cutoff(self, x) -> bool:
         """Is the mated state x at or past the bridge's cut-off energy (an energy event from
@@ -549,7 +556,6 @@ class ClosedLoop:
         provisional plan meanwhile and is within provisional_max_mismatch of the first plan's
         state (`_handover`): then, like a re-plan (planned from the state at its request, the
         vehicle flying the previous plan meanwhile), at its own times, with no catch-up."""
-        veh = self.veh
         ph = self._adopt(rec, t)
         self._plan_lag = t - rec["t_state"]  # how late the plan being flown was adopted
         on_clock = False
@@ -614,6 +620,13 @@ class ClosedLoop:
                 break
             if arc.event == "cutoff":  # the plan's cut-off energy reached: MECO now
                 break
+        ph, x = self._main_engine_cut_off(ph, asc, t, x, e_meco, flown)
+        return self._fly_oms_entry(ph, t, x, site_id)
+
+    def _main_engine_cut_off(self, ph: dict, asc: PhaseSolution, t: float, x, e_meco, flown: dict):
+        """The end of a plan's powered ascent at t: the OMS phase and glide moved to a cut-off on
+        energy away from the plan's time (also when the tank ran dry in the extension), an ascent
+        re-plan still out dropped, the tank separated. Returns (phases, orbiter state)."""
         late_dry = len(x) != len(dyn.ASCENT_STATES) and t > asc.tf + 1e-9  # (ran dry in the extension)
         if e_meco is not None and abs(t - asc.tf) > 1e-9 and (len(x) == len(dyn.ASCENT_STATES) or late_dry):
             # MECO on energy away from the plan's cut-off time: the OMS burn and the glide start
@@ -627,8 +640,8 @@ class ClosedLoop:
             self.pending = None
         if len(x) == len(dyn.ASCENT_STATES):  # cut-off at the plan's time
             xa = dict(zip(dyn.ASCENT_STATES, x))
-            x = np.concatenate([x[:6], [float(dyn.separation_mass(xa, veh))]])
-        return self._fly_oms_entry(ph, t, x, site_id)
+            x = np.concatenate([x[:6], [float(dyn.separation_mass(xa, self.veh))]])
+        return ph, x
 
     def _press_to_meco(self, t, x, law, max_s: float = 600.0) -> dict:
         """No TAL site reachable (every site's plan a verdict of infeasibility): the two engines

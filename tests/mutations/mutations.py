@@ -206,8 +206,8 @@ MUTATIONS = [
         "name": "provisional-plan-not-flown",
         "what": "the vehicle flies the bridge though it took the provisional plan",
         "file": "sim_vehicle/closed_loop.py",
-        "old": "                if prov is not None:  # the provisional plan's ascent, then its cut-off",
-        "new": "                if False:  # the provisional plan's ascent, then its cut-off",
+        "old": "            if prov is not None:  # the provisional plan's ascent, then its cut-off",
+        "new": "            if False:  # the provisional plan's ascent, then its cut-off",
         "tests": ["tests/test_closed_loop.py", "-k", "provisional"],
     },
     {
@@ -802,8 +802,8 @@ MUTATIONS += [
         "name": "bridge-past-cap-burns-on",
         "what": "a bridge already past its (readiness) cut-off energy at the failure burns on: the event never fires",
         "file": "sim_vehicle/closed_loop.py",
-        "old": "                elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now\n",
-        "new": "                elif False:\n",
+        "old": "            elif self._past_cutoff(x):  # already at the bridge's cut-off energy: MECO now\n",
+        "new": "            elif False:\n",
         "tests": ["tests/test_closed_loop.py", "-k", "readiness_plans_energy"],
     },
     {
