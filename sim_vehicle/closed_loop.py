@@ -581,14 +581,13 @@ class ClosedLoop:
                     and asc.tf - t > self.catchup_min_left_s)
         catch_up = stale(rec) and not on_clock
         e_meco = self._meco_energy(asc)
-        flown = rec  # the record of the plan being flown
         while t < asc.tf + (self.meco_extend_max_s if e_meco is not None else 0.0) - 1e-9:
             if self.should_stop():
                 return self._result({"inside": False, "stopped": True, "miss": "stopped"})
             got = self._poll(t)
             if got is not None and got.get("phases") is not None:
                 ph = self._adopt(got, t)
-                site_id, asc, flown = got["site_id"], ph["ascent"], got
+                site_id, asc = got["site_id"], ph["ascent"]
                 e_meco = self._meco_energy(asc)
                 catch_up = stale(got)
                 self._plan_lag = t - got["t_state"]
@@ -620,10 +619,10 @@ class ClosedLoop:
                 break
             if arc.event == "cutoff":  # the plan's cut-off energy reached: MECO now
                 break
-        ph, x = self._main_engine_cut_off(ph, asc, t, x, e_meco, flown)
+        ph, x = self._main_engine_cut_off(ph, asc, t, x, e_meco)
         return self._fly_oms_entry(ph, t, x, site_id)
 
-    def _main_engine_cut_off(self, ph: dict, asc: PhaseSolution, t: float, x, e_meco, flown: dict):
+    def _main_engine_cut_off(self, ph: dict, asc: PhaseSolution, t: float, x, e_meco):
         """The end of a plan's powered ascent at t: the OMS phase and glide moved to a cut-off on
         energy away from the plan's time (also when the tank ran dry in the extension), an ascent
         re-plan still out dropped, the tank separated. Returns (phases, orbiter state)."""
@@ -634,7 +633,6 @@ class ClosedLoop:
             if abs(t - asc.tf) > 0.01:
                 self.events.append({"what": "MECO on energy", "t_s": float(t), "dt_s": float(t - asc.tf)})
             ph = dict(ph, oms=_shift(ph["oms"], t - asc.tf), entry=_shift(ph["entry"], t - asc.tf))
-            flown["plan"] = ph  # (the record of the plan flown: its phases as flown)
         if self.pending is not None:  # an ascent re-plan still out at tank separation: too late
             self.pending.update(reason="arrived after tank separation")
             self.pending = None
