@@ -414,7 +414,7 @@ class ClosedLoop:
                 # (on its cut-off energy, as any plan: it was planned age_s before the failure
                 # and its clock shifted, so a cut-off on its clock would over-burn)
                 e_p = self._meco_energy(pa)
-                if e_p is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= e_p:  # past it already
+                if e_p is not None and self._energy(x) >= e_p:  # past it already
                     x = self._separate(x, t, "provisional plan cut-off")
                     return t, x
                 arc = self.plant.fly_plan_phase(pa, x, t, min(t1, max(pa.tf, t)), e_cutoff=e_p)
@@ -441,10 +441,15 @@ class ClosedLoop:
             x, t = arc.final, float(arc.t[-1])
         return t, x
 
+    def _energy(self, x) -> float:
+        """Specific energy v^2/2 - mu/r [J/kg] of a state (r and v first and fourth, any phase):
+        what every cut-off rule here compares."""
+        return float(0.5 * x[3] * x[3] - self.veh.mu / x[0])
+
     def _past_cutoff(self, x) -> bool:
         """Is the mated state x at or past the bridge's cut-off energy (an energy event from
         there would never fire)?"""
-        return self.e_cutoff is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= self.e_cutoff
+        return self.e_cutoff is not None and self._energy(x) >= self.e_cutoff
 
     def _readiness_cap(self, t: float, x) -> None:
         """The bridge's cut-off energy lowered to the highest cut-off energy of the fresh feasible
@@ -601,7 +606,7 @@ class ClosedLoop:
                 asks.pop(0)
                 self._ask("abort", t, x, site_id)
                 continue
-            if e_meco is not None and 0.5 * x[3] * x[3] - self.veh.mu / x[0] >= e_meco:
+            if e_meco is not None and self._energy(x) >= e_meco:
                 break  # already at the plan's cut-off energy (a plan adopted late): MECO now
             t_end = asc.tf if e_meco is None else asc.tf + self.meco_extend_max_s
             t1 = min(t + self.ascent_step_s, t_end)
@@ -661,7 +666,7 @@ class ClosedLoop:
         cut = next((e for e in reversed(self.events)
                     if e["what"] in ("depletion", "cutoff", "provisional plan cut-off")), None)
         x = self.x_cut if cut is not None else x
-        e = 0.5 * x[3] * x[3] - self.veh.mu / x[0]
+        e = self._energy(x)
         apo, peri = osculating_apsides(x, self.veh)
         short = (self.e_cutoff_nominal - e) / 1e6 if self.e_cutoff_nominal is not None else math.nan
         return {"meco": cut["what"] if cut else "none", "t_s": float(cut["t_s"] if cut else t),
@@ -679,7 +684,7 @@ class ClosedLoop:
         xf = asc.x[-1]
         if not xf[0] > 0:  # no state to aim at (a stand-in plan): the plan's time
             return None
-        return float(0.5 * xf[3] * xf[3] - self.veh.mu / xf[0])
+        return self._energy(xf)
 
     def _fly_oms_entry(self, ph, t, x2, site_id) -> FlightResult:
         """The plan's OMS phase from the orbiter state x2 (OMS_STATES) at t, then the glide.

@@ -778,8 +778,8 @@ MUTATIONS += [
         "name": "meco-energy-sign",
         "what": "the plan's cut-off energy with +mu/r: the event never fires, the burn runs to its extension",
         "file": "sim_vehicle/closed_loop.py",
-        "old": "return float(0.5 * xf[3] * xf[3] - self.veh.mu / xf[0])",
-        "new": "return float(0.5 * xf[3] * xf[3] + self.veh.mu / xf[0])",
+        "old": "return float(0.5 * x[3] * x[3] - self.veh.mu / x[0])",
+        "new": "return float(0.5 * x[3] * x[3] + self.veh.mu / x[0])",
         "tests": ["tests/test_closed_loop.py", "-k", "cut_off_at"],
     },
     {
